@@ -1,0 +1,489 @@
+"""Object library: TOML assets → validated `ObjectSpec` in the object frame O (SI units).
+
+An asset gives the outline in millimetres as a chain of edges (straight lines, circular arcs,
+ellipse segments), each starting where the previous one ends. Loading samples curved edges to a
+polyline, validates the outline with shapely, and moves it into O: origin at the outline's area
+centroid. The shell is modelled as a uniform lamina (a prism of the outline's shape and the given
+thickness); lead blocks are solid boxes resting on the shell's floor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from functools import cached_property
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from evtjax.errors import EvtjaxError, input_error
+
+CATEGORIES = ("convex_polygonal", "convex_curved", "concave_polygonal", "concave_curved")
+EDGE_KINDS = ("line", "arc", "ellipse")
+
+# Curved edges are sampled so that the chord error stays below about 0.03 mm for the radii in the
+# library (sagitta r(1 - cos(step/2)) at r = 100 mm, step 3 deg) and no chord exceeds 2 mm.
+CURVE_MAX_STEP_RAD = math.radians(3.0)
+CURVE_MAX_CHORD_M = 2e-3
+# Two outline points closer than this are the same point (the end of one edge, the start of the next).
+SAME_POINT_M = 1e-6
+
+
+def assets_dir() -> Path:
+    """The repository's `assets/` folder (the package is installed in place, see README)."""
+    return Path(__file__).resolve().parent.parent / "assets"
+
+
+@dataclasses.dataclass(frozen=True)
+class Edge:
+    """One edge of the outline as the asset gives it: a straight side or a curved piece.
+
+    `first` and `last` index the outline's polyline vertices; the edge covers the segments from
+    vertex `first` to vertex `last` (wrapping around the end of the outline).
+    """
+
+    id: int
+    straight: bool
+    kind: str
+    first: int
+    last: int
+
+
+@dataclasses.dataclass(frozen=True)
+class MassProperties:
+    """Rigid-body properties in O, metres, with z = 0 on the support plane.
+
+    mass: kg. com: (3,) m. inertia: (3, 3) kg m^2 about the CoM, axes of O.
+    """
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+
+    @property
+    def com_xy(self) -> np.ndarray:
+        """(2,) m, the CoM projected on the support plane."""
+        return self.com[:2]
+
+    @property
+    def izz(self) -> float:
+        """kg m^2, the planar moment of inertia about the CoM."""
+        return float(self.inertia[2, 2])
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectSpec:
+    """A validated test object in the object frame O, SI units.
+
+    outline: (V, 2) m, counter-clockwise polyline vertices (not repeated at the end); the segment
+        from vertex v to v + 1 belongs to edge `segment_edge[v]`.
+    cells: (K, 2) m, centres of the cells where a lead block may sit.
+    configs: lead-block configuration name → indices into `cells` (one block per index).
+    dataset_origin: (2,) m, where a dataset's own object frame has its origin, in O (zero unless
+        the object comes from a dataset with another frame).
+    """
+
+    name: str
+    category: str
+    source: Path
+    outline: np.ndarray
+    segment_edge: np.ndarray
+    edges: tuple[Edge, ...]
+    thickness: float
+    shell_mass: float
+    block_mass: float
+    block_size: np.ndarray
+    cells: np.ndarray
+    configs: Mapping[str, tuple[int, ...]]
+    dataset_origin: np.ndarray
+    description: str = ""
+
+    @cached_property
+    def polygon(self) -> Polygon:
+        return Polygon(self.outline)
+
+    @cached_property
+    def hull(self) -> np.ndarray:
+        """(H, 2) m, convex hull vertices, counter-clockwise, not repeated at the end."""
+        ring = np.asarray(self.polygon.convex_hull.exterior.coords)[:-1]
+        return _counter_clockwise(ring)
+
+    @property
+    def convex(self) -> bool:
+        return self.category.startswith("convex")
+
+    @property
+    def area(self) -> float:
+        """m^2."""
+        return float(self.polygon.area)
+
+    @property
+    def size(self) -> float:
+        """m, the largest distance across the outline (the hull's diameter)."""
+        hull = self.hull
+        return float(np.max(np.linalg.norm(hull[:, None] - hull[None], axis=-1)))
+
+    @property
+    def segment_straight(self) -> np.ndarray:
+        """(V,) bool, whether each polyline segment belongs to a straight edge."""
+        straight = np.array([e.straight for e in self.edges])
+        return straight[self.segment_edge]
+
+    def shell_properties(self) -> MassProperties:
+        """The shell alone: a uniform prism of the outline, `thickness` high."""
+        h = self.thickness
+        moments = polygon_area_moments(self.outline)  # about the centroid, which is the origin
+        density = self.shell_mass / moments.area  # kg per m^2 of outline
+        ixx = density * moments.yy + self.shell_mass * h**2 / 12
+        iyy = density * moments.xx + self.shell_mass * h**2 / 12
+        izz = density * (moments.xx + moments.yy)
+        ixy = -density * moments.xy
+        inertia = np.array([[ixx, ixy, 0.0], [ixy, iyy, 0.0], [0.0, 0.0, izz]])
+        return MassProperties(self.shell_mass, np.array([0.0, 0.0, h / 2]), inertia)
+
+    def mass_properties(self, config: str | None = None) -> MassProperties:
+        """Shell plus the lead blocks of `config` (None: the shell alone)."""
+        shell = self.shell_properties()
+        if config is None:
+            return shell
+        if config not in self.configs:
+            raise EvtjaxError(
+                f"{self.source}: configs: no lead-block configuration {config!r}; "
+                f"expected one of {sorted(self.configs)}"
+            )
+        a, b, c = self.block_size
+        block_inertia = self.block_mass / 12 * np.diag([b**2 + c**2, a**2 + c**2, a**2 + b**2])
+        parts = [(shell.mass, shell.com, shell.inertia)]
+        for cell in self.configs[config]:
+            centre = np.array([*self.cells[cell], c / 2])
+            parts.append((self.block_mass, centre, block_inertia))
+        return combine_rigid_bodies(parts)
+
+    def sample_com_in_hull(self, key: jax.Array, n: int) -> jax.Array:
+        """(n, 2) m, CoM positions drawn uniformly inside the convex hull."""
+        return sample_in_convex_polygon(key, jnp.asarray(self.hull), n)
+
+
+@dataclasses.dataclass(frozen=True)
+class AreaMoments:
+    """Area moments of a polygon about its centroid: area (m^2), centroid (2,) m, and the
+    second moments xx = ∫x² dA, yy = ∫y² dA, xy = ∫xy dA (m^4)."""
+
+    area: float
+    centroid: np.ndarray
+    xx: float
+    yy: float
+    xy: float
+
+
+def polygon_area_moments(vertices: np.ndarray) -> AreaMoments:
+    """Exact area, centroid and central second moments of a simple polygon (Green's theorem).
+
+    vertices: (V, 2), counter-clockwise, not repeated at the end.
+    """
+    x0, y0 = vertices.T
+    x1, y1 = np.roll(vertices, -1, axis=0).T
+    cross = x0 * y1 - x1 * y0
+    area = cross.sum() / 2
+    cx = ((x0 + x1) * cross).sum() / (6 * area)
+    cy = ((y0 + y1) * cross).sum() / (6 * area)
+    xx = ((x0**2 + x0 * x1 + x1**2) * cross).sum() / 12 - area * cx**2
+    yy = ((y0**2 + y0 * y1 + y1**2) * cross).sum() / 12 - area * cy**2
+    xy = ((x0 * y1 + 2 * x0 * y0 + 2 * x1 * y1 + x1 * y0) * cross).sum() / 24 - area * cx * cy
+    return AreaMoments(float(area), np.array([cx, cy]), float(xx), float(yy), float(xy))
+
+
+def combine_rigid_bodies(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> MassProperties:
+    """Mass, CoM and inertia about the CoM of rigid parts given as (mass, com (3,), inertia about
+    its own com (3, 3)), by the parallel-axis theorem."""
+    mass = sum(m for m, _, _ in parts)
+    com = sum(m * c for m, c, _ in parts) / mass
+    inertia = np.zeros((3, 3))
+    for m, c, i in parts:
+        r = c - com
+        inertia += i + m * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
+    return MassProperties(float(mass), com, inertia)
+
+
+def sample_in_convex_polygon(key: jax.Array, vertices: jax.Array, n: int) -> jax.Array:
+    """(n, 2) points uniform in a convex polygon: pick a fan triangle by area, then a uniform
+    point in it (the reflected-square trick), so shapes are static and no sample is rejected.
+
+    vertices: (H, 2), counter-clockwise.
+    """
+    a = vertices[0]
+    b, c = vertices[1:-1], vertices[2:]
+    areas = 0.5 * jnp.abs(jnp.cross(b - a, c - a))
+    key_triangle, key_point = jax.random.split(key)
+    triangle = jax.random.choice(key_triangle, areas.shape[0], (n,), p=areas / areas.sum())
+    u = jax.random.uniform(key_point, (n, 2))
+    flip = u.sum(axis=1) > 1
+    u = jnp.where(flip[:, None], 1 - u, u)
+    return a + u[:, :1] * (b[triangle] - a) + u[:, 1:] * (c[triangle] - a)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+
+
+def load_object(path: str | Path) -> ObjectSpec:
+    """Reads and validates one asset file; raises EvtjaxError naming the file and field."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise EvtjaxError(f"{path}: no such object file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise EvtjaxError(f"{path}: not valid TOML: {err}") from None
+    return _parse_object(raw, path)
+
+
+def load_library(directory: str | Path | None = None) -> dict[str, ObjectSpec]:
+    """Every `*.toml` under `directory` (default assets/objects), by object name."""
+    directory = Path(directory) if directory is not None else assets_dir() / "objects"
+    files = sorted(directory.rglob("*.toml"))
+    if not files:
+        raise EvtjaxError(f"{directory}: no object files (*.toml) found")
+    library: dict[str, ObjectSpec] = {}
+    for file in files:
+        spec = load_object(file)
+        if spec.name in library:
+            raise input_error(file, "name", "a name no other object has", spec.name)
+        library[spec.name] = spec
+    return library
+
+
+def get_object(name: str, directory: str | Path | None = None) -> ObjectSpec:
+    library = load_library(directory)
+    if name not in library:
+        raise EvtjaxError(f"unknown object {name!r}; expected one of: {', '.join(library)}")
+    return library[name]
+
+
+_TOP_KEYS = {
+    "name",
+    "category",
+    "description",
+    "thickness_mm",
+    "shell_mass_g",
+    "dataset_origin_mm",
+    "edges",
+    "blocks",
+    "configs",
+}
+_BLOCK_KEYS = {"mass_g", "size_mm", "cells_mm"}
+_EDGE_KEYS = {
+    "line": {"kind", "from_mm"},
+    "arc": {"kind", "from_mm", "center_mm", "ccw"},
+    "ellipse": {"kind", "from_mm", "center_mm", "semi_axes_mm", "rotation_deg", "ccw"},
+}
+
+
+def _parse_object(raw: dict, path: Path) -> ObjectSpec:
+    _check_keys(raw, _TOP_KEYS, path, "")
+    name = _string(raw, "name", path)
+    category = _string(raw, "category", path)
+    if category not in CATEGORIES:
+        raise input_error(path, "category", f"one of {', '.join(CATEGORIES)}", category)
+    thickness = _positive(raw, "thickness_mm", path) * 1e-3
+    shell_mass = _positive(raw, "shell_mass_g", path) * 1e-3
+    origin_mm = _point(raw.get("dataset_origin_mm", [0.0, 0.0]), path, "dataset_origin_mm")
+
+    raw_edges = raw.get("edges")
+    if not isinstance(raw_edges, list) or not raw_edges:
+        raise input_error(path, "edges", "a non-empty array of tables [[edges]]")
+    points_mm, segment_edge, kinds = _sample_outline(raw_edges, path)
+    outline_mm = np.asarray(points_mm)
+
+    polygon = Polygon(outline_mm)
+    if not polygon.is_valid:
+        reason = shapely.is_valid_reason(polygon)
+        raise input_error(path, "edges", "a simple outline (no self-intersection)", reason)
+    signed_area = _signed_area(outline_mm)
+    if signed_area <= 0:
+        got = "zero area" if signed_area == 0 else "clockwise order"
+        raise input_error(path, "edges", "a counter-clockwise outline with positive area", got)
+
+    centroid_mm = np.asarray(polygon.centroid.coords[0])
+    outline = (outline_mm - centroid_mm) * 1e-3
+    edges = _edge_table(segment_edge, kinds)
+
+    blocks = raw.get("blocks")
+    if not isinstance(blocks, dict):
+        raise input_error(path, "blocks", "a table [blocks] with mass_g, size_mm, cells_mm")
+    _check_keys(blocks, _BLOCK_KEYS, path, "blocks.")
+    block_mass = _positive(blocks, "mass_g", path, "blocks.") * 1e-3
+    size = blocks.get("size_mm")
+    if not (isinstance(size, list) and len(size) == 3 and all(_is_number(s) and s > 0 for s in size)):
+        raise input_error(path, "blocks.size_mm", "three positive numbers [x, y, z]", size)
+    block_size = np.asarray(size, dtype=float) * 1e-3
+    if block_size[2] > thickness:
+        raise input_error(path, "blocks.size_mm", "a block height within thickness_mm", size)
+    raw_cells = blocks.get("cells_mm")
+    if not isinstance(raw_cells, list) or not raw_cells:
+        raise input_error(path, "blocks.cells_mm", "a non-empty array of [x, y] cell centres")
+    cells_mm = np.array([_point(c, path, f"blocks.cells_mm[{i}]") for i, c in enumerate(raw_cells)])
+    for i, centre in enumerate(cells_mm):
+        half = block_size[:2] * 1e3 / 2
+        square = shapely.box(*(centre - half), *(centre + half))
+        if not polygon.buffer(1e-6).contains(square):
+            raise input_error(
+                path, f"blocks.cells_mm[{i}]", "a cell whose block lies inside the outline",
+                centre.tolist(),
+            )
+    cells = (cells_mm - centroid_mm) * 1e-3
+
+    raw_configs = raw.get("configs")
+    if not isinstance(raw_configs, dict) or not raw_configs:
+        raise input_error(path, "configs", "a table [configs] of NAME = [cell indices]")
+    configs: dict[str, tuple[int, ...]] = {}
+    for config_name, indices in raw_configs.items():
+        field = f"configs.{config_name}"
+        if not (isinstance(indices, list) and indices and all(type(i) is int for i in indices)):
+            raise input_error(path, field, "a non-empty array of cell indices", indices)
+        for i in indices:
+            if not 0 <= i < len(cells):
+                raise input_error(path, field, f"cell indices in 0..{len(cells) - 1}", i)
+        if len(set(indices)) != len(indices):
+            raise input_error(path, field, "each cell at most once", indices)
+        configs[config_name] = tuple(indices)
+
+    return ObjectSpec(
+        name=name,
+        category=category,
+        source=path,
+        outline=outline,
+        segment_edge=np.asarray(segment_edge),
+        edges=edges,
+        thickness=thickness,
+        shell_mass=shell_mass,
+        block_mass=block_mass,
+        block_size=block_size,
+        cells=cells,
+        configs=configs,
+        dataset_origin=(origin_mm - centroid_mm) * 1e-3,
+        description=str(raw.get("description", "")),
+    )
+
+
+def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
+    """Polyline vertices (mm), the edge of each segment, and each edge's kind."""
+    starts = []
+    for i, edge in enumerate(raw_edges):
+        field = f"edges[{i}]"
+        if not isinstance(edge, dict):
+            raise input_error(path, field, "a table with kind and from_mm", edge)
+        kind = edge.get("kind")
+        if kind not in EDGE_KINDS:
+            raise input_error(path, f"{field}.kind", f"one of {', '.join(EDGE_KINDS)}", kind)
+        _check_keys(edge, _EDGE_KEYS[kind], path, f"{field}.")
+        starts.append(_point(edge.get("from_mm"), path, f"{field}.from_mm"))
+
+    points, segment_edge, kinds = [], [], []
+    for i, edge in enumerate(raw_edges):
+        field = f"edges[{i}]"
+        start, end = starts[i], starts[(i + 1) % len(starts)]
+        if edge["kind"] == "line":
+            if len(raw_edges) == 1 or np.linalg.norm(end - start) < SAME_POINT_M * 1e3:
+                raise input_error(path, field, "a line to a different next point", start.tolist())
+            piece = [start]
+        else:
+            piece = _sample_curve(edge, start, end, path, field, closed=len(raw_edges) == 1)
+        points.extend(piece)
+        segment_edge.extend([i] * len(piece))
+        kinds.append(edge["kind"])
+    return points, segment_edge, kinds
+
+
+def _sample_curve(edge: dict, start, end, path: Path, field: str, closed: bool) -> list:
+    """Points of an arc or ellipse segment from `start` up to (not including) `end`, in mm."""
+    center = _point(edge.get("center_mm"), path, f"{field}.center_mm")
+    ccw = edge.get("ccw", True)
+    if not isinstance(ccw, bool):
+        raise input_error(path, f"{field}.ccw", "true or false", ccw)
+    if edge["kind"] == "arc":
+        radius = float(np.linalg.norm(start - center))
+        axes, rotation = np.array([radius, radius]), 0.0
+    else:
+        axes_raw = edge.get("semi_axes_mm")
+        if not (isinstance(axes_raw, list) and len(axes_raw) == 2
+                and all(_is_number(a) and a > 0 for a in axes_raw)):
+            raise input_error(path, f"{field}.semi_axes_mm", "two positive numbers [a, b]", axes_raw)
+        axes = np.asarray(axes_raw, dtype=float)
+        rotation_deg = edge.get("rotation_deg", 0.0)
+        if not _is_number(rotation_deg):
+            raise input_error(path, f"{field}.rotation_deg", "a number", rotation_deg)
+        rotation = math.radians(rotation_deg)
+
+    def parameter(point: np.ndarray, name: str) -> float:
+        c, s = math.cos(rotation), math.sin(rotation)
+        local = np.array([[c, s], [-s, c]]) @ (point - center) / axes
+        if abs(np.linalg.norm(local) - 1) > 1e-3:
+            raise input_error(path, f"{field}.{name}", f"a point on the {edge['kind']}", point.tolist())
+        return math.atan2(local[1], local[0])
+
+    t0 = parameter(start, "from_mm")
+    t1 = parameter(end, "from_mm of the next edge")
+    sweep = (t1 - t0) % (2 * math.pi) if ccw else -((t0 - t1) % (2 * math.pi))
+    if closed or abs(sweep) < 1e-9:
+        sweep = 2 * math.pi if ccw else -2 * math.pi
+    chord_step = CURVE_MAX_CHORD_M * 1e3 / max(axes)
+    n = max(2, math.ceil(abs(sweep) / min(CURVE_MAX_STEP_RAD, chord_step)))
+    t = t0 + sweep * np.arange(n) / n
+    c, s = math.cos(rotation), math.sin(rotation)
+    local = np.stack([axes[0] * np.cos(t), axes[1] * np.sin(t)], axis=1)
+    return list(center + local @ np.array([[c, s], [-s, c]]))
+
+
+def _edge_table(segment_edge: list, kinds: list) -> tuple[Edge, ...]:
+    segment_edge = np.asarray(segment_edge)
+    edges = []
+    for i, kind in enumerate(kinds):
+        members = np.flatnonzero(segment_edge == i)
+        edges.append(Edge(i, kind == "line", kind, int(members[0]), int(members[-1] + 1) % len(segment_edge)))
+    return tuple(edges)
+
+
+def _signed_area(vertices: np.ndarray) -> float:
+    x, y = vertices.T
+    return float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) / 2)
+
+
+def _counter_clockwise(vertices: np.ndarray) -> np.ndarray:
+    return vertices if _signed_area(vertices) > 0 else vertices[::-1].copy()
+
+
+def _check_keys(table: dict, allowed: set, path: Path, prefix: str) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise input_error(path, prefix + unknown[0], f"one of the keys {', '.join(sorted(allowed))}")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _string(table: dict, key: str, path: Path) -> str:
+    value = table.get(key)
+    if not isinstance(value, str) or not value:
+        raise input_error(path, key, "a non-empty string", value)
+    return value
+
+
+def _positive(table: dict, key: str, path: Path, prefix: str = "") -> float:
+    value = table.get(key)
+    if not _is_number(value) or value <= 0:
+        raise input_error(path, prefix + key, "a positive number", value)
+    return float(value)
+
+
+def _point(value, path: Path, field: str) -> np.ndarray:
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
+        raise input_error(path, field, "a point [x, y] of two numbers", value)
+    return np.asarray(value, dtype=float)
