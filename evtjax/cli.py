@@ -81,6 +81,25 @@ def _run_objects(args) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# bench
+
+
+def _add_bench(sub) -> None:
+    import importlib
+
+    from evtjax.bench import targets
+
+    p = sub.add_parser("bench", help="benchmarks against a reference in the same run")
+    targets = p.add_subparsers(dest="target", required=True, metavar="TARGET")
+    for target in targets():
+        module = importlib.import_module(f"evtjax.bench.{target}")
+        t = targets.add_parser(target, help=module.__doc__.splitlines()[0])
+        t.add_argument("--json", action="store_true", help="print one JSON object")
+        module.add_arguments(t)
+        t.set_defaults(run=module.run)
+
+
+# ---------------------------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_objects(sub)
+    _add_bench(sub)
     return parser
 
 
