@@ -90,10 +90,10 @@ def _add_bench(sub) -> None:
     from evtjax.bench import targets
 
     p = sub.add_parser("bench", help="benchmarks against a reference in the same run")
-    targets = p.add_subparsers(dest="target", required=True, metavar="TARGET")
+    by_target = p.add_subparsers(dest="target", required=True, metavar="TARGET")
     for target in targets():
         module = importlib.import_module(f"evtjax.bench.{target}")
-        t = targets.add_parser(target, help=module.__doc__.splitlines()[0])
+        t = by_target.add_parser(target, help=module.__doc__.splitlines()[0])
         t.add_argument("--json", action="store_true", help="print one JSON object")
         module.add_arguments(t)
         t.set_defaults(run=module.run)
