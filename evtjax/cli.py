@@ -52,7 +52,7 @@ def _run_objects(args) -> None:
                 "size_mm": round(spec.size * 1e3, 1),
                 "thickness_mm": round(spec.thickness * 1e3, 1),
                 "shell_mass_g": round(spec.shell_mass * 1e3, 1),
-                "mass_with_blocks_g": round(spec.mass_properties("A").mass * 1e3, 1),
+                "mass_g": round(spec.mass_properties("A" if "A" in spec.configs else None).mass * 1e3, 1),
                 "edges": len(spec.edges),
                 "curved_edges": sum(not e.straight for e in spec.edges),
                 "cells": len(spec.cells),
@@ -67,9 +67,9 @@ def _run_objects(args) -> None:
         for r in rows:
             print(
                 f"{r['name']:<14}{r['category']:<20}{r['size_mm']:>8.1f}"
-                f"{r['mass_with_blocks_g']:>8.1f}{r['edges']:>7}{r['cells']:>7}"
+                f"{r['mass_g']:>8.1f}{r['edges']:>7}{r['cells']:>7}"
             )
-        print("mass: shell plus the four lead blocks of configuration A")
+        print("mass: shell plus the lead blocks of configuration A, where the object has blocks")
     if args.plot is not None:
         from evtjax.report import plot_object
 

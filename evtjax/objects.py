@@ -25,7 +25,7 @@ from shapely.geometry import Polygon
 from evtjax.errors import EvtjaxError, input_error
 
 CATEGORIES = ("convex_polygonal", "convex_curved", "concave_polygonal", "concave_curved")
-EDGE_KINDS = ("line", "arc", "ellipse")
+EDGE_KINDS = ("line", "arc", "ellipse", "polyline")
 
 # Curved edges are sampled so that the chord error stays below about 0.03 mm for the radii in the
 # library (sagitta r(1 - cos(step/2)) at r = 100 mm, step 3 deg) and no chord exceeds 2 mm.
@@ -85,8 +85,8 @@ class ObjectSpec:
         from vertex v to v + 1 belongs to edge `segment_edge[v]`.
     cells: (K, 2) m, centres of the cells where a lead block may sit.
     configs: lead-block configuration name → indices into `cells` (one block per index).
-    dataset_origin: (2,) m, where a dataset's own object frame has its origin, in O (zero unless
-        the object comes from a dataset with another frame).
+    dataset_origin: (2,) m, where a dataset's own object frame has its origin, in O; None unless
+        the object comes from a dataset (the asset then gives its outline in the dataset's frame).
     """
 
     name: str
@@ -101,7 +101,7 @@ class ObjectSpec:
     block_size: np.ndarray
     cells: np.ndarray
     configs: Mapping[str, tuple[int, ...]]
-    dataset_origin: np.ndarray
+    dataset_origin: np.ndarray | None
     description: str = ""
 
     @cached_property
@@ -280,6 +280,7 @@ _TOP_KEYS = {
 _BLOCK_KEYS = {"mass_g", "size_mm", "cells_mm"}
 _EDGE_KEYS = {
     "line": {"kind", "from_mm"},
+    "polyline": {"kind", "from_mm", "points_mm"},
     "arc": {"kind", "from_mm", "center_mm", "ccw"},
     "ellipse": {"kind", "from_mm", "center_mm", "semi_axes_mm", "rotation_deg", "ccw"},
 }
@@ -293,7 +294,9 @@ def _parse_object(raw: dict, path: Path) -> ObjectSpec:
         raise input_error(path, "category", f"one of {', '.join(CATEGORIES)}", category)
     thickness = _positive(raw, "thickness_mm", path) * 1e-3
     shell_mass = _positive(raw, "shell_mass_g", path) * 1e-3
-    origin_mm = _point(raw.get("dataset_origin_mm", [0.0, 0.0]), path, "dataset_origin_mm")
+    origin_mm = raw.get("dataset_origin_mm")
+    if origin_mm is not None:
+        origin_mm = _point(origin_mm, path, "dataset_origin_mm")
 
     raw_edges = raw.get("edges")
     if not isinstance(raw_edges, list) or not raw_edges:
@@ -314,6 +317,30 @@ def _parse_object(raw: dict, path: Path) -> ObjectSpec:
     outline = (outline_mm - centroid_mm) * 1e-3
     edges = _edge_table(segment_edge, kinds)
 
+    cells, block_mass, block_size, configs = _parse_blocks(raw, path, polygon, centroid_mm, thickness)
+
+    return ObjectSpec(
+        name=name,
+        category=category,
+        source=path,
+        outline=outline,
+        segment_edge=np.asarray(segment_edge),
+        edges=edges,
+        thickness=thickness,
+        shell_mass=shell_mass,
+        block_mass=block_mass,
+        block_size=block_size,
+        cells=cells,
+        configs=configs,
+        dataset_origin=None if origin_mm is None else (origin_mm - centroid_mm) * 1e-3,
+        description=str(raw.get("description", "")),
+    )
+
+
+def _parse_blocks(raw: dict, path: Path, polygon: Polygon, centroid_mm: np.ndarray, thickness: float):
+    """Lead-block cells (K, 2) m in O, block mass (kg) and size (3,) m, and the configurations."""
+    if "blocks" not in raw and "configs" not in raw:  # an object without lead blocks
+        return np.zeros((0, 2)), 0.0, np.zeros(3), {}
     blocks = raw.get("blocks")
     if not isinstance(blocks, dict):
         raise input_error(path, "blocks", "a table [blocks] with mass_g, size_mm, cells_mm")
@@ -353,23 +380,7 @@ def _parse_object(raw: dict, path: Path) -> ObjectSpec:
         if len(set(indices)) != len(indices):
             raise input_error(path, field, "each cell at most once", indices)
         configs[config_name] = tuple(indices)
-
-    return ObjectSpec(
-        name=name,
-        category=category,
-        source=path,
-        outline=outline,
-        segment_edge=np.asarray(segment_edge),
-        edges=edges,
-        thickness=thickness,
-        shell_mass=shell_mass,
-        block_mass=block_mass,
-        block_size=block_size,
-        cells=cells,
-        configs=configs,
-        dataset_origin=(origin_mm - centroid_mm) * 1e-3,
-        description=str(raw.get("description", "")),
-    )
+    return cells, block_mass, block_size, configs
 
 
 def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
@@ -393,6 +404,11 @@ def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
             if len(raw_edges) == 1 or np.linalg.norm(end - start) < SAME_POINT_M * 1e3:
                 raise input_error(path, field, "a line to a different next point", start.tolist())
             piece = [start]
+        elif edge["kind"] == "polyline":
+            inner = edge.get("points_mm")
+            if not isinstance(inner, list) or not inner:
+                raise input_error(path, f"{field}.points_mm", "a non-empty array of [x, y] points")
+            piece = [start] + [_point(q, path, f"{field}.points_mm[{j}]") for j, q in enumerate(inner)]
         else:
             piece = _sample_curve(edge, start, end, path, field, closed=len(raw_edges) == 1)
         points.extend(piece)
