@@ -12,4 +12,200 @@ import jax
 
 # --- perception ------------------------------------------------------------------------------
 
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Contacts:
+    """Contact candidates seen by the camera, in O, SI units (Sec. III-B, Eq. 1).
+
+    p: (M, 2) m, contact points on the perceived outline.
+    n: (M, 2) unit, the estimated inward contact normal ñ, the bisector of n_l and n_r.
+    n_l: (M, 2) unit, ñ_l: ñ rotated counter-clockwise (in O) by delta.
+    n_r: (M, 2) unit, ñ_r: ñ rotated clockwise by delta.
+    delta: (M,) rad, half the angle between n_r and n_l.
+    edge_id: (M,) int32, the ObjectSpec edge whose segment is nearest to p.
+    valid: (M,) bool, False for padding (and for repeats when fewer candidates exist than asked).
+    """
+
+    p: jax.Array
+    n: jax.Array
+    n_l: jax.Array
+    n_r: jax.Array
+    delta: jax.Array
+    edge_id: jax.Array
+    valid: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class NormalBounds:
+    """Solutions of Eq. 1 for P contour windows of k pixels, in the right-handed pixel frame
+    (image axes, y up), which perception keeps to itself.
+
+    psi_l: (P,) rad, the largest counter-clockwise rotation of the window's normal.
+    psi_r: (P,) rad, the largest clockwise rotation, as a signed angle (<= 0 when solved).
+    v_l: (P, k, 2) px, the perturbed window pixels that give psi_l, relative to the centre pixel.
+    v_r: (P, k, 2) px, the same for psi_r.
+    feasible: (P,) bool, both problems ended inside the box and the convexity constraint.
+    """
+
+    psi_l: jax.Array
+    psi_r: jax.Array
+    v_l: jax.Array
+    v_r: jax.Array
+    feasible: jax.Array
+
 # --- physics ---------------------------------------------------------------------------------
+# The true quantities of a trial (what the simulation uses, never what an algorithm assumes), the
+# pushes, and their outcomes. evtjax.physics takes and returns them with a leading batch axis (B,).
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PushParams:
+    """True physical parameters of one trial, in O.
+
+    com: (2,) m, the CoM in the support plane (becomes the slider's body ipos).
+    com_height: () m, the CoM's height above the support plane.
+    mass: () kg. inertia: (3, 3) kg m^2 about the CoM, axes of O.
+    mu_p: () pusher-object friction coefficient (α = atan μ_p). mu_g: () object-ground.
+    speed: () m/s, the finger's commanded speed (30-150 mm/s in the paper's setting).
+    """
+
+    com: jax.Array
+    com_height: jax.Array
+    mass: jax.Array
+    inertia: jax.Array
+    mu_p: jax.Array
+    mu_g: jax.Array
+    speed: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FingerPush:
+    """One single-finger straight-line push, commanded in O from the canonical pose, with the
+    execution errors actually applied.
+
+    contact: (2,) m, the commanded contact point on the outline.
+    direction: (2,) unit, the commanded push direction.
+    distance: () m, finger travel after it reaches the contact (default 50 mm).
+    contact_offset: () m, actual minus commanded contact, along the boundary (counter-clockwise
+        positive; the d_e draw). direction_error: () rad, actual minus commanded direction
+        (counter-clockwise positive; the θ_e draw).
+    """
+
+    contact: jax.Array
+    direction: jax.Array
+    distance: jax.Array
+    contact_offset: jax.Array
+    direction_error: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class JawPush:
+    """One parallel-jaw (two-finger) push for the modified ZMTEP.
+
+    contacts: (2, 2) m, the two fingers' contact points in O.
+    direction: (2,) unit, the common push direction n_d in O.
+    distance: () m, travel of finger 0 after it reaches its contact.
+    asynchrony: () m, how much later (in finger travel) finger 1 reaches its contact than finger
+        0 (negative: earlier); the fingers are rigidly offset by this much along n_d.
+    pose: (3,) [x m, y m, θ rad], the object's initial pose in the world (the canonical pose is
+        zero; a plan's second push starts where the first left the object).
+    """
+
+    contacts: jax.Array
+    direction: jax.Array
+    distance: jax.Array
+    asynchrony: jax.Array
+    pose: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PushOutcome:
+    """Outcome of a single-finger push (DESIGN.md "Physics"; thresholds in
+    physics.OutcomeThresholds), read at the end of the rollout, after the finger has stopped.
+
+    dtheta: () rad, the object's rotation (counter-clockwise positive, unwrapped).
+    displacement: (2,) m, motion of the object-frame origin (in O at the start pose).
+    initial_sense: () int32, sign of the rotation over the first 2 mm of finger travel after
+        first contact; 0 when below 0.05 deg (or never touched).
+    slid: () m, how far the contact point moved along the boundary from first to last contact,
+        in O (counter-clockwise positive).
+    touched: () bool, the finger touched the object. contact_lost: () bool, no contact for more
+        than 5 mm of travel after first touch while the finger moved (or never touched).
+    max_penetration: () m, deepest finger or ground penetration over the rollout.
+    broken: () bool, NaN/inf in the state or penetration over 2 mm: count these, never drop them.
+    at_rest: () bool, the object's speed at the end is below the rest threshold.
+    contact: (2,) m, the actual contact point in O. direction: (2,) unit, the actual direction.
+    finger_lag: () m, the finger's largest lag behind its commanded position along the line.
+    finger_off_line: () m, its largest perpendicular distance from the commanded line.
+    """
+
+    dtheta: jax.Array
+    displacement: jax.Array
+    initial_sense: jax.Array
+    slid: jax.Array
+    touched: jax.Array
+    contact_lost: jax.Array
+    max_penetration: jax.Array
+    broken: jax.Array
+    at_rest: jax.Array
+    contact: jax.Array
+    direction: jax.Array
+    finger_lag: jax.Array
+    finger_off_line: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class JawOutcome:
+    """Outcome of a parallel-jaw push, in the world frame.
+
+    pose_start, pose_end: (3,) [x m, y m, θ rad] of the object frame (θ unwrapped).
+    poses: (K, 3) the pose at K evenly spaced instants (the last is pose_end).
+    travel: (K,) m, the pusher's travel along n_d at those instants (0 at the start).
+    dtheta: () rad. displacement: (2,) m, world frame.
+    touched: (2,) bool per finger. touch_travel: (2,) m, pusher travel at each finger's first
+        contact (0 where never touched): their difference is the asynchrony that happened.
+    max_penetration: () m. broken: () bool. at_rest: () bool.
+    """
+
+    pose_start: jax.Array
+    pose_end: jax.Array
+    poses: jax.Array
+    travel: jax.Array
+    dtheta: jax.Array
+    displacement: jax.Array
+    touched: jax.Array
+    touch_travel: jax.Array
+    max_penetration: jax.Array
+    broken: jax.Array
+    at_rest: jax.Array
+
+
+# --- voting ----------------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Line:
+    """The line of a ray, in O. point: (2,) m; direction: (2,) unit. Left of it is the
+    counter-clockwise side: the side where a force along the ray turns a CoM counter-clockwise."""
+
+    point: jax.Array
+    direction: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Band:
+    """The set of rays that may decide a push's vote (C_p or +C_n of DESIGN.md), bounded by its
+    left edge (the most counter-clockwise ray, shifted left) and its right edge."""
+
+    left: Line
+    right: Line
+

@@ -1,0 +1,112 @@
+"""Mason's Voting Theorem and its extensions (EVT 1, Sec. III-C/E): the vote, the bands of rays
+that may decide it, and the CoM-region update rules derived from the vote.
+
+Conventions (DESIGN.md): the moment of a ray (p, d) about c is m = (p - c) x d; m > 0 turns the body
+counter-clockwise about c, and then c lies on the ray's left. So an observed counter-clockwise
+rotation puts the CoM left of the deciding ray, a clockwise one right of it, and a pure
+translation on it. Every function here works on single rays and points; vmap adds trials.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from evtjax.types import Band, Line
+
+CCW, TRANSLATION, CW = 1, 0, -1
+
+
+def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:
+    """(..., 2) vectors rotated counter-clockwise by `angle` (rad)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def left_normal(v: jax.Array) -> jax.Array:
+    """(..., 2) `v` turned 90 deg counter-clockwise: the direction 'to the left' of a ray along v."""
+    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
+def cross(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def moment(point: jax.Array, direction: jax.Array, c: jax.Array) -> jax.Array:
+    """m = (p - c) x d: positive when a force along the ray turns the body CCW about c. For a unit
+    direction it is the signed distance of c from the ray's line (positive on the left)."""
+    return cross(point - c, direction)
+
+
+def deciding_direction(alpha: jax.Array, normal: jax.Array, push: jax.Array) -> jax.Array:
+    """The MVT's deciding ray: the middle one of R_fl, R_p, R_fr (all from the contact).
+
+    alpha: friction half angle (rad); normal: (2,) true inward normal; push: (2,) actual push
+    direction, within 90 deg of the normal. Returns (2,) the middle direction: R_p inside the
+    friction cone, else the cone edge on R_p's side.
+    """
+    offset = jnp.arctan2(cross(normal, push), jnp.dot(normal, push))  # push angle from normal
+    return rotate(normal, jnp.clip(offset, -alpha, alpha))
+
+
+def mvt_vote(
+    alpha: jax.Array,
+    normal: jax.Array,
+    contact: jax.Array,
+    push: jax.Array,
+    com: jax.Array,
+    tolerance: float = 1e-6,
+) -> jax.Array:
+    """The sense of rotation the MVT predicts: +1 CCW, -1 CW, 0 undecided (the deciding ray passes
+    within `tolerance` metres of the CoM, the pure-translation case). int32 scalar."""
+    m = moment(contact, deciding_direction(alpha, normal, push), com)
+    return jnp.where(jnp.abs(m) <= tolerance, TRANSLATION, jnp.sign(m)).astype(jnp.int32)
+
+
+def band(contact: jax.Array, direction: jax.Array, half_angle: jax.Array, d_e: jax.Array) -> Band:
+    """All rays with a base point within d_e of `contact` and a direction within `half_angle` of
+    `direction`, bounded by two lines: the left edge runs along `direction` turned CCW by
+    half_angle from the contact shifted d_e to its left, the right edge mirrors it.
+
+    Shifting perpendicular to each edge (not along the boundary) keeps every such ray on the inner
+    side of both edges ahead of the contact, whatever the boundary's curvature.
+    """
+    d_left = rotate(direction, half_angle)
+    d_right = rotate(direction, -half_angle)
+    left = Line(contact + d_e * left_normal(d_left), d_left)
+    right = Line(contact - d_e * left_normal(d_right), d_right)
+    return Band(left, right)
+
+
+def push_band(contact, direction, d_e, theta_e) -> Band:
+    """C_p: every actual push ray, given the commanded contact and direction (EVT 1 variant)."""
+    return band(contact, direction, theta_e, d_e)
+
+
+def normal_band(contact, normal_est, delta, d_e, theta_e) -> Band:
+    """+C_n: every ray that can decide when R_p may lie outside the friction cone. The deciding
+    ray lies between the true normal (within delta of the estimate) and R_p (within theta_e of
+    it), so its direction is within max(delta, theta_e) of the estimated normal."""
+    return band(contact, normal_est, jnp.maximum(delta, theta_e), d_e)
+
+
+def observed_sense(dtheta: jax.Array, theta_pt: float) -> jax.Array:
+    """+1 / -1 for a rotation beyond theta_PT (rad), 0 for a pure translation. int32."""
+    return jnp.where(jnp.abs(dtheta) <= theta_pt, TRANSLATION, jnp.sign(dtheta)).astype(jnp.int32)
+
+
+def keeps_point(b: Band, sense: jax.Array, c: jax.Array) -> jax.Array:
+    """Whether the update rule for `sense` keeps point c (the exact, polygon-free form).
+
+    CCW: (band ∩ A) ∪ (the part of A left of the band) = A ∩ (left of L ∪ left of R);
+    CW: the mirror; translation: band ∩ A (the deciding ray passed through the CoM).
+    """
+    left_of_l = moment(b.left.point, b.left.direction, c) >= 0
+    left_of_r = moment(b.right.point, b.right.direction, c) >= 0
+    right_of_l = moment(b.left.point, b.left.direction, c) <= 0
+    right_of_r = moment(b.right.point, b.right.direction, c) <= 0
+    return jnp.where(
+        sense == CCW,
+        left_of_l | left_of_r,
+        jnp.where(sense == CW, right_of_l | right_of_r, right_of_l & left_of_r),
+    )
