@@ -1,0 +1,46 @@
+"""Clopper–Pearson intervals against SciPy's beta quantiles (an independent implementation)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import special, stats
+
+from evtjax.stats import betainc, clopper_pearson, mean_std, rate
+
+CASES = [(0, 10), (0, 1000), (1, 10), (3, 50), (25, 50), (49, 50), (50, 50), (7, 12345), (500, 1000)]
+
+
+@pytest.mark.parametrize(("k", "n"), CASES)
+def test_clopper_pearson_matches_scipy(k, n):
+    r = clopper_pearson(k, n)
+    low = 0.0 if k == 0 else stats.beta.ppf(0.025, k, n - k + 1)
+    high = 1.0 if k == n else stats.beta.ppf(0.975, k + 1, n - k)
+    assert r.low == pytest.approx(low, abs=1e-10)
+    assert r.high == pytest.approx(high, abs=1e-10)
+    assert r.low <= r.value <= r.high
+
+
+def test_zero_failures_upper_end_is_about_3_7_over_n():
+    for n in (100, 1000, 10000):
+        r = clopper_pearson(0, n)
+        assert r.high == pytest.approx(1 - 0.025 ** (1 / n), rel=1e-9)
+        assert 3.6 / n < r.high < 3.75 / n
+        assert "0/" in str(r) and "CI 0.00–" in str(r)  # never a bare "0%"
+
+
+def test_betainc_matches_scipy_over_a_grid():
+    rng = np.random.default_rng(0)
+    for a, b, x in zip(rng.uniform(0.5, 300, 200), rng.uniform(0.5, 300, 200), rng.uniform(0, 1, 200), strict=True):
+        assert betainc(a, b, x) == pytest.approx(special.betainc(a, b, x), abs=1e-11)
+
+
+def test_rate_and_mean_std():
+    r = rate(np.array([True, False, False, True]))
+    assert (r.k, r.n) == (2, 4)
+    mean, std, n = mean_std(np.array([1.0, 2.0, 3.0, math.nan]))
+    assert (mean, n) == (2.0, 3) and std == pytest.approx(1.0)
+    with pytest.raises(ValueError):
+        clopper_pearson(5, 3)
