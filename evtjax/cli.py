@@ -81,6 +81,104 @@ def _run_objects(args) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# run, report, merge
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="run a study (TOML) into a results directory, then report")
+    p.add_argument("study", type=Path, help="the study file, e.g. studies/quick.toml")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="results directory; an existing one is resumed from its finished chunks")
+    p.add_argument("--chunks", metavar="A:B", help="run only chunks A..B-1 (half-open, like a slice)")
+    p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_run)
+
+
+def _run_run(args) -> None:
+    from evtjax.report import write_report
+    from evtjax.study import is_complete, load_study, parse_chunks, run_study
+
+    study = load_study(args.study)  # the whole file is validated before anything is written
+    chunks = parse_chunks(args.chunks, study.n_chunks)
+    print(f"study {study.name}: {study.experiment}, {len(study.objects)} objects x {study.trials} trials, "
+          f"{study.n_chunks} chunks of {study.chunk_size}", file=sys.stderr)
+    manifest = run_study(study, args.out, chunks=chunks, progress=not args.quiet)
+    done = len(manifest["chunks_done"])
+    print(f"{done}/{study.n_chunks} chunks done in {args.out}", file=sys.stderr)
+    if not args.no_report and done:
+        path = write_report(args.out)
+        note = "" if is_complete(manifest) else " (partial: not every chunk is done)"
+        print(f"wrote {path}{note}", file=sys.stderr)
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="write DIR/report.md and its figures from a results directory")
+    p.add_argument("dir", type=Path)
+    p.set_defaults(run=_run_report)
+
+
+def _run_report(args) -> None:
+    from evtjax.report import write_report
+
+    print(f"wrote {write_report(args.dir)}", file=sys.stderr)
+
+
+def _add_merge(sub) -> None:
+    p = sub.add_parser("merge", help="gather chunks of one study run in several directories")
+    p.add_argument("dirs", type=Path, nargs="+", metavar="DIR")
+    p.add_argument("--out", type=Path, help="target directory (default: the first DIR)")
+    p.set_defaults(run=_run_merge)
+
+
+def _run_merge(args) -> None:
+    from evtjax.study import merge_runs
+
+    out = args.out or args.dirs[0]
+    manifest = merge_runs(args.dirs, out)
+    print(f"{out}: {len(manifest['chunks_done'])}/{manifest['n_chunks']} chunks", file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------------------------
+# replay
+
+
+def _add_replay(sub) -> None:
+    p = sub.add_parser(
+        "replay", help="real MIT pushes through the MVT vote and the CoM-region update (issue 7)"
+    )
+    p.add_argument("paths", type=Path, nargs="+", metavar="PATH",
+                   help="raw recordings (motion_surface=...json) and real_push_endpoints_*.json")
+    p.add_argument("--mu-p", type=float, default=0.25,
+                   help="assumed pusher-object friction for the vote (default 0.25)")
+    p.add_argument("--d-e-mm", type=float, default=2.0, help="contact bound d_e (default 2 mm)")
+    p.add_argument("--theta-e-deg", type=float, default=3.0,
+                   help="push-direction bound theta_e (default 3 deg)")
+    p.add_argument("--delta-deg", type=float, default=1.0,
+                   help="assumed normal error delta (default 1 deg)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_run_replay)
+
+
+def _run_replay(args) -> None:
+    import math
+
+    from evtjax.replay import format_report, replay_report
+
+    report = replay_report(
+        args.paths,
+        mu_p=args.mu_p,
+        d_e=args.d_e_mm * 1e-3,
+        theta_e=math.radians(args.theta_e_deg),
+        delta=math.radians(args.delta_deg),
+    )
+    if args.json:
+        print_json(report)
+    else:
+        print(format_report(report))
+
+
+# ---------------------------------------------------------------------------------------------
 # bench
 
 
@@ -109,6 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_objects(sub)
+    _add_run(sub)
+    _add_report(sub)
+    _add_merge(sub)
+    _add_replay(sub)
     _add_bench(sub)
     return parser
 

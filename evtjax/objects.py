@@ -317,7 +317,9 @@ def _parse_object(raw: dict, path: Path) -> ObjectSpec:
     outline = (outline_mm - centroid_mm) * 1e-3
     edges = _edge_table(segment_edge, kinds)
 
-    cells, block_mass, block_size, configs = _parse_blocks(raw, path, polygon, centroid_mm, thickness)
+    cells, block_mass, block_size, configs = _parse_blocks(
+        raw, path, polygon, centroid_mm, thickness
+    )
 
     return ObjectSpec(
         name=name,
@@ -337,7 +339,9 @@ def _parse_object(raw: dict, path: Path) -> ObjectSpec:
     )
 
 
-def _parse_blocks(raw: dict, path: Path, polygon: Polygon, centroid_mm: np.ndarray, thickness: float):
+def _parse_blocks(
+    raw: dict, path: Path, polygon: Polygon, centroid_mm: np.ndarray, thickness: float
+):
     """Lead-block cells (K, 2) m in O, block mass (kg) and size (3,) m, and the configurations."""
     if "blocks" not in raw and "configs" not in raw:  # an object without lead blocks
         return np.zeros((0, 2)), 0.0, np.zeros(3), {}
@@ -347,7 +351,9 @@ def _parse_blocks(raw: dict, path: Path, polygon: Polygon, centroid_mm: np.ndarr
     _check_keys(blocks, _BLOCK_KEYS, path, "blocks.")
     block_mass = _positive(blocks, "mass_g", path, "blocks.") * 1e-3
     size = blocks.get("size_mm")
-    if not (isinstance(size, list) and len(size) == 3 and all(_is_number(s) and s > 0 for s in size)):
+    if not (
+        isinstance(size, list) and len(size) == 3 and all(_is_number(s) and s > 0 for s in size)
+    ):
         raise input_error(path, "blocks.size_mm", "three positive numbers [x, y, z]", size)
     block_size = np.asarray(size, dtype=float) * 1e-3
     if block_size[2] > thickness:
@@ -361,7 +367,9 @@ def _parse_blocks(raw: dict, path: Path, polygon: Polygon, centroid_mm: np.ndarr
         square = shapely.box(*(centre - half), *(centre + half))
         if not polygon.buffer(1e-6).contains(square):
             raise input_error(
-                path, f"blocks.cells_mm[{i}]", "a cell whose block lies inside the outline",
+                path,
+                f"blocks.cells_mm[{i}]",
+                "a cell whose block lies inside the outline",
                 centre.tolist(),
             )
     cells = (cells_mm - centroid_mm) * 1e-3
@@ -408,7 +416,9 @@ def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
             inner = edge.get("points_mm")
             if not isinstance(inner, list) or not inner:
                 raise input_error(path, f"{field}.points_mm", "a non-empty array of [x, y] points")
-            piece = [start] + [_point(q, path, f"{field}.points_mm[{j}]") for j, q in enumerate(inner)]
+            piece = [start] + [
+                _point(q, path, f"{field}.points_mm[{j}]") for j, q in enumerate(inner)
+            ]
         else:
             piece = _sample_curve(edge, start, end, path, field, closed=len(raw_edges) == 1)
         points.extend(piece)
@@ -428,9 +438,14 @@ def _sample_curve(edge: dict, start, end, path: Path, field: str, closed: bool) 
         axes, rotation = np.array([radius, radius]), 0.0
     else:
         axes_raw = edge.get("semi_axes_mm")
-        if not (isinstance(axes_raw, list) and len(axes_raw) == 2
-                and all(_is_number(a) and a > 0 for a in axes_raw)):
-            raise input_error(path, f"{field}.semi_axes_mm", "two positive numbers [a, b]", axes_raw)
+        if not (
+            isinstance(axes_raw, list)
+            and len(axes_raw) == 2
+            and all(_is_number(a) and a > 0 for a in axes_raw)
+        ):
+            raise input_error(
+                path, f"{field}.semi_axes_mm", "two positive numbers [a, b]", axes_raw
+            )
         axes = np.asarray(axes_raw, dtype=float)
         rotation_deg = edge.get("rotation_deg", 0.0)
         if not _is_number(rotation_deg):
@@ -441,7 +456,9 @@ def _sample_curve(edge: dict, start, end, path: Path, field: str, closed: bool) 
         c, s = math.cos(rotation), math.sin(rotation)
         local = np.array([[c, s], [-s, c]]) @ (point - center) / axes
         if abs(np.linalg.norm(local) - 1) > 1e-3:
-            raise input_error(path, f"{field}.{name}", f"a point on the {edge['kind']}", point.tolist())
+            raise input_error(
+                path, f"{field}.{name}", f"a point on the {edge['kind']}", point.tolist()
+            )
         return math.atan2(local[1], local[0])
 
     t0 = parameter(start, "from_mm")
@@ -462,7 +479,9 @@ def _edge_table(segment_edge: list, kinds: list) -> tuple[Edge, ...]:
     edges = []
     for i, kind in enumerate(kinds):
         members = np.flatnonzero(segment_edge == i)
-        edges.append(Edge(i, kind == "line", kind, int(members[0]), int(members[-1] + 1) % len(segment_edge)))
+        edges.append(
+            Edge(i, kind == "line", kind, int(members[0]), int(members[-1] + 1) % len(segment_edge))
+        )
     return tuple(edges)
 
 
@@ -478,7 +497,9 @@ def _counter_clockwise(vertices: np.ndarray) -> np.ndarray:
 def _check_keys(table: dict, allowed: set, path: Path, prefix: str) -> None:
     unknown = sorted(set(table) - allowed)
     if unknown:
-        raise input_error(path, prefix + unknown[0], f"one of the keys {', '.join(sorted(allowed))}")
+        raise input_error(
+            path, prefix + unknown[0], f"one of the keys {', '.join(sorted(allowed))}"
+        )
 
 
 def _is_number(value) -> bool:

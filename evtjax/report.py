@@ -35,8 +35,15 @@ def draw_outline(ax, spec: ObjectSpec, edge_ids: bool = False) -> None:
             tangent = (b - a) / max(np.linalg.norm(b - a), 1e-9)
             outward = np.array([tangent[1], -tangent[0]])
             x, y = point + 6 * outward
-            ax.text(x, y, str(edge.id), ha="center", va="center", fontsize=8,
-                    color="black" if edge.straight else "tab:blue")
+            ax.text(
+                x,
+                y,
+                str(edge.id),
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="black" if edge.straight else "tab:blue",
+            )
     ax.set_aspect("equal")
     ax.margins(0.08)
     ax.set_xlabel("x (mm)")
@@ -49,18 +56,188 @@ def plot_object(spec: ObjectSpec, path: Path) -> None:
     draw_outline(ax, spec, edge_ids=True)
     half = spec.block_size[:2] * 1e3 / 2
     for i, (x, y) in enumerate(spec.cells * 1e3):
-        ax.add_patch(plt.Rectangle((x - half[0], y - half[1]), 2 * half[0], 2 * half[1],
-                                   fill=False, ec="0.75", lw=0.8))
+        ax.add_patch(
+            plt.Rectangle(
+                (x - half[0], y - half[1]), 2 * half[0], 2 * half[1], fill=False, ec="0.75", lw=0.8
+            )
+        )
         ax.text(x, y - half[1] + 2, str(i), ha="center", fontsize=6, color="0.5")
     for name, cells in sorted(spec.configs.items()):
         colour = CONFIG_COLOURS.get(name, "tab:red")
         xy = spec.cells[list(cells)] * 1e3
         ax.plot(xy[:, 0], xy[:, 1], "s", ms=7, mfc="none", mec=colour, mew=1.6)
         com = spec.mass_properties(name).com_xy * 1e3
-        ax.plot(*com, "o", color=colour, ms=7,
-                label=f"config {name}: CoM ({com[0]:.1f}, {com[1]:.1f}) mm")
+        ax.plot(
+            *com,
+            "o",
+            color=colour,
+            ms=7,
+            label=f"config {name}: CoM ({com[0]:.1f}, {com[1]:.1f}) mm",
+        )
     ax.set_title(f"{spec.name} ({spec.category.replace('_', ' ')}), edge ids; curved in blue")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Study reports
+
+
+def rate_cell(events: np.ndarray) -> str:
+    """'k/n = p% (95% CI lo–hi%)'; never a bare 0%."""
+    from evtjax.stats import rate
+
+    return str(rate(events)) if len(events) else "—"
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def write_report(out_dir: Path) -> Path:
+    """DIR/report.md with PNG figures beside it, from DIR/results.parquet and the manifest."""
+    from evtjax.study import read_manifest, read_results
+
+    out_dir = Path(out_dir)
+    manifest = read_manifest(out_dir)
+    results = read_results(out_dir)
+    n = len(results["trial"])
+    done, total = len(manifest["chunks_done"]), manifest["n_chunks"]
+    lines = [
+        f"# Study `{manifest['study_name']}`: {manifest['experiment']}",
+        "",
+        f"- study file: `{manifest['study_file']}` (sha256 `{manifest['study_sha256'][:16]}…`), seed {manifest['seed']}",
+        f"- trials: {n} over {len(manifest['objects'])} objects; chunks done: {done} of {total}"
+        + (
+            ""
+            if done == total
+            else " (**incomplete**: the numbers below cover the finished chunks only)"
+        ),
+        f"- evtjax {manifest['versions'].get('evtjax')}, jax {manifest['versions'].get('jax')}, "
+        f"mujoco {manifest['versions'].get('mujoco')}, devices: {', '.join(manifest['devices'])}",
+        "- rates are given as k/n with their two-sided 95% Clopper–Pearson interval",
+        "",
+    ]
+    broken = np.asarray(results.get("broken", np.zeros(n, bool)), dtype=bool)
+    lines += [
+        f"**Broken rollouts** (NaN/inf or penetration over 2 mm; counted, excluded from the rates "
+        f"below): {rate_cell(broken)}",
+        "",
+    ]
+    section = REPORT_SECTIONS.get(manifest["experiment"])
+    if section is not None:
+        lines += section(results, ~broken, out_dir)
+    path = out_dir / "report.md"
+    tmp = out_dir / ".report.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def _bins(values: np.ndarray, width: float) -> np.ndarray:
+    return np.floor(values / width) * width
+
+
+def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
+    """Containment of the true CoM after one push, per variant, category and delta - alpha."""
+    r = {k: np.asarray(v)[valid] for k, v in results.items()}
+    cut_band = ~r["kept_band"].astype(bool)
+    cut_evt1 = ~r["kept_evt1"].astype(bool)
+    alpha, dma = r["alpha_deg"], r["delta_minus_alpha_deg"]
+    delta = dma + alpha
+    provable = r["evt1_provable"].astype(bool)
+    lines = ["## CoM cut away by one update (failure of the guarantee)", ""]
+    rows = []
+    for category in sorted(set(r["category"])):
+        m = r["category"] == category
+        rows.append(
+            [
+                category.replace("_", " "),
+                rate_cell(cut_band[m]),
+                rate_cell(cut_evt1[m & provable]),
+                rate_cell(cut_evt1[m & ~provable & (alpha > delta)]),
+                rate_cell(cut_evt1[m & (alpha <= delta)]),
+            ]
+        )
+    rows.append(
+        [
+            "**all**",
+            rate_cell(cut_band),
+            rate_cell(cut_evt1[provable]),
+            rate_cell(cut_evt1[~provable & (alpha > delta)]),
+            rate_cell(cut_evt1[alpha <= delta]),
+        ]
+    )
+    lines += markdown_table(
+        [
+            "category",
+            "band (+C_n), any alpha",
+            "EVT 1 (C_p), alpha > delta + theta_e",
+            "EVT 1, delta < alpha <= delta + theta_e",
+            "EVT 1, alpha <= delta",
+        ],
+        rows,
+    )
+
+    width = 2.0
+    bins = _bins(dma, width)
+    rows, xs, band_rates, evt1_rates = [], [], [], []
+    from evtjax.stats import rate
+
+    for b in np.unique(bins):
+        m = bins == b
+        rows.append(
+            [
+                f"[{b:+.0f}, {b + width:+.0f})",
+                int(m.sum()),
+                rate_cell(cut_band[m]),
+                rate_cell(cut_evt1[m]),
+            ]
+        )
+        xs.append(b + width / 2)
+        band_rates.append(rate(cut_band[m]))
+        evt1_rates.append(rate(cut_evt1[m]))
+    lines += ["## Failure rate against delta − alpha (degrees)", ""]
+    lines += markdown_table(["delta − alpha (deg)", "trials", "band (+C_n)", "EVT 1 (C_p)"], rows)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for rates, label, shift in ((band_rates, "band +C_n", -0.15), (evt1_rates, "EVT 1 C_p", 0.15)):
+        x = np.asarray(xs) + shift
+        y = np.array([q.value for q in rates])
+        err = np.array([[q.value - q.low for q in rates], [q.high - q.value for q in rates]])
+        ax.errorbar(x, 100 * y, yerr=100 * err, fmt="o-", capsize=3, label=label)
+    ax.axvline(0, color="0.6", ls="--", lw=1)
+    ax.set_xlabel("delta − alpha (deg): perceived normal error minus friction half angle")
+    ax.set_ylabel("CoM cut away (% of pushes, 95% CI)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "failure_vs_delta_minus_alpha.png", dpi=110)
+    plt.close(fig)
+    lines += ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
+
+    agree = r["sense"] == r["mvt_sense"]
+    decided = r["sense"] != 0
+    inside = r["push_inside_cone"].astype(bool)
+    lines += ["## Observed sense against the MVT's prediction (true friction, normal, contact)", ""]
+    lines += markdown_table(
+        ["push direction", "decided pushes", "agree with the MVT"],
+        [
+            [
+                "inside the friction cone",
+                int((decided & inside).sum()),
+                rate_cell(agree[decided & inside]),
+            ],
+            [
+                "outside the friction cone",
+                int((decided & ~inside).sum()),
+                rate_cell(agree[decided & ~inside]),
+            ],
+        ],
+    )
+    return lines
+
+
+REPORT_SECTIONS = {"single_push": single_push_section}

@@ -46,7 +46,9 @@ def betainc(a: float, b: float, x: float) -> float:
         return 0.0
     if x >= 1.0:
         return 1.0
-    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    log_front = (
+        math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    )
     if x < (a + 1.0) / (a + b + 2.0):
         return math.exp(log_front) * _betacf(a, b, x) / a
     return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
@@ -84,8 +86,10 @@ class Rate:
         if self.n == 0:
             return "no trials"
         pct = int(round(self.confidence * 100))
-        return (f"{self.k}/{self.n} = {100 * self.value:.2f}% "
-                f"({pct}% CI {100 * self.low:.2f}–{100 * self.high:.2f}%)")
+        return (
+            f"{self.k}/{self.n} = {100 * self.value:.2f}% "
+            f"({pct}% CI {100 * self.low:.2f}–{100 * self.high:.2f}%)"
+        )
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> Rate:

@@ -22,8 +22,16 @@ from evtjax.objects import (
 )
 
 PAPER_OBJECTS = (
-    "rectangle", "triangle", "hexagon", "ellipse", "stadium",
-    "l-shape", "t-shape", "u-shape", "crescent", "c-ring",
+    "rectangle",
+    "triangle",
+    "hexagon",
+    "ellipse",
+    "stadium",
+    "l-shape",
+    "t-shape",
+    "u-shape",
+    "crescent",
+    "c-ring",
 )
 MIT_SHAPES = Path(__file__).resolve().parents[2] / "shared" / "data" / "mit_push" / "shapes.json"
 
@@ -39,7 +47,10 @@ def test_paper_library_has_the_four_categories(library):
     for spec in paper:
         counts[spec.category] = counts.get(spec.category, 0) + 1
     assert counts == {
-        "convex_polygonal": 3, "convex_curved": 2, "concave_polygonal": 3, "concave_curved": 2,
+        "convex_polygonal": 3,
+        "convex_curved": 2,
+        "concave_polygonal": 3,
+        "concave_curved": 2,
     }
     for spec in paper:
         assert 0.060 <= spec.size <= 0.180, spec.name
@@ -48,6 +59,7 @@ def test_paper_library_has_the_four_categories(library):
         assert (hull_area - spec.area > 1e-6) == (not spec.convex), spec.name
         polygonal = spec.category.endswith("polygonal")
         assert all(e.straight for e in spec.edges) == polygonal, spec.name
+
     # At least one concave curved object is slender: its widest inscribed disc is under a quarter
     # of its size across.
     def width(spec):
@@ -82,7 +94,9 @@ def test_outline_frame_and_edges(library):
         for edge in spec.edges:
             members = np.flatnonzero(spec.segment_edge == edge.id)
             assert edge.first == members[0]
-            assert len(members) == (edge.last - edge.first) % len(spec.outline) or len(spec.edges) == 1
+            assert (
+                len(members) == (edge.last - edge.first) % len(spec.outline) or len(spec.edges) == 1
+            )
     rect = library["rectangle"]
     assert len(rect.outline) == 4 and all(e.straight for e in rect.edges)
     stadium = library["stadium"]
@@ -131,7 +145,9 @@ def test_shell_inertia_matches_the_mit_dataset(library):
 def test_combine_rigid_bodies_parallel_axis():
     # Two point masses 1 kg at x = +-0.1 m: Izz = 2 * 0.01 about the middle; CoM in the middle.
     zero = np.zeros((3, 3))
-    props = combine_rigid_bodies([(1.0, np.array([0.1, 0, 0]), zero), (1.0, np.array([-0.1, 0, 0]), zero)])
+    props = combine_rigid_bodies(
+        [(1.0, np.array([0.1, 0, 0]), zero), (1.0, np.array([-0.1, 0, 0]), zero)]
+    )
     np.testing.assert_allclose(props.com, 0, atol=1e-15)
     assert math.isclose(props.izz, 0.02) and math.isclose(props.inertia[1, 1], 0.02)
     assert abs(props.inertia[0, 0]) < 1e-15
@@ -202,16 +218,25 @@ def test_good_asset_loads(tmp_path):
 @pytest.mark.parametrize(
     ("old", "new", "field", "expected"),
     [
-        ('from_mm = [100.0, 80.0]', 'from_mm = [0.0, 80.0]\n[[edges]]\nkind = "line"\nfrom_mm = [100.0, 80.0]',
-         "edges", "simple outline"),
-        ('from_mm = [100.0, 0.0]', 'from_mm = [0.0, 80.0]', "edges", ""),  # clockwise or degenerate
+        (
+            "from_mm = [100.0, 80.0]",
+            'from_mm = [0.0, 80.0]\n[[edges]]\nkind = "line"\nfrom_mm = [100.0, 80.0]',
+            "edges",
+            "simple outline",
+        ),
+        ("from_mm = [100.0, 0.0]", "from_mm = [0.0, 80.0]", "edges", ""),  # clockwise or degenerate
         ("shell_mass_g = 50.0", "shell_mass_g = -5.0", "shell_mass_g", "positive number"),
         ("mass_g = 25.0", "mass_g = 0", "blocks.mass_g", "positive number"),
         ("[80.0, 60.0]]", "[95.0, 60.0]]", "blocks.cells_mm[1]", "inside the outline"),
         ("A = [0, 1]", "A = [0, 7]", "configs.A", "cell indices in 0..1"),
         ('category = "convex_polygonal"', 'category = "round"', "category", "one of"),
         ("thickness_mm = 15.0", "thickness_mm = 15.0\ncolour = 3", "colour", "one of the keys"),
-        ('kind = "line"\nfrom_mm = [0.0, 0.0]', 'kind = "spline"\nfrom_mm = [0.0, 0.0]', "edges[0].kind", "one of"),
+        (
+            'kind = "line"\nfrom_mm = [0.0, 0.0]',
+            'kind = "spline"\nfrom_mm = [0.0, 0.0]',
+            "edges[0].kind",
+            "one of",
+        ),
         ("from_mm = [0.0, 0.0]", 'from_mm = "origin"', "edges[0].from_mm", "a point [x, y]"),
         ("thickness_mm = 15.0", 'thickness_mm = "thick"', "thickness_mm", "positive number"),
     ],
@@ -253,8 +278,10 @@ ccw = true
     assert [e.straight for e in spec.edges] == [True, False]
     assert math.isclose(spec.area, math.pi * 0.05**2 / 2, rel_tol=2e-3)
     bad = text.replace("center_mm = [0.0, 0.0]", "center_mm = [0.0, 10.0]")
-    bad = bad.replace('from_mm = [-50.0, 0.0]', 'from_mm = [-40.0, 0.0]')
-    with pytest.raises(EvtjaxError, match=r"edges\[1\]\.from_mm of the next edge: expected a point on the arc"):
+    bad = bad.replace("from_mm = [-50.0, 0.0]", "from_mm = [-40.0, 0.0]")
+    with pytest.raises(
+        EvtjaxError, match=r"edges\[1\]\.from_mm of the next edge: expected a point on the arc"
+    ):
         load_object(write(tmp_path, bad))
 
 

@@ -10,7 +10,17 @@ from scipy import special, stats
 
 from evtjax.stats import betainc, clopper_pearson, mean_std, rate
 
-CASES = [(0, 10), (0, 1000), (1, 10), (3, 50), (25, 50), (49, 50), (50, 50), (7, 12345), (500, 1000)]
+CASES = [
+    (0, 10),
+    (0, 1000),
+    (1, 10),
+    (3, 50),
+    (25, 50),
+    (49, 50),
+    (50, 50),
+    (7, 12345),
+    (500, 1000),
+]
 
 
 @pytest.mark.parametrize(("k", "n"), CASES)
@@ -33,7 +43,9 @@ def test_zero_failures_upper_end_is_about_3_7_over_n():
 
 def test_betainc_matches_scipy_over_a_grid():
     rng = np.random.default_rng(0)
-    for a, b, x in zip(rng.uniform(0.5, 300, 200), rng.uniform(0.5, 300, 200), rng.uniform(0, 1, 200), strict=True):
+    for a, b, x in zip(
+        rng.uniform(0.5, 300, 200), rng.uniform(0.5, 300, 200), rng.uniform(0, 1, 200), strict=True
+    ):
         assert betainc(a, b, x) == pytest.approx(special.betainc(a, b, x), abs=1e-11)
 
 

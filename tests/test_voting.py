@@ -65,8 +65,16 @@ def test_band_edges_hold_every_possible_ray():
         assert bool(jnp.all(voting.moment(b.right.point, b.right.direction, points) >= -1e-12))
 
 
-def sample_pushes(key, n, delta_max, alpha_range, theta_e=THETA_E, d_e=D_E, com_box=(0.0, 0.15),
-                  worst_normal=False):
+def sample_pushes(
+    key,
+    n,
+    delta_max,
+    alpha_range,
+    theta_e=THETA_E,
+    d_e=D_E,
+    com_box=(0.0, 0.15),
+    worst_normal=False,
+):
     """Random single pushes in a local frame: estimated normal +y at the origin, a straight
     boundary perpendicular to the TRUE normal through the actual contact. `worst_normal` puts
     the true normal on a bound (+-delta_max) instead of uniformly within it."""
@@ -81,13 +89,18 @@ def sample_pushes(key, n, delta_max, alpha_range, theta_e=THETA_E, d_e=D_E, com_
     normal = voting.rotate(est, delta * side)
     tangent = voting.left_normal(normal)
     nominal_base = jnp.zeros((n, 2))
-    contact = nominal_base + (d_e * jax.random.uniform(keys[2], (n,), minval=-1, maxval=1))[:, None] * tangent
+    contact = (
+        nominal_base
+        + (d_e * jax.random.uniform(keys[2], (n,), minval=-1, maxval=1))[:, None] * tangent
+    )
     push = voting.rotate(est, theta_e * jax.random.uniform(keys[3], (n,), minval=-1, maxval=1))
     alpha = jax.random.uniform(keys[4], (n,), minval=alpha_range[0], maxval=alpha_range[1])
     ahead = jax.random.uniform(keys[5], (n,), minval=com_box[0], maxval=com_box[1])
     across = jax.random.uniform(keys[6], (n,), minval=-0.1, maxval=0.1)
     com = contact + ahead[:, None] * normal + across[:, None] * tangent
-    return dict(est=est, delta=delta, normal=normal, contact=contact, push=push, alpha=alpha, com=com)
+    return dict(
+        est=est, delta=delta, normal=normal, contact=contact, push=push, alpha=alpha, com=com
+    )
 
 
 @jax.jit
@@ -98,7 +111,9 @@ def soundness_failures(s, b: Band):
     vote = jax.vmap(voting.mvt_vote)(s["alpha"], s["normal"], s["contact"], s["push"], s["com"])
     kept = jax.vmap(voting.keeps_point)(b, vote, s["com"])
     decider = jax.vmap(voting.deciding_direction)(s["alpha"], s["normal"], s["push"])
-    on_ray = s["contact"][:, None] + jnp.array([0.0, 0.02, 0.08, 0.15])[None, :, None] * decider[:, None]
+    on_ray = (
+        s["contact"][:, None] + jnp.array([0.0, 0.02, 0.08, 0.15])[None, :, None] * decider[:, None]
+    )
     in_band = jax.vmap(
         lambda bb, pts: jax.vmap(lambda p: voting.keeps_point(bb, voting.TRANSLATION, p))(pts)
     )(b, on_ray)
@@ -121,7 +136,9 @@ def run_case(seed, variant, delta_max, alpha_range, theta_e=THETA_E, band_fn=Non
 def test_band_variant_is_sound_for_any_friction(delta_deg):
     """+C_n holds whatever alpha is, R_p inside or outside the friction cone."""
     _, vote, cut, translation_outside = run_case(
-        seed=int(delta_deg * 10), variant="band", delta_max=math.radians(delta_deg),
+        seed=int(delta_deg * 10),
+        variant="band",
+        delta_max=math.radians(delta_deg),
         alpha_range=(0.0, math.radians(40)),
     )
     assert np.count_nonzero(vote == 1) > N / 4 and np.count_nonzero(vote == -1) > N / 4
@@ -132,7 +149,9 @@ def test_band_variant_is_sound_for_any_friction(delta_deg):
 def test_evt1_variant_is_sound_when_alpha_exceeds_delta_plus_theta_e():
     delta_max = math.radians(5)
     s, _, cut, translation_outside = run_case(
-        seed=7, variant="evt1", delta_max=delta_max,
+        seed=7,
+        variant="evt1",
+        delta_max=delta_max,
         alpha_range=(delta_max + THETA_E + 1e-6, math.radians(40)),
     )
     assert cut.sum() == 0
@@ -146,8 +165,13 @@ def test_evt1_variant_outside_its_range_reports_failures(capsys):
     delta = math.radians(8)
     rows = []
     for lo_deg, hi_deg in [(0, 8), (8, 11), (11, 15)]:
-        s = sample_pushes(jax.random.key(100 + lo_deg), N, delta,
-                          (math.radians(lo_deg), math.radians(hi_deg)), worst_normal=True)
+        s = sample_pushes(
+            jax.random.key(100 + lo_deg),
+            N,
+            delta,
+            (math.radians(lo_deg), math.radians(hi_deg)),
+            worst_normal=True,
+        )
         b = jax.vmap(lambda p, e: voting.push_band(p, e, D_E, THETA_E))(jnp.zeros((N, 2)), s["est"])
         _, cut, _ = soundness_failures(s, b)
         rows.append((lo_deg, hi_deg, int(np.sum(np.asarray(cut)))))
@@ -161,7 +185,9 @@ def test_evt1_variant_outside_its_range_reports_failures(capsys):
 
 def test_a_mirrored_rule_is_caught():
     s = sample_pushes(jax.random.key(5), N, math.radians(3), (0.0, math.radians(40)))
-    b = jax.vmap(lambda p, e, d: voting.normal_band(p, e, d, D_E, THETA_E))(jnp.zeros((N, 2)), s["est"], s["delta"])
+    b = jax.vmap(lambda p, e, d: voting.normal_band(p, e, d, D_E, THETA_E))(
+        jnp.zeros((N, 2)), s["est"], s["delta"]
+    )
     vote = jax.vmap(voting.mvt_vote)(s["alpha"], s["normal"], s["contact"], s["push"], s["com"])
     kept_mirrored = jax.vmap(voting.keeps_point)(b, -vote, s["com"])
     assert float(jnp.mean(~kept_mirrored)) > 0.3
@@ -177,18 +203,31 @@ def paper_bands(est, delta, region: Polygon) -> Band:
     origin = jnp.zeros((n, 2))
     cp = jax.vmap(lambda e: voting.push_band(jnp.zeros(2), e, D_E, THETA_E))(est)
     far = 1.0
-    corners = np.stack([cp.left.point, cp.left.point + far * cp.left.direction,
-                        cp.right.point + far * cp.right.direction, cp.right.point], axis=1)
+    corners = np.stack(
+        [
+            cp.left.point,
+            cp.left.point + far * cp.left.direction,
+            cp.right.point + far * cp.right.direction,
+            cp.right.point,
+        ],
+        axis=1,
+    )
     wrapped = shapely.intersection(shapely.polygons(corners), region)
     coords, owner = shapely.get_coordinates(wrapped, return_index=True)
     edges = jax.vmap(lambda e, d: voting.band(jnp.zeros(2), e, d, 0.0))(est, delta)
     m_left = np.asarray(voting.moment(edges.left.point[owner], edges.left.direction[owner], coords))
-    m_right = np.asarray(voting.moment(edges.right.point[owner], edges.right.direction[owner], coords))
+    m_right = np.asarray(
+        voting.moment(edges.right.point[owner], edges.right.direction[owner], coords)
+    )
     shift_l, shift_r = np.zeros(n), np.zeros(n)
     np.maximum.at(shift_l, owner, m_left)  # how far C_p ∩ A reaches left of the unshifted R_nl
     np.maximum.at(shift_r, owner, -m_right)
-    left = Line(origin + shift_l[:, None] * voting.left_normal(edges.left.direction), edges.left.direction)
-    right = Line(origin - shift_r[:, None] * voting.left_normal(edges.right.direction), edges.right.direction)
+    left = Line(
+        origin + shift_l[:, None] * voting.left_normal(edges.left.direction), edges.left.direction
+    )
+    right = Line(
+        origin - shift_r[:, None] * voting.left_normal(edges.right.direction), edges.right.direction
+    )
     return Band(left, right)
 
 
@@ -196,17 +235,27 @@ def test_the_papers_minimal_shift_is_caught(capsys):
     """A CoM region 40-120 mm ahead of the contact, delta > theta_e, alpha < delta: the paper's
     band wraps C_p ∩ A without shifting the full d_e and cuts true CoMs away."""
     n = 4000
-    s = sample_pushes(jax.random.key(9), n, math.radians(8), (0.0, math.radians(2)),
-                      com_box=(0.04, 0.12), worst_normal=True)
+    s = sample_pushes(
+        jax.random.key(9),
+        n,
+        math.radians(8),
+        (0.0, math.radians(2)),
+        com_box=(0.04, 0.12),
+        worst_normal=True,
+    )
     region = shapely.box(-0.1, 0.035, 0.1, 0.125)
     b = paper_bands(s["est"], s["delta"], region)
     vote = jax.vmap(voting.mvt_vote)(s["alpha"], s["normal"], s["contact"], s["push"], s["com"])
     cut_paper = ~jax.vmap(voting.keeps_point)(b, vote, s["com"])
-    ours = jax.vmap(lambda p, e, d: voting.normal_band(p, e, d, D_E, THETA_E))(jnp.zeros((n, 2)), s["est"], s["delta"])
+    ours = jax.vmap(lambda p, e, d: voting.normal_band(p, e, d, D_E, THETA_E))(
+        jnp.zeros((n, 2)), s["est"], s["delta"]
+    )
     cut_ours = ~jax.vmap(voting.keeps_point)(ours, vote, s["com"])
     with capsys.disabled():
-        print(f"\npaper's minimally shifted +C_n: CoM cut away in {int(cut_paper.sum())} of {n} pushes; "
-              f"+C_n shifted by d_e: {int(cut_ours.sum())}")
+        print(
+            f"\npaper's minimally shifted +C_n: CoM cut away in {int(cut_paper.sum())} of {n} pushes; "
+            f"+C_n shifted by d_e: {int(cut_ours.sum())}"
+        )
     assert int(cut_ours.sum()) == 0
     assert int(cut_paper.sum()) > 0
 

@@ -1,0 +1,392 @@
+"""Experiments a study can run: each ties the stages together for one chunk of trials.
+
+An experiment declares the study fields it takes (with defaults, ranges and what they mean),
+checks a parsed study against the library, runs one chunk (static size `chunk_size`) from the
+sampled parameters and a key of its own, and returns one column per outcome.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import voting
+from evtjax.errors import input_error
+from evtjax.objects import ObjectSpec
+from evtjax.study import Field, Study, param_key
+
+# A vertex where the outline turns by more than this is a corner; contacts keep clear of it.
+CORNER_TURN_RAD = math.radians(15.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    name: str
+    description: str
+    fields: Mapping[str, Field]
+    run_chunk: Callable
+    validate: Callable
+    conditions: tuple[str, ...] = ()
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared pieces
+
+
+def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
+    return {
+        "physics.engine": Field(
+            "choice",
+            engines[0],
+            "push outcome source: 'mvt' lets the MVT itself "
+            "decide (ideal quasi-static pushing, no simulation)",
+            choices=engines,
+        ),
+        "physics.pressure": Field(
+            "choice", "pads", "ground pressure model", choices=("pads", "corners")
+        ),
+        "physics.speed_mm_s": Field("dist", 50.0, "finger speed", lo=1.0, hi=500.0),
+        "physics.distance_mm": Field("number", 50.0, "push length", lo=1.0, hi=300.0),
+        "true.mu_p": Field(
+            "dist", {"uniform": [0.05, 1.0]}, "true pusher-object friction", lo=0.0, hi=5.0
+        ),
+        "true.mu_g": Field("dist", 0.4, "true object-ground friction", lo=0.0, hi=5.0),
+        "true.com": Field(
+            "choice",
+            "hull",
+            "CoM source: uniform in the hull, or the lead-block configurations in turn",
+            choices=("hull", "blocks"),
+        ),
+    }
+
+
+ERROR_FIELDS = {
+    "assumed.d_e_mm": Field("number", 2.0, "assumed contact position error bound", lo=0.0, hi=50.0),
+    "assumed.theta_e_deg": Field(
+        "number", 3.0, "assumed push direction error bound", lo=0.0, hi=45.0
+    ),
+    "assumed.theta_pt_deg": Field("number", 1.0, "pure-translation threshold", lo=0.0, hi=45.0),
+    "assumed.applied_scale": Field(
+        "number",
+        1.0,
+        "execution errors are drawn uniformly within this "
+        "multiple of the assumed bounds (> 1 tests bound violations)",
+        lo=0.0,
+        hi=10.0,
+    ),
+}
+
+
+def engine_choices() -> tuple[str, ...]:
+    from evtjax.physics import ENGINES
+
+    return ("mujoco", "mvt", *[e for e in ENGINES if e != "mujoco"])
+
+
+@functools.lru_cache(maxsize=32)
+def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger"):
+    """One scene per object and pressure model for the whole process (compiles are per scene)."""
+    from evtjax.scene import SceneConfig, build_scene
+
+    return build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher))
+
+
+def corner_vertices(outline: np.ndarray) -> np.ndarray:
+    """(V,) bool: vertices where the outline turns by more than CORNER_TURN_RAD."""
+    before = outline - np.roll(outline, 1, axis=0)
+    after = np.roll(outline, -1, axis=0) - outline
+    turn = np.arctan2(cross2(before, after), np.sum(before * after, axis=1))
+    return np.abs(turn) > CORNER_TURN_RAD
+
+
+def sample_contacts(spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float):
+    """(n, 2) m contact points uniform in arc length over the chosen edges ('any', 'straight',
+    'curved'), at least `corner_margin` m along the boundary from any corner, with the inward
+    normal (n, 2) of their segment and their edge id (n,)."""
+    outline = spec.outline
+    a, b = outline, np.roll(outline, -1, axis=0)
+    lengths = np.linalg.norm(b - a, axis=1)
+    starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+    perimeter = lengths.sum()
+    corners = starts[corner_vertices(outline)]
+    # Admissible arc length per segment: the segment's kind matches and it is clear of corners,
+    # sampled on a fine grid of the perimeter (0.1 mm) so shapes stay static.
+    grid = np.arange(0.0, perimeter, 1e-4)
+    segment = np.clip(np.searchsorted(starts, grid, side="right") - 1, 0, len(outline) - 1)
+    straight = spec.segment_straight[segment]
+    ok = {"any": np.ones_like(straight), "straight": straight, "curved": ~straight}[edges]
+    if corners.size:
+        gap = np.abs(grid[:, None] - corners[None, :])
+        gap = np.minimum(gap, perimeter - gap).min(axis=1)
+        ok = ok & (gap >= corner_margin)
+    choices = np.flatnonzero(ok)
+    if choices.size == 0:
+        raise input_error(
+            spec.source,
+            "contacts",
+            f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
+            "clear of corners; the object has none",
+        )
+    pick = np.asarray(jax.random.choice(key, choices.size, (n,)))
+    s = grid[choices[pick]] + 5e-5
+    k = segment[choices[pick]]
+    t = (s - starts[k]) / lengths[k]
+    point = a[k] + t[:, None] * (b[k] - a[k])
+    tangent = (b[k] - a[k]) / lengths[k][:, None]
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # left of a CCW outline: inward
+    return point, normal, spec.segment_edge[k]
+
+
+def sample_coms(spec: ObjectSpec, key: jax.Array, n: int, source: str, trials: np.ndarray):
+    """(n, 2) m true CoMs and the lead-block configuration name of each ('' for the hull)."""
+    if source == "hull":
+        return np.asarray(spec.sample_com_in_hull(key, n), dtype=float), np.array([""] * n)
+    names = sorted(spec.configs)
+    config = np.array([names[i % len(names)] for i in trials])
+    coms = {c: spec.mass_properties(c).com_xy for c in names}
+    return np.stack([coms[c] for c in config]), config
+
+
+def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """z of the cross product of (..., 2) vectors."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def deg(angle_rad) -> np.ndarray:
+    return np.degrees(np.asarray(angle_rad, dtype=float))
+
+
+def angle_of(v: np.ndarray) -> np.ndarray:
+    return np.arctan2(v[:, 1], v[:, 0])
+
+
+# ---------------------------------------------------------------------------------------------
+# single_push: one push per trial, the vote and both update rules checked against the true CoM
+
+
+def _single_push_fields() -> dict[str, Field]:
+    return {
+        **physics_fields(engine_choices()),
+        **ERROR_FIELDS,
+        "assumed.delta_deg": Field(
+            "dist", 3.0, "perceived contact normal error bound (half angle)", lo=0.0, hi=45.0
+        ),
+        "true.normal_error_scale": Field(
+            "number",
+            1.0,
+            "true normal drawn uniformly within this multiple of delta around the estimate",
+            lo=0.0,
+            hi=10.0,
+        ),
+        "contacts.edges": Field(
+            "choice",
+            "any",
+            "which edges contacts are drawn on",
+            choices=("any", "straight", "curved"),
+        ),
+        "contacts.corner_margin_mm": Field(
+            "number",
+            10.0,
+            "contacts keep this far (along the boundary) from corners",
+            lo=0.0,
+            hi=100.0,
+        ),
+    }
+
+
+def _validate_single_push(study: Study, library) -> None:
+    if study.values["true.com"] == "blocks":
+        for i, name in enumerate(study.objects):
+            if not library[name].configs:
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    "objects with lead-block configurations when true.com = 'blocks'",
+                    name,
+                )
+    if study.values["contacts.edges"] != "any":
+        want = study.values["contacts.edges"] == "straight"
+        for i, name in enumerate(study.objects):
+            if not any(e.straight == want for e in library[name].edges):
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    f"an object with {study.values['contacts.edges']} edges",
+                    name,
+                )
+
+
+@jax.jit
+def _votes_and_rules(
+    alpha, normal, contact, push, com, est, delta, d_e, theta_e, sense, contact_cmd
+):
+    """Per trial: the MVT's predicted sense (true quantities), and whether the band and the EVT 1
+    update rules, applied for the observed sense, keep the true CoM."""
+    predicted = jax.vmap(voting.mvt_vote)(alpha, normal, contact, push, com)
+    band_n = jax.vmap(voting.normal_band, in_axes=(0, 0, 0, None, None))(
+        contact_cmd, est, delta, d_e, theta_e
+    )
+    band_p = jax.vmap(voting.push_band, in_axes=(0, 0, None, None))(contact_cmd, est, d_e, theta_e)
+    kept_band = jax.vmap(voting.keeps_point)(band_n, sense, com)
+    kept_evt1 = jax.vmap(voting.keeps_point)(band_p, sense, com)
+    return predicted, kept_band, kept_evt1
+
+
+def _run_single_push(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    v = study.values
+    n = study.chunk_size
+    contact, normal_true, edge = sample_contacts(
+        spec,
+        param_key(key, "contact"),
+        n,
+        v["contacts.edges"],
+        v["contacts.corner_margin_mm"] * 1e-3,
+    )
+    com, config = sample_coms(spec, param_key(key, "com"), n, v["true.com"], trials)
+    delta = np.radians(params["assumed_delta_deg"])
+
+    def unit(name: str) -> np.ndarray:
+        """(n,) U(-1, 1) draws from the named key."""
+        draw = jax.random.uniform(param_key(key, name), (n,), minval=-1.0, maxval=1.0)
+        return np.asarray(draw, dtype=np.float64)
+
+    # The estimate is the true normal turned within the (scaled) bound: the truth then lies in
+    # [n_r, n_l] of the estimate, as perception promises.
+    est = np.asarray(
+        voting.rotate(normal_true, -v["true.normal_error_scale"] * delta * unit("normal_error"))
+    )
+    d_e = v["assumed.d_e_mm"] * 1e-3
+    theta_e = math.radians(v["assumed.theta_e_deg"])
+    scale = v["assumed.applied_scale"]
+    offset = scale * d_e * unit("contact_offset")
+    direction_error = scale * theta_e * unit("direction_error")
+    alpha = np.arctan(params["true_mu_p"])
+
+    engine = v["physics.engine"]
+    out: dict[str, np.ndarray] = {}
+    if engine == "mvt":
+        from evtjax.physics import Boundary
+
+        boundary = Boundary(spec.outline)
+        s, _ = boundary.project(contact)
+        actual_contact, _ = boundary.point(s + offset)
+        actual_direction = np.asarray(voting.rotate(est, direction_error))
+        sense = np.asarray(
+            jax.vmap(voting.mvt_vote)(alpha, normal_true, actual_contact, actual_direction, com)
+        )
+        out.update(
+            dtheta_deg=np.full(n, np.nan),
+            initial_sense=sense,
+            broken=np.zeros(n, bool),
+            contact_lost=np.zeros(n, bool),
+            slid_mm=np.zeros(n),
+        )
+    else:
+        from evtjax.physics import finger_pushes, make_params, push
+
+        scene = cached_scene(spec, v["physics.pressure"])
+        if v["true.com"] == "blocks":
+            per_config = {c: make_params(spec, 1, config=c) for c in set(config)}
+            physics_params = jax.tree_util.tree_map(
+                lambda *xs: jnp.concatenate(xs), *[per_config[c] for c in config]
+            )
+            physics_params = dataclasses.replace(
+                physics_params,
+                mu_p=jnp.asarray(params["true_mu_p"]),
+                mu_g=jnp.asarray(params["true_mu_g"]),
+                speed=jnp.asarray(params["physics_speed_mm_s"] * 1e-3),
+            )
+        else:
+            physics_params = make_params(
+                spec,
+                n,
+                com=com,
+                mu_p=params["true_mu_p"],
+                mu_g=params["true_mu_g"],
+                speed=params["physics_speed_mm_s"] * 1e-3,
+            )
+        pushes = finger_pushes(
+            contact,
+            est,
+            distance=v["physics.distance_mm"] * 1e-3,
+            contact_offset=offset,
+            direction_error=direction_error,
+        )
+        outcome = push(scene, physics_params, pushes, engine=engine)
+        actual_contact = np.asarray(outcome.contact, dtype=float)
+        actual_direction = np.asarray(outcome.direction, dtype=float)
+        dtheta = np.asarray(outcome.dtheta, dtype=float)
+        sense = np.asarray(voting.observed_sense(dtheta, math.radians(v["assumed.theta_pt_deg"])))
+        out.update(
+            dtheta_deg=deg(dtheta),
+            initial_sense=np.asarray(outcome.initial_sense),
+            broken=np.asarray(outcome.broken),
+            contact_lost=np.asarray(outcome.contact_lost),
+            slid_mm=np.asarray(outcome.slid) * 1e3,
+        )
+
+    predicted, kept_band, kept_evt1 = _votes_and_rules(
+        alpha,
+        normal_true,
+        actual_contact,
+        actual_direction,
+        com,
+        est,
+        delta,
+        d_e,
+        theta_e,
+        sense,
+        contact,
+    )
+    push_offset = np.arctan2(
+        cross2(normal_true, actual_direction), np.sum(normal_true * actual_direction, 1)
+    )
+    out.update(
+        edge=edge,
+        block_config=config,
+        com_x_mm=com[:, 0] * 1e3,
+        com_y_mm=com[:, 1] * 1e3,
+        contact_x_mm=contact[:, 0] * 1e3,
+        contact_y_mm=contact[:, 1] * 1e3,
+        normal_true_deg=deg(angle_of(normal_true)),
+        normal_est_deg=deg(angle_of(est)),
+        actual_contact_x_mm=actual_contact[:, 0] * 1e3,
+        actual_contact_y_mm=actual_contact[:, 1] * 1e3,
+        actual_direction_deg=deg(angle_of(actual_direction)),
+        contact_offset_mm=offset * 1e3,
+        direction_error_deg=deg(direction_error),
+        alpha_deg=deg(alpha),
+        delta_minus_alpha_deg=params["assumed_delta_deg"] - deg(alpha),
+        push_inside_cone=np.abs(push_offset) <= alpha,
+        sense=sense,
+        mvt_sense=np.asarray(predicted),
+        kept_band=np.asarray(kept_band),
+        kept_evt1=np.asarray(kept_evt1),
+        evt1_provable=alpha > delta + theta_e,
+    )
+    return out
+
+
+def _build() -> dict[str, Experiment]:
+    return {
+        "single_push": Experiment(
+            name="single_push",
+            description="one push per trial: does the update rule for the observed sense keep the true CoM "
+            "(band variant +C_n and EVT 1 variant C_p)?",
+            fields=_single_push_fields(),
+            run_chunk=_run_single_push,
+            validate=_validate_single_push,
+            conditions=("object", "category"),
+        ),
+    }
+
+
+EXPERIMENTS: dict[str, Experiment] = _build()
