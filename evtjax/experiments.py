@@ -21,9 +21,6 @@ from evtjax.errors import input_error
 from evtjax.objects import ObjectSpec
 from evtjax.study import Field, Study, param_key
 
-# A vertex where the outline turns by more than this is a corner; contacts keep clear of it.
-CORNER_TURN_RAD = math.radians(15.0)
-
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
@@ -97,50 +94,16 @@ def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger"):
     return build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher))
 
 
-def corner_vertices(outline: np.ndarray) -> np.ndarray:
-    """(V,) bool: vertices where the outline turns by more than CORNER_TURN_RAD."""
-    before = outline - np.roll(outline, 1, axis=0)
-    after = np.roll(outline, -1, axis=0) - outline
-    turn = np.arctan2(cross2(before, after), np.sum(before * after, axis=1))
-    return np.abs(turn) > CORNER_TURN_RAD
-
-
 def sample_contacts(spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float):
     """(n, 2) m contact points uniform in arc length over the chosen edges ('any', 'straight',
     'curved'), at least `corner_margin` m along the boundary from any corner, with the inward
     normal (n, 2) of their segment and their edge id (n,)."""
-    outline = spec.outline
-    a, b = outline, np.roll(outline, -1, axis=0)
-    lengths = np.linalg.norm(b - a, axis=1)
-    starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
-    perimeter = lengths.sum()
-    corners = starts[corner_vertices(outline)]
-    # Admissible arc length per segment: the segment's kind matches and it is clear of corners,
-    # sampled on a fine grid of the perimeter (0.1 mm) so shapes stay static.
-    grid = np.arange(0.0, perimeter, 1e-4)
-    segment = np.clip(np.searchsorted(starts, grid, side="right") - 1, 0, len(outline) - 1)
-    straight = spec.segment_straight[segment]
-    ok = {"any": np.ones_like(straight), "straight": straight, "curved": ~straight}[edges]
-    if corners.size:
-        gap = np.abs(grid[:, None] - corners[None, :])
-        gap = np.minimum(gap, perimeter - gap).min(axis=1)
-        ok = ok & (gap >= corner_margin)
-    choices = np.flatnonzero(ok)
-    if choices.size == 0:
-        raise input_error(
-            spec.source,
-            "contacts",
-            f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
-            "clear of corners; the object has none",
-        )
-    pick = np.asarray(jax.random.choice(key, choices.size, (n,)))
-    s = grid[choices[pick]] + 5e-5
-    k = segment[choices[pick]]
-    t = (s - starts[k]) / lengths[k]
-    point = a[k] + t[:, None] * (b[k] - a[k])
-    tangent = (b[k] - a[k]) / lengths[k][:, None]
-    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # left of a CCW outline: inward
-    return point, normal, spec.segment_edge[k]
+    arc = spec.admissible_arc(corner_margin, edges)
+    if arc.size == 0:
+        raise input_error(spec.source, "contacts", f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
+                          "clear of corners; the object has none")
+    point, normal, segment = spec.boundary_at(arc[np.asarray(jax.random.choice(key, arc.size, (n,)))])
+    return point, normal, spec.segment_edge[segment]
 
 
 def sample_coms(spec: ObjectSpec, key: jax.Array, n: int, source: str, trials: np.ndarray):

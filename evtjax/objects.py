@@ -165,6 +165,48 @@ class ObjectSpec:
             parts.append((self.block_mass, centre, block_inertia))
         return combine_rigid_bodies(parts)
 
+    @cached_property
+    def arc_starts(self) -> np.ndarray:
+        """(V,) m, arc length along the outline at each vertex (vertex 0 at 0)."""
+        lengths = np.linalg.norm(np.roll(self.outline, -1, axis=0) - self.outline, axis=1)
+        return np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+
+    @property
+    def perimeter(self) -> float:
+        return float(np.linalg.norm(np.roll(self.outline, -1, axis=0) - self.outline, axis=1).sum())
+
+    def boundary_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points (N, 2) m, inward unit normals (N, 2) and segment indices (N,) at arc lengths
+        s (N,) m along the outline (wrapped). The normal is its segment's."""
+        s = np.mod(np.asarray(s, dtype=float), self.perimeter)
+        k = np.clip(np.searchsorted(self.arc_starts, s, side="right") - 1, 0, len(self.outline) - 1)
+        a, b = self.outline[k], np.roll(self.outline, -1, axis=0)[k]
+        length = np.linalg.norm(b - a, axis=1)
+        tangent = (b - a) / length[:, None]
+        point = a + ((s - self.arc_starts[k]) / length)[:, None] * (b - a)
+        return point, np.stack([-tangent[:, 1], tangent[:, 0]], axis=1), k
+
+    def corners(self, min_turn: float = math.radians(15.0)) -> np.ndarray:
+        """(C,) m, arc lengths of the vertices where the outline turns by more than min_turn."""
+        before = self.outline - np.roll(self.outline, 1, axis=0)
+        after = np.roll(self.outline, -1, axis=0) - self.outline
+        cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+        turn = np.arctan2(cross, np.sum(before * after, axis=1))
+        return self.arc_starts[np.abs(turn) > min_turn]
+
+    def admissible_arc(self, corner_margin: float, edges: str = "any", step: float = 1e-4) -> np.ndarray:
+        """Arc lengths (K,) m on a `step` grid of the perimeter that lie on the chosen edges
+        ('any', 'straight', 'curved') at least `corner_margin` m from every corner."""
+        grid = np.arange(0.0, self.perimeter, step) + step / 2
+        _, _, segment = self.boundary_at(grid)
+        straight = self.segment_straight[segment]
+        ok = {"any": np.ones_like(straight), "straight": straight, "curved": ~straight}[edges]
+        corners = self.corners()
+        if corners.size:
+            gap = np.abs(grid[:, None] - corners[None, :])
+            ok &= np.minimum(gap, self.perimeter - gap).min(axis=1) >= corner_margin
+        return grid[ok]
+
     def sample_com_in_hull(self, key: jax.Array, n: int) -> jax.Array:
         """(n, 2) m, CoM positions drawn uniformly inside the convex hull."""
         return sample_in_convex_polygon(key, jnp.asarray(self.hull), n)

@@ -12,7 +12,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from evtjax.types import Band, Line
+from evtjax import region
+from evtjax.types import Band, Line, Region, RegionGrid
 
 CCW, TRANSLATION, CW = 1, 0, -1
 
@@ -110,3 +111,44 @@ def keeps_point(b: Band, sense: jax.Array, c: jax.Array) -> jax.Array:
         left_of_l | left_of_r,
         jnp.where(sense == CW, right_of_l | right_of_r, right_of_l & left_of_r),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# The same rules on raster regions (conservative: the exact kept set lies inside the raster)
+
+
+def update_region(grid: RegionGrid, a_com: Region, b: Band, sense: jax.Array) -> Region:
+    """A_CoM after a push with band `b` and observed `sense` (the rule of `keeps_point`)."""
+    side = jnp.where(sense == CW, -1.0, 1.0)
+    beside = region.union(
+        region.half_plane(grid, b.left.point, b.left.direction, side),
+        region.half_plane(grid, b.right.point, b.right.direction, side),
+    )
+    inside = region.band(grid, b.left.point, b.left.direction, b.right.point, b.right.direction)
+    keep = jnp.where(sense == TRANSLATION, inside.bits, beside.bits)
+    return region.intersect(a_com, Region(keep))
+
+
+def split_areas(grid: RegionGrid, a_com: Region, b: Band) -> jax.Array:
+    """(3,) m^2: the parts of A_CoM left of the band (A_l, cut by a clockwise observation),
+    inside it (kept whatever happens) and right of it (A_r, cut by a counter-clockwise one)."""
+    left = region.area_in_half_plane(grid, a_com, b.left.point, b.left.direction, 1.0)
+    inside = region.area_in_band(
+        grid, a_com, b.left.point, b.left.direction, b.right.point, b.right.direction
+    )
+    right = region.area_in_half_plane(grid, a_com, b.right.point, b.right.direction, -1.0)
+    return jnp.stack([left, inside, right])
+
+
+def split_score(areas: jax.Array) -> jax.Array:
+    """Eq. 2 / Eq. 3: 2 A_l A_r / (A_l^2 + A_r^2 + A_band^2), 1 for equal sides and an empty band
+    (to be maximised). areas: (3,) from `split_areas`."""
+    left, inside, right = areas[0], areas[1], areas[2]
+    denom = left**2 + right**2 + inside**2
+    return jnp.where(denom > 0, 2 * left * right / jnp.where(denom > 0, denom, 1.0), 0.0)
+
+
+def direction_score(direction: jax.Array, minor_axis: jax.Array) -> jax.Array:
+    """Eq. 4: |ñ · V_minor|, 1 when the push runs along the region's minor axis (its cut then
+    splits the long axis)."""
+    return jnp.abs(jnp.dot(direction, minor_axis))

@@ -1,0 +1,346 @@
+"""Algorithm 1 (EVT-CoM): narrow the CoM region push by push, batched over trials in lockstep.
+
+Each round, for every trial: score a fixed set of candidate contacts on that trial's own region
+(Eq. 2 or 3 with Eq. 4, maximised), pick the best, push along its estimated normal with execution
+errors drawn within the assumed bounds, observe the sense of rotation, and update the region by
+the rule of evtjax.voting. All pushes of a round run in one physics call. A trial stops when even
+its best candidate cannot shrink the region below `stop_fraction` of its area whatever the sense,
+or after `pushes` rounds. Scoring and updates are jit-compiled once per grid size and batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import region, voting
+from evtjax.errors import EvtjaxError
+from evtjax.objects import ObjectSpec
+from evtjax.types import Band, Contacts, Region, RegionGrid
+
+VARIANTS = ("band", "evt1")
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateConfig:
+    """What the algorithm assumes and how it runs (the paper's settings as defaults).
+
+    variant: "band" uses +C_n (the paper's "include uncertainty", sound for any friction);
+        "evt1" uses C_p (provable when alpha > delta + theta_e).
+    d_e: m, theta_e: rad, the assumed execution error bounds; applied errors are drawn uniformly
+        within `applied_scale` times them. theta_pt: rad, the pure-translation threshold.
+    weights: (w_split, w_direction) of Eq. 2/3 and Eq. 4.
+    """
+
+    variant: str = "band"
+    pushes: int = 8
+    distance: float = 0.05
+    d_e: float = 2e-3
+    theta_e: float = math.radians(3.0)
+    theta_pt: float = math.radians(1.0)
+    weights: tuple[float, float] = (0.5, 0.5)
+    stop_fraction: float = 0.99
+    applied_scale: float = 1.0
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise EvtjaxError(
+                f"variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}"
+            )
+        if self.pushes < 1:
+            raise EvtjaxError(f"pushes: expected at least 1, got {self.pushes}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PushResult:
+    """What one round of pushes returned, (B, ...) numpy: the actual contact (B, 2) and
+    direction (B, 2), dtheta (B,) rad (NaN where no simulation ran), the observed sense (B,) and
+    broken (B,) bool."""
+
+    contact: np.ndarray
+    direction: np.ndarray
+    dtheta: np.ndarray
+    sense: np.ndarray
+    broken: np.ndarray
+
+
+# Pushes a round: (commanded contact (B, 2), direction (B, 2), contact offset (B,) m,
+# direction error (B,) rad) -> PushResult.
+PushFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], PushResult]
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateRecord:
+    """Per trial and round (B, T, ...) numpy arrays, then the final state.
+
+    pushed: whether the trial pushed in that round (False once it stopped). contact, direction:
+    commanded; actual_contact, actual_direction: applied. area (m^2), estimate (m, the region's
+    centroid), error (m, to the true CoM) and contained are taken after the round's update.
+    """
+
+    pushed: np.ndarray
+    contact: np.ndarray
+    direction: np.ndarray
+    actual_contact: np.ndarray
+    actual_direction: np.ndarray
+    dtheta: np.ndarray
+    sense: np.ndarray
+    broken: np.ndarray
+    score: np.ndarray
+    area: np.ndarray
+    estimate: np.ndarray
+    error: np.ndarray
+    contained: np.ndarray
+    initial_area: np.ndarray
+    initial_error: np.ndarray
+    regions: Region  # final, (B, N, N // 32)
+
+    @property
+    def n_pushes(self) -> np.ndarray:
+        return self.pushed.sum(axis=1)
+
+
+def candidate_bands(contacts: Contacts, variant: str, d_e, theta_e) -> Band:
+    """(M,) bands of the candidate pushes (commanded along each estimated normal)."""
+    if variant == "band":
+        return jax.vmap(voting.normal_band, in_axes=(0, 0, 0, None, None))(
+            contacts.p, contacts.n, contacts.delta, d_e, theta_e
+        )
+    return jax.vmap(voting.push_band, in_axes=(0, 0, None, None))(
+        contacts.p, contacts.n, d_e, theta_e
+    )
+
+
+def score_candidates(
+    grid: RegionGrid, a_com: Region, contacts: Contacts, variant: str, d_e, theta_e, weights
+):
+    """One trial: (M,) weighted scores (-inf for invalid candidates) and (M, 3) split areas."""
+    bands = candidate_bands(contacts, variant, d_e, theta_e)
+    areas = jax.vmap(voting.split_areas, in_axes=(None, None, 0))(grid, a_com, bands)
+    _, axes = region.principal_axes(grid, a_com)
+    minor = axes[:, 0]
+    s_split = jax.vmap(voting.split_score)(areas)
+    s_dir = jax.vmap(voting.direction_score, in_axes=(0, None))(contacts.n, minor)
+    score = weights[0] * s_split + weights[1] * s_dir
+    return jnp.where(contacts.valid, score, -jnp.inf), areas
+
+
+@functools.partial(jax.jit, static_argnames=("variant",))
+def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights):
+    """Per trial (B,): the best candidate, its score, and the largest fraction of the region any
+    sense of rotation would keep (the stop test)."""
+
+    def one(a_com, cands):
+        score, areas = score_candidates(grid, a_com, cands, variant, d_e, theta_e, weights)
+        best = jnp.argmax(score)
+        total = region.area(grid, a_com)
+        left, _, right = areas[best]
+        worst_keep = jnp.maximum(total - left, total - right) / jnp.maximum(total, 1e-30)
+        return best, score[best], worst_keep
+
+    return jax.vmap(one)(regions, contacts)
+
+
+@functools.partial(jax.jit, static_argnames=("variant",))
+def apply_updates(grid, regions, contacts, best, sense, active, variant, d_e, theta_e):
+    """Every trial's region after its push; trials not `active` keep theirs."""
+
+    def one(a_com, cands, index, s, act):
+        bands = candidate_bands(cands, variant, d_e, theta_e)
+        b = jax.tree.map(lambda x: x[index], bands)
+        updated = voting.update_region(grid, a_com, b, s)
+        return Region(jnp.where(act, updated.bits, a_com.bits))
+
+    return jax.vmap(one)(regions, contacts, best, sense, active)
+
+
+@jax.jit
+def region_stats(grid, regions, com):
+    """Per trial: area (B,), centroid (B, 2), distance to the true CoM (B,), contains (B,)."""
+    area = jax.vmap(region.area, in_axes=(None, 0))(grid, regions)
+    centre = jax.vmap(region.centroid, in_axes=(None, 0))(grid, regions)
+    inside = jax.vmap(region.contains, in_axes=(None, 0, 0))(grid, regions, com)
+    return area, centre, jnp.linalg.norm(centre - com, axis=-1), inside
+
+
+def initial_regions(grid: RegionGrid, spec: ObjectSpec, batch: int) -> Region:
+    """(B,) copies of A_CoM's initial value, the object's convex hull."""
+    hull = region.from_convex_polygon(grid, jnp.asarray(spec.hull, jnp.float32))
+    return Region(jnp.broadcast_to(hull.bits, (batch, *hull.bits.shape)))
+
+
+def run_algorithm1(
+    spec: ObjectSpec,
+    grid: RegionGrid,
+    contacts: Contacts,
+    com: np.ndarray,
+    push_fn: PushFn,
+    key: jax.Array,
+    config: EstimateConfig = EstimateConfig(),
+) -> EstimateRecord:
+    """Algorithm 1 for B trials of one object in lockstep.
+
+    contacts: (B, M) candidates per trial (perception may differ per trial). com: (B, 2) m, the
+    true CoMs (only for the records; the algorithm never sees them). key: the run's key; round t
+    draws its execution errors from fold_in(key, t).
+    """
+    com = np.asarray(com, dtype=np.float32)
+    batch = com.shape[0]
+    t_max = config.pushes
+    regions = initial_regions(grid, spec, batch)
+    args = (config.variant, config.d_e, config.theta_e)
+    weights = jnp.asarray(config.weights, jnp.float32)
+    area0, _, error0, _ = region_stats(grid, regions, com)
+
+    rec = {
+        name: np.zeros((batch, t_max, *shape), dtype)
+        for name, shape, dtype in [
+            ("pushed", (), bool),
+            ("contact", (2,), float),
+            ("direction", (2,), float),
+            ("actual_contact", (2,), float),
+            ("actual_direction", (2,), float),
+            ("dtheta", (), float),
+            ("sense", (), np.int32),
+            ("broken", (), bool),
+            ("score", (), float),
+            ("area", (), float),
+            ("estimate", (2,), float),
+            ("error", (), float),
+            ("contained", (), bool),
+        ]
+    }
+    stopped = np.zeros(batch, bool)
+    rows = np.arange(batch)
+    p_all, n_all = np.asarray(contacts.p), np.asarray(contacts.n)
+    for t in range(t_max):
+        best, score, worst_keep = choose_pushes(
+            grid, regions, contacts, config.variant, config.d_e, config.theta_e, weights
+        )
+        best = np.asarray(best)
+        stopped |= np.asarray(worst_keep) >= config.stop_fraction
+        active = ~stopped
+        key_offset, key_direction = jax.random.split(jax.random.fold_in(key, t))
+        scale = config.applied_scale
+        offset = (
+            scale
+            * config.d_e
+            * np.asarray(jax.random.uniform(key_offset, (batch,), minval=-1, maxval=1))
+        )
+        turn = (
+            scale
+            * config.theta_e
+            * np.asarray(jax.random.uniform(key_direction, (batch,), minval=-1, maxval=1))
+        )
+        contact, direction = p_all[rows, best], n_all[rows, best]
+        result = push_fn(contact, direction, offset, turn)
+        apply = active & ~np.asarray(result.broken, bool)
+        regions = apply_updates(
+            grid,
+            regions,
+            contacts,
+            jnp.asarray(best),
+            jnp.asarray(result.sense),
+            jnp.asarray(apply),
+            *args,
+        )
+        area, centre, error, inside = (np.asarray(x) for x in region_stats(grid, regions, com))
+        for name, value in [
+            ("pushed", active),
+            ("contact", contact),
+            ("direction", direction),
+            ("actual_contact", result.contact),
+            ("actual_direction", result.direction),
+            ("dtheta", result.dtheta),
+            ("sense", result.sense),
+            ("broken", result.broken),
+            ("score", np.asarray(score)),
+            ("area", area),
+            ("estimate", centre),
+            ("error", error),
+            ("contained", inside),
+        ]:
+            rec[name][:, t] = value
+        if stopped.all():
+            for name in ("area", "estimate", "error", "contained"):
+                rec[name][:, t + 1 :] = rec[name][:, t : t + 1]
+            break
+    return EstimateRecord(
+        **rec, initial_area=np.asarray(area0), initial_error=np.asarray(error0), regions=regions
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Push sources
+
+
+def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
+    """Pushes decided by the MVT itself (ideal quasi-static pushing, no simulation): the sense is
+    the vote of the true friction cone at the actual contact of the true outline."""
+    from evtjax.physics import Boundary
+
+    boundary = Boundary(spec.outline)
+    alpha = np.arctan(np.asarray(mu_p, dtype=float))
+
+    def push(contact, direction, offset, turn) -> PushResult:
+        s, _ = boundary.project(np.asarray(contact, dtype=float))
+        actual, normal = boundary.point(s + offset)
+        actual_dir = np.asarray(voting.rotate(jnp.asarray(direction), jnp.asarray(turn)))
+        sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
+        nan = np.full(len(s), np.nan)
+        return PushResult(actual, actual_dir, nan, sense, np.zeros(len(s), bool))
+
+    return push
+
+
+def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str | None) -> PushFn:
+    """Pushes simulated on `scene` with per-trial true parameters `params` ((B,) PushParams)."""
+    from evtjax.physics import finger_pushes, push
+
+    def run(contact, direction, offset, turn) -> PushResult:
+        pushes = finger_pushes(
+            contact, direction, distance=distance, contact_offset=offset, direction_error=turn
+        )
+        out = push(scene, params, pushes, engine=engine)
+        dtheta = np.asarray(out.dtheta, dtype=float)
+        sense = np.asarray(voting.observed_sense(jnp.asarray(dtheta), theta_pt))
+        return PushResult(
+            np.asarray(out.contact, dtype=float),
+            np.asarray(out.direction, dtype=float),
+            dtheta,
+            sense,
+            np.asarray(out.broken, bool),
+        )
+
+    return run
+
+
+def outline_contacts(
+    spec: ObjectSpec, m: int = 64, delta: float = 0.0, corner_margin: float = 10e-3
+) -> Contacts:
+    """m candidates evenly spaced by arc length along the true outline, clear of corners, with
+    the true normal as the estimate and a synthetic bound delta (rad): the "exact normals"
+    source of tests, and of studies that set the normal error directly instead of perceiving."""
+    arc = spec.admissible_arc(corner_margin)
+    if arc.size == 0:
+        raise EvtjaxError(
+            f"{spec.name}: no contact {corner_margin * 1e3:g} mm clear of its corners"
+        )
+    pick = arc[np.linspace(0, arc.size, m, endpoint=False).astype(int)]
+    p, n, segment = spec.boundary_at(pick)
+    delta = np.full(m, float(delta))
+    return Contacts(
+        p=jnp.asarray(p, jnp.float32),
+        n=jnp.asarray(n, jnp.float32),
+        n_l=jnp.asarray(voting.rotate(jnp.asarray(n), jnp.asarray(delta)), jnp.float32),
+        n_r=jnp.asarray(voting.rotate(jnp.asarray(n), -jnp.asarray(delta)), jnp.float32),
+        delta=jnp.asarray(delta, jnp.float32),
+        edge_id=jnp.asarray(spec.segment_edge[segment], jnp.int32),
+        valid=jnp.ones(m, bool),
+    )
