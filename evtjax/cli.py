@@ -81,6 +81,86 @@ def _run_objects(args) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# estimate
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+METHODS = ("evt", "evt1")
+
+
+def add_estimate_flags(p) -> None:
+    """The flags of `evtjax estimate` (also taken by `evtjax translate` for its estimation)."""
+    p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
+    com = p.add_mutually_exclusive_group(required=False)
+    com.add_argument("--com-mm", type=parse_point_mm, metavar="X,Y", help="true CoM in O, mm")
+    com.add_argument("--blocks", choices=("A", "B", "C"), help="lead-block configuration (true CoM, mass)")
+    p.add_argument("--method", choices=METHODS, default="evt",
+                   help="evt: Algorithm 1 with +C_n; evt1: with C_p")
+    p.add_argument("--mu-p", type=non_negative_float, default=0.8, help="true pusher-object friction")
+    p.add_argument("--mu-g", type=non_negative_float, default=0.4, help="true object-ground friction")
+    p.add_argument("--d-e-mm", type=non_negative_float, default=2.0, help="assumed contact error bound")
+    p.add_argument("--theta-e-deg", type=non_negative_float, default=3.0, help="assumed direction error bound")
+    p.add_argument("--pushes", type=int, default=8, help="most pushes (T of Alg. 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--engine", choices=("mujoco", "mjx", "mvt"), default=None,
+                   help="push outcomes: native MuJoCo, MJX, or the MVT itself (no simulation); "
+                        "default: the fastest simulator on this machine")
+    p.add_argument("--pressure", choices=("pads", "corners"), default="pads", help="ground pressure model")
+    p.add_argument("--speed-mm-s", type=positive_float, default=50.0)
+    p.add_argument("--px-per-mm", type=positive_float, default=2.0, help="camera scale for perception")
+    p.add_argument("--exact-normals", action="store_true",
+                   help="skip perception: candidates on the true outline with exact normals")
+
+
+def _add_estimate(sub) -> None:
+    p = sub.add_parser("estimate", help="estimate one object's CoM by pushing (Algorithm 1)")
+    add_estimate_flags(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", type=Path, metavar="FILE", help="draw the regions and pushes (PNG)")
+    p.set_defaults(run=_run_estimate)
+
+
+def _run_estimate(args) -> None:
+    from evtjax.estimate import run_single_estimate
+
+    result = run_single_estimate(args)
+    if args.plot is not None:
+        from evtjax.report import plot_estimate
+
+        plot_estimate(result, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    summary = result.summary()
+    if args.json:
+        print_json(summary)
+        return
+    print(f"{args.object}: {args.method}, true CoM ({summary['true_com_mm'][0]:.1f}, "
+          f"{summary['true_com_mm'][1]:.1f}) mm, mu_p {args.mu_p:g}")
+    print(f"{'push':>4} {'contact mm':>16} {'dir deg':>8} {'dtheta deg':>10} {'area mm2':>9} "
+          f"{'error mm':>8} contained")
+    for i, rec in enumerate(summary["pushes"], 1):
+        x, y = rec["contact_mm"]
+        dth = "—" if rec["dtheta_deg"] is None else f"{rec['dtheta_deg']:.2f}"
+        print(f"{i:>4} ({x:7.1f},{y:7.1f}) {rec['direction_deg']:8.1f} {dth:>10} "
+              f"{rec['area_mm2']:9.1f} {rec['error_mm']:8.2f} {rec['contained']}")
+    ex, ey = summary["estimate_mm"]
+    print(f"estimate ({ex:.1f}, {ey:.1f}) mm, error {summary['error_mm']:.2f} mm, "
+          f"contained {summary['contained']}")
+
+
+# ---------------------------------------------------------------------------------------------
 # run, report, merge
 
 
@@ -156,6 +236,9 @@ def _add_replay(sub) -> None:
                    help="push-direction bound theta_e (default 3 deg)")
     p.add_argument("--delta-deg", type=float, default=1.0,
                    help="assumed normal error delta (default 1 deg)")
+    p.add_argument("--sim-sample", type=int, default=100, metavar="N",
+                   help="simulate up to N non-corner pushes per file on a grid of pressure models "
+                   "and frictions (default 100; 0 skips the simulation)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_replay)
 
@@ -172,10 +255,112 @@ def _run_replay(args) -> None:
         theta_e=math.radians(args.theta_e_deg),
         delta=math.radians(args.delta_deg),
     )
+    if args.sim_sample < 0:
+        raise EvtjaxError(f"replay: --sim-sample: expected a count >= 0, got {args.sim_sample}")
+    if args.sim_sample:
+        from evtjax.replay import sim_to_real_report
+
+        report["sim_to_real"] = sim_to_real_report(args.paths, n_per_file=args.sim_sample)
     if args.json:
         print_json(report)
     else:
         print(format_report(report))
+        if args.sim_sample:
+            from evtjax.replay import format_sim_report
+
+            print(format_sim_report(report["sim_to_real"]))
+
+
+# ---------------------------------------------------------------------------------------------
+# push
+
+
+def _add_push(sub) -> None:
+    p = sub.add_parser("push", help="simulate one straight-line push, all in the object frame")
+    p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
+    p.add_argument("--contact-mm", type=parse_point_mm, required=True, metavar="X,Y",
+                   help="contact point; projected onto the outline (at most 5 mm away)")
+    p.add_argument("--direction-deg", type=float,
+                   help="push direction from +x, counter-clockwise (default: inward normal)")
+    p.add_argument("--com-mm", type=parse_point_mm, metavar="X,Y",
+                   help="true CoM (default: the outline centroid)")
+    p.add_argument("--config", help="lead-block configuration for mass and inertia (default: "
+                   "the shell alone)")
+    p.add_argument("--mu-p", type=float, default=0.4, help="pusher-object friction (0.4)")
+    p.add_argument("--mu-g", type=float, default=0.4, help="object-ground friction (0.4)")
+    p.add_argument("--speed-mm-s", type=float, default=50.0, help="finger speed (50)")
+    p.add_argument("--distance-mm", type=float, default=50.0, help="push distance (50)")
+    p.add_argument("--pressure", choices=("corners", "pads"), default="pads",
+                   help="ground pressure model (default pads)")
+    p.add_argument("--engine", choices=("mjx", "mujoco"),
+                   help="physics engine (default: mujoco on CPU, mjx on an accelerator)")
+    p.add_argument("--json", action="store_true", help="print the outcome as JSON")
+    p.set_defaults(run=_run_push)
+
+
+def _run_push(args) -> None:
+    import math
+
+    import numpy as np
+    from shapely.geometry import Point
+
+    from evtjax import physics
+    from evtjax.errors import input_error
+    from evtjax.objects import get_object
+    from evtjax.scene import SceneConfig, build_scene
+
+    for flag, value in (("--mu-p", args.mu_p), ("--mu-g", args.mu_g)):
+        if not (math.isfinite(value) and value >= 0):
+            raise input_error("command line", flag, "a friction coefficient >= 0", value)
+    for flag, value in (("--speed-mm-s", args.speed_mm_s), ("--distance-mm", args.distance_mm)):
+        if not (math.isfinite(value) and value > 0):
+            raise input_error("command line", flag, "a positive number", value)
+    spec = get_object(args.object)
+    scene = build_scene(spec, SceneConfig(pressure=args.pressure))
+    contact, normal = physics.project_to_outline(scene, args.contact_mm)
+    if args.direction_deg is None:
+        direction = normal
+    else:
+        a = math.radians(args.direction_deg)
+        direction = np.array([math.cos(a), math.sin(a)])
+    com = np.zeros(2) if args.com_mm is None else np.asarray(args.com_mm)
+    if not spec.polygon.convex_hull.buffer(1e-9).contains(Point(com)):
+        raise input_error("command line", "--com-mm", "a CoM inside the object's convex hull",
+                          f"{com[0] * 1e3:g},{com[1] * 1e3:g}")
+    params = physics.make_params(spec, 1, config=args.config, com=com, mu_p=args.mu_p,
+                                 mu_g=args.mu_g, speed=args.speed_mm_s * 1e-3)
+    pushes = physics.finger_pushes(contact[None], direction[None],
+                                   distance=args.distance_mm * 1e-3)
+    engine = args.engine or physics.default_engine()
+    out = physics.push(scene, params, pushes, engine=engine)
+    row = {
+        "object": spec.name,
+        "engine": engine,
+        "pressure": args.pressure,
+        "contact_mm": [round(float(v) * 1e3, 3) for v in np.asarray(out.contact)[0]],
+        "direction_deg": round(math.degrees(math.atan2(*np.asarray(out.direction)[0][::-1])), 3),
+        "com_mm": [round(float(v) * 1e3, 3) for v in com],
+        "dtheta_deg": round(math.degrees(float(out.dtheta[0])), 3),
+        "dx_mm": round(float(out.displacement[0, 0]) * 1e3, 3),
+        "dy_mm": round(float(out.displacement[0, 1]) * 1e3, 3),
+        "initial_sense": int(out.initial_sense[0]),
+        "slid_mm": round(float(out.slid[0]) * 1e3, 3),
+        "touched": bool(out.touched[0]),
+        "contact_lost": bool(out.contact_lost[0]),
+        "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
+        "broken": bool(out.broken[0]),
+        "at_rest": bool(out.at_rest[0]),
+    }
+    if args.json:
+        print_json(row)
+        return
+    print(f"{spec.name}: push at ({row['contact_mm'][0]:.1f}, {row['contact_mm'][1]:.1f}) mm, "
+          f"{row['direction_deg']:.1f} deg, {args.speed_mm_s:g} mm/s, {engine}, {args.pressure}")
+    print(f"  dtheta {row['dtheta_deg']:+.2f} deg, displacement ({row['dx_mm']:+.2f}, "
+          f"{row['dy_mm']:+.2f}) mm, initial sense {row['initial_sense']:+d}, "
+          f"slid {row['slid_mm']:+.2f} mm")
+    print(f"  contact lost {row['contact_lost']}, max penetration "
+          f"{row['max_penetration_mm']:.3f} mm, broken {row['broken']}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -207,10 +392,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_objects(sub)
+    _add_estimate(sub)
     _add_run(sub)
     _add_report(sub)
     _add_merge(sub)
     _add_replay(sub)
+    _add_push(sub)
     _add_bench(sub)
     return parser
 

@@ -18,6 +18,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+import shapely
 
 from evtjax import region, voting
 from evtjax.errors import EvtjaxError
@@ -183,12 +184,14 @@ def run_algorithm1(
     push_fn: PushFn,
     key: jax.Array,
     config: EstimateConfig = EstimateConfig(),
+    on_round: Callable[[int, Region], None] | None = None,
 ) -> EstimateRecord:
     """Algorithm 1 for B trials of one object in lockstep.
 
     contacts: (B, M) candidates per trial (perception may differ per trial). com: (B, 2) m, the
     true CoMs (only for the records; the algorithm never sees them). key: the run's key; round t
-    draws its execution errors from fold_in(key, t).
+    draws its execution errors from fold_in(key, t). on_round(t, regions) sees the regions after
+    each round (plots).
     """
     com = np.asarray(com, dtype=np.float32)
     batch = com.shape[0]
@@ -267,6 +270,8 @@ def run_algorithm1(
             ("contained", inside),
         ]:
             rec[name][:, t] = value
+        if on_round is not None:
+            on_round(t, regions)
         if stopped.all():
             for name in ("area", "estimate", "error", "contained"):
                 rec[name][:, t + 1 :] = rec[name][:, t : t + 1]
@@ -344,3 +349,154 @@ def outline_contacts(
         edge_id=jnp.asarray(spec.segment_edge[segment], jnp.int32),
         valid=jnp.ones(m, bool),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# One estimation from the command line
+
+
+@dataclasses.dataclass(frozen=True)
+class SingleEstimate:
+    """One trial of `evtjax estimate`: the object, its grid, the true CoM, the record (B = 1)
+    and every intermediate region (T + 1, for plots)."""
+
+    spec: ObjectSpec
+    grid: RegionGrid
+    com: np.ndarray
+    record: EstimateRecord
+    regions: list
+    contacts: Contacts
+    method: str
+
+    def summary(self) -> dict:
+        """The JSON of `evtjax estimate --json` (keys are an interface: keep them)."""
+        r = self.record
+        pushes = []
+        for t in np.flatnonzero(r.pushed[0]):
+            dtheta = r.dtheta[0, t]
+            pushes.append(
+                {
+                    "contact_mm": _mm(r.contact[0, t]),
+                    "direction_deg": _deg_of(r.direction[0, t]),
+                    "actual_contact_mm": _mm(r.actual_contact[0, t]),
+                    "actual_direction_deg": _deg_of(r.actual_direction[0, t]),
+                    "dtheta_deg": None
+                    if not np.isfinite(dtheta)
+                    else round(math.degrees(dtheta), 4),
+                    "sense": int(r.sense[0, t]),
+                    "broken": bool(r.broken[0, t]),
+                    "area_mm2": round(float(r.area[0, t]) * 1e6, 3),
+                    "estimate_mm": _mm(r.estimate[0, t]),
+                    "error_mm": round(float(r.error[0, t]) * 1e3, 3),
+                    "contained": bool(r.contained[0, t]),
+                }
+            )
+        final = jax.tree.map(lambda x: x[0], r.regions)
+        last = pushes[-1] if pushes else None
+        centre = region.centroid(self.grid, final)
+        error = float(np.linalg.norm(np.asarray(centre) - self.com)) * 1e3
+        return {
+            "object": self.spec.name,
+            "method": self.method,
+            "true_com_mm": _mm(self.com),
+            "pushes": pushes,
+            "n_pushes": len(pushes),
+            "region_mm": region_outline_mm(self.grid, final),
+            "area_mm2": last["area_mm2"] if last else round(float(r.initial_area[0]) * 1e6, 3),
+            "estimate_mm": _mm(centre),
+            "error_mm": round(error, 3),
+            "contained": bool(
+                region.contains(self.grid, final, jnp.asarray(self.com, jnp.float32))
+            ),
+        }
+
+
+def _mm(point) -> list[float]:
+    return [round(float(v) * 1e3, 3) for v in np.asarray(point)]
+
+
+def _deg_of(direction) -> float:
+    return round(math.degrees(math.atan2(float(direction[1]), float(direction[0]))), 3)
+
+
+def region_outline_mm(grid: RegionGrid, a_com: Region) -> list[list[float]]:
+    """The outer boundary of a region's set cells (the largest piece) as [x, y] mm points."""
+    geometry = region.to_polygon(grid, a_com)
+    if geometry.is_empty:
+        return []
+    piece = max(getattr(geometry, "geoms", [geometry]), key=lambda g: g.area)
+    ring = np.asarray(piece.simplify(0.0).exterior.coords)[:-1]
+    return [[round(x * 1e3, 3), round(y * 1e3, 3)] for x, y in ring]
+
+
+def run_single_estimate(args) -> SingleEstimate:
+    """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial."""
+    from evtjax.objects import get_object
+    from evtjax.perception import Camera, perceive, select_contacts
+
+    spec = get_object(args.object)
+    config_name = args.blocks
+    if args.com_mm is not None:
+        com = np.asarray(args.com_mm, dtype=float)
+        if not spec.polygon.convex_hull.buffer(1e-9).contains(shapely.Point(com)):
+            raise EvtjaxError(
+                f"--com-mm: expected a point inside the convex hull of {spec.name}, "
+                f"got ({com[0] * 1e3:.1f}, {com[1] * 1e3:.1f}) mm"
+            )
+    elif config_name is not None:
+        if config_name not in spec.configs:
+            raise EvtjaxError(
+                f"--blocks: {spec.name} has no lead-block configuration {config_name}"
+            )
+        com = spec.mass_properties(config_name).com_xy
+    else:
+        com = spec.mass_properties("A" if "A" in spec.configs else None).com_xy
+        config_name = "A" if "A" in spec.configs else None
+    if args.pushes < 1:
+        raise EvtjaxError(f"--pushes: expected at least 1, got {args.pushes}")
+    key = jax.random.key(args.seed)
+    key_perception, key_pushes = jax.random.split(key)
+    if args.exact_normals:
+        contacts = outline_contacts(spec)
+    else:
+        camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
+        contacts = select_contacts(perceive(spec, camera, key_perception), 64)
+    batched = jax.tree.map(lambda x: jnp.asarray(x)[None], contacts)
+    config = EstimateConfig(
+        variant="evt1" if args.method == "evt1" else "band",
+        pushes=args.pushes,
+        d_e=args.d_e_mm * 1e-3,
+        theta_e=math.radians(args.theta_e_deg),
+    )
+    grid = region.make_grid([spec.hull])[0]
+    coms = com[None]
+    if args.engine == "mvt":
+        push_fn = mvt_push_fn(spec, coms, np.array([args.mu_p]))
+    else:
+        from evtjax.physics import make_params
+        from evtjax.scene import SceneConfig, build_scene
+
+        scene = build_scene(spec, SceneConfig(pressure=args.pressure))
+        params = make_params(
+            spec,
+            1,
+            config=config_name if args.com_mm is None else None,
+            com=coms,
+            mu_p=args.mu_p,
+            mu_g=args.mu_g,
+            speed=args.speed_mm_s * 1e-3,
+        )
+        push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, args.engine)
+
+    regions = [jax.tree.map(lambda x: x[0], initial_regions(grid, spec, 1))]
+    record = run_algorithm1(
+        spec,
+        grid,
+        batched,
+        coms,
+        push_fn,
+        key_pushes,
+        config,
+        on_round=lambda t, r: regions.append(jax.tree.map(lambda x: x[0], r)),
+    )
+    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method)

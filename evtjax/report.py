@@ -241,3 +241,42 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
 
 
 REPORT_SECTIONS = {"single_push": single_push_section}
+
+
+def plot_estimate(result, path: Path) -> None:
+    """Like the paper's Fig. 9: the object, the CoM region after each push (darker = later), the
+    pushes (commanded, arrows) and the true and estimated CoM."""
+    from evtjax import region as region_ops
+
+    spec, grid, record = result.spec, result.grid, result.record
+    fig, ax = plt.subplots(figsize=(6, 5.5))
+    draw_outline(ax, spec)
+    shades = plt.cm.Greens(np.linspace(0.25, 0.9, len(result.regions)))
+    for shade, a_com in zip(shades, result.regions, strict=True):
+        geometry = region_ops.to_polygon(grid, a_com)
+        for piece in getattr(geometry, "geoms", [geometry]):
+            if not piece.is_empty:
+                xy = np.asarray(piece.exterior.coords) * 1e3
+                ax.fill(xy[:, 0], xy[:, 1], color=shade, alpha=0.45, lw=0)
+    for t in np.flatnonzero(record.pushed[0]):
+        p = record.contact[0, t] * 1e3
+        d = record.direction[0, t] * 12
+        ax.annotate(
+            "", xy=p + d, xytext=p - d, arrowprops=dict(arrowstyle="->", color="tab:red", lw=1.4)
+        )
+        ax.text(*(p - 1.6 * d), str(t + 1), color="tab:red", fontsize=8, ha="center", va="center")
+    ax.plot(*(result.com * 1e3), "o", color="tab:green", mec="k", ms=8, label="true CoM")
+    summary = result.summary()
+    ax.plot(
+        *summary["estimate_mm"],
+        "o",
+        color="tab:red",
+        mec="k",
+        ms=6,
+        label=f"estimate (error {summary['error_mm']:.1f} mm)",
+    )
+    ax.set_title(f"{spec.name}: {result.method}, {summary['n_pushes']} pushes")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
