@@ -61,14 +61,15 @@ class EstimateConfig:
 @dataclasses.dataclass(frozen=True)
 class PushResult:
     """What one round of pushes returned, (B, ...) numpy: the actual contact (B, 2) and
-    direction (B, 2), dtheta (B,) rad (NaN where no simulation ran), the observed sense (B,) and
-    broken (B,) bool."""
+    direction (B, 2), dtheta (B,) rad and the displacement (B, 2) m of the object-frame origin
+    (NaN where no simulation ran), the observed sense (B,) and broken (B,) bool."""
 
     contact: np.ndarray
     direction: np.ndarray
     dtheta: np.ndarray
     sense: np.ndarray
     broken: np.ndarray
+    displacement: np.ndarray
 
 
 # Pushes a round: (commanded contact (B, 2), direction (B, 2), contact offset (B,) m,
@@ -93,6 +94,7 @@ class EstimateRecord:
     dtheta: np.ndarray
     sense: np.ndarray
     broken: np.ndarray
+    displacement: np.ndarray
     score: np.ndarray
     area: np.ndarray
     estimate: np.ndarray
@@ -212,6 +214,7 @@ def run_algorithm1(
             ("dtheta", (), float),
             ("sense", (), np.int32),
             ("broken", (), bool),
+            ("displacement", (2,), float),
             ("score", (), float),
             ("area", (), float),
             ("estimate", (2,), float),
@@ -263,6 +266,7 @@ def run_algorithm1(
             ("dtheta", result.dtheta),
             ("sense", result.sense),
             ("broken", result.broken),
+            ("displacement", result.displacement),
             ("score", np.asarray(score)),
             ("area", area),
             ("estimate", centre),
@@ -299,7 +303,7 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
         actual_dir = np.asarray(voting.rotate(jnp.asarray(direction), jnp.asarray(turn)))
         sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
         nan = np.full(len(s), np.nan)
-        return PushResult(actual, actual_dir, nan, sense, np.zeros(len(s), bool))
+        return PushResult(actual, actual_dir, nan, sense, np.zeros(len(s), bool), np.full((len(s), 2), np.nan))
 
     return push
 
