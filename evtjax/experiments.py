@@ -8,7 +8,6 @@ sampled parameters and a key of its own, and returns one column per outcome.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from collections.abc import Callable, Mapping
 
@@ -86,12 +85,17 @@ def engine_choices() -> tuple[str, ...]:
     return ("mujoco", "mvt", *[e for e in ENGINES if e != "mujoco"])
 
 
-@functools.lru_cache(maxsize=32)
+_SCENES: dict = {}
+
+
 def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger"):
     """One scene per object and pressure model for the whole process (compiles are per scene)."""
     from evtjax.scene import SceneConfig, build_scene
 
-    return build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher))
+    key = (str(spec.source), spec.name, pressure, pusher)
+    if key not in _SCENES:
+        _SCENES[key] = build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher))
+    return _SCENES[key]
 
 
 def sample_contacts(spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float):
