@@ -8,6 +8,7 @@ sampled parameters and a key of its own, and returns one column per outcome.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable, Mapping
 
@@ -104,9 +105,15 @@ def sample_contacts(spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner
     normal (n, 2) of their segment and their edge id (n,)."""
     arc = spec.admissible_arc(corner_margin, edges)
     if arc.size == 0:
-        raise input_error(spec.source, "contacts", f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
-                          "clear of corners; the object has none")
-    point, normal, segment = spec.boundary_at(arc[np.asarray(jax.random.choice(key, arc.size, (n,)))])
+        raise input_error(
+            spec.source,
+            "contacts",
+            f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
+            "clear of corners; the object has none",
+        )
+    point, normal, segment = spec.boundary_at(
+        arc[np.asarray(jax.random.choice(key, arc.size, (n,)))]
+    )
     return point, normal, spec.segment_edge[segment]
 
 
@@ -342,6 +349,195 @@ def _run_single_push(
     return out
 
 
+# ---------------------------------------------------------------------------------------------
+# com_estimation: Algorithm 1 per trial (Fig. 12 / 13 / 14)
+
+ESTIMATE_METHODS = ("evt", "evt1")
+
+
+def _com_estimation_fields() -> dict[str, Field]:
+    fields = physics_fields(engine_choices())
+    fields["true.com"] = Field(
+        "choice", "blocks", fields["true.com"].help, choices=("hull", "blocks")
+    )
+    return {
+        **fields,
+        **ERROR_FIELDS,
+        "algorithm.methods": Field(
+            "choices",
+            ["evt", "evt1"],
+            "evt: Algorithm 1 with +C_n; evt1: with C_p; every method runs on the same trials",
+            choices=ESTIMATE_METHODS,
+        ),
+        "algorithm.pushes": Field("int", 8, "most pushes per trial (T)", lo=1, hi=64),
+        "algorithm.candidates": Field(
+            "int", 64, "candidate contacts scored per push", lo=4, hi=512
+        ),
+        "algorithm.stop_fraction": Field(
+            "number",
+            0.99,
+            "stop when no sense would shrink the region below this fraction",
+            lo=0.5,
+            hi=1.0,
+        ),
+        "algorithm.grid": Field(
+            "choice", 256, "raster cells per side", choices=(64, 128, 256, 512)
+        ),
+        "normals.source": Field(
+            "choice",
+            "perception",
+            "perception: the synthetic camera and Eq. 1, once "
+            "per chunk at a random pose; exact: true normals with bound delta_deg",
+            choices=("perception", "exact"),
+        ),
+        "normals.px_per_mm": Field("number", 2.0, "camera scale", lo=0.25, hi=20.0),
+        "normals.delta_deg": Field("number", 0.5, "bound given to exact normals", lo=0.0, hi=30.0),
+    }
+
+
+def _validate_com_estimation(study: Study, library) -> None:
+    if study.values["true.com"] == "blocks":
+        for i, name in enumerate(study.objects):
+            if not library[name].configs:
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    "objects with lead-block configurations when true.com = 'blocks'",
+                    name,
+                )
+
+
+def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
+    """(M,) contact candidates shared by a chunk's trials."""
+    from evtjax.estimate import outline_contacts
+
+    v = study.values
+    m = v["algorithm.candidates"]
+    if v["normals.source"] == "exact":
+        return outline_contacts(spec, m, math.radians(v["normals.delta_deg"]))
+    from evtjax.perception import Camera, perceive, select_contacts
+
+    key_pose, key_perceive = jax.random.split(key)
+    theta, du, dv = np.asarray(jax.random.uniform(key_pose, (3,), minval=-1.0, maxval=1.0))
+    camera = Camera.fit(
+        spec,
+        px_per_m=v["normals.px_per_mm"] * 1e3,
+        theta=float(theta * math.pi),
+        offset_px=(float(du) / 2, float(dv) / 2),
+    )
+    return select_contacts(perceive(spec, camera, key_perceive), m)
+
+
+def trial_push_fn(
+    study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
+):
+    """The chunk's push source: the MVT itself, or the simulator with the trials' true values."""
+    from evtjax.estimate import mvt_push_fn, physics_push_fn
+
+    v = study.values
+    if v["physics.engine"] == "mvt":
+        return mvt_push_fn(spec, com, params["true_mu_p"])
+    from evtjax.physics import make_params
+
+    n = len(com)
+    if v["true.com"] == "blocks":
+        per_config = {c: make_params(spec, 1, config=c) for c in set(config)}
+        physics_params = jax.tree_util.tree_map(
+            lambda *xs: jnp.concatenate(xs), *[per_config[c] for c in config]
+        )
+        physics_params = dataclasses.replace(
+            physics_params,
+            mu_p=jnp.asarray(params["true_mu_p"]),
+            mu_g=jnp.asarray(params["true_mu_g"]),
+            speed=jnp.asarray(params["physics_speed_mm_s"] * 1e-3),
+        )
+    else:
+        physics_params = make_params(
+            spec,
+            n,
+            com=com,
+            mu_p=params["true_mu_p"],
+            mu_g=params["true_mu_g"],
+            speed=params["physics_speed_mm_s"] * 1e-3,
+        )
+    return physics_push_fn(
+        cached_scene(spec, v["physics.pressure"]),
+        physics_params,
+        v["physics.distance_mm"] * 1e-3,
+        math.radians(v["assumed.theta_pt_deg"]),
+        v["physics.engine"],
+    )
+
+
+def _run_com_estimation(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    from evtjax.estimate import EstimateConfig, region_outline_mm, run_algorithm1
+
+    v = study.values
+    n = study.chunk_size
+    com, config = sample_coms(spec, param_key(key, "com"), n, v["true.com"], trials)
+    contacts = chunk_contacts(study, spec, param_key(key, "perception"))
+    batched = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n, *np.shape(x))), contacts)
+    grid = study_grid(study, spec)
+    push_fn = trial_push_fn(study, spec, params, com, config)
+    out: dict[str, np.ndarray] = {
+        "block_config": config,
+        "com_x_mm": com[:, 0] * 1e3,
+        "com_y_mm": com[:, 1] * 1e3,
+        "mean_delta_deg": np.full(
+            n, float(np.degrees(np.mean(np.asarray(contacts.delta)[np.asarray(contacts.valid)])))
+        ),
+        "alpha_deg": deg(np.arctan(params["true_mu_p"])),
+    }
+    for method in v["algorithm.methods"]:
+        cfg = EstimateConfig(
+            variant="evt1" if method == "evt1" else "band",
+            pushes=v["algorithm.pushes"],
+            distance=v["physics.distance_mm"] * 1e-3,
+            d_e=v["assumed.d_e_mm"] * 1e-3,
+            theta_e=math.radians(v["assumed.theta_e_deg"]),
+            theta_pt=math.radians(v["assumed.theta_pt_deg"]),
+            stop_fraction=v["algorithm.stop_fraction"],
+            applied_scale=v["assumed.applied_scale"],
+        )
+        rec = run_algorithm1(
+            spec, grid, batched, com, push_fn, param_key(key, f"pushes/{method}"), cfg
+        )
+        out[f"{method}_initial_error_mm"] = rec.initial_error * 1e3
+        for t in range(cfg.pushes):
+            out[f"{method}_error_mm_{t + 1}"] = rec.error[:, t] * 1e3
+            out[f"{method}_area_mm2_{t + 1}"] = rec.area[:, t] * 1e6
+            out[f"{method}_contained_{t + 1}"] = rec.contained[:, t]
+        out[f"{method}_error_mm"] = rec.error[:, -1] * 1e3
+        out[f"{method}_area_mm2"] = rec.area[:, -1] * 1e6
+        out[f"{method}_contained"] = rec.contained[:, -1]
+        out[f"{method}_ever_lost"] = ~rec.contained.all(axis=1)
+        out[f"{method}_n_pushes"] = rec.n_pushes
+        out[f"{method}_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
+        out[f"{method}_region_mm"] = np.array(
+            [
+                json.dumps(region_outline_mm(grid, jax.tree.map(lambda x, i=i: x[i], rec.regions)))
+                for i in range(n)
+            ]
+        )
+    out["broken"] = np.zeros(n, bool)
+    for method in v["algorithm.methods"]:
+        out["broken"] |= out[f"{method}_broken_pushes"] > 0
+    return out
+
+
+def study_grid(study: Study, spec: ObjectSpec):
+    """The study's raster for this object: one cell size for all objects (the largest sets it)."""
+    from evtjax import region
+    from evtjax.objects import load_library
+
+    library = load_library()
+    hulls = [library[name].hull for name in study.objects]
+    grids = region.make_grid(hulls, n=study.values["algorithm.grid"])
+    return grids[study.objects.index(spec.name)]
+
+
 def _build() -> dict[str, Experiment]:
     return {
         "single_push": Experiment(
@@ -352,6 +548,14 @@ def _build() -> dict[str, Experiment]:
             run_chunk=_run_single_push,
             validate=_validate_single_push,
             conditions=("object", "category"),
+        ),
+        "com_estimation": Experiment(
+            name="com_estimation",
+            description="Algorithm 1 per trial: error after each push and containment of the true CoM",
+            fields=_com_estimation_fields(),
+            run_chunk=_run_com_estimation,
+            validate=_validate_com_estimation,
+            conditions=("object", "category", "true_mu_p"),
         ),
     }
 

@@ -240,7 +240,112 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     return lines
 
 
-REPORT_SECTIONS = {"single_push": single_push_section}
+def _methods(results: dict) -> list[str]:
+    return [k[: -len("_n_pushes")] for k in results if k.endswith("_n_pushes")]
+
+
+def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
+    """Fig. 12 (error against pushes), Fig. 13 (final error per category and friction), Fig. 14
+    (region overlays), and containment of the true CoM."""
+    import json
+
+    from evtjax.objects import load_library
+    from evtjax.stats import mean_std
+
+    r = {k: np.asarray(v)[valid] for k, v in results.items()}
+    methods = _methods(r)
+    friction = np.where(r["true_mu_p"] >= 0.5, "high (mu_p >= 0.5)", "low (mu_p < 0.5)")
+    lines = ["## Final estimation error and containment of the true CoM", ""]
+    rows = []
+    for method in methods:
+        for category in sorted(set(r["category"])):
+            for level in sorted(set(friction)):
+                m = (r["category"] == category) & (friction == level)
+                if not m.any():
+                    continue
+                mean, std, n = mean_std(r[f"{method}_error_mm"][m])
+                rows.append(
+                    [
+                        method,
+                        category.replace("_", " "),
+                        level,
+                        n,
+                        f"{mean:.2f} ± {std:.2f}",
+                        rate_cell(r[f"{method}_contained"][m].astype(bool)),
+                        rate_cell(r[f"{method}_ever_lost"][m].astype(bool)),
+                        f"{np.mean(r[f'{method}_n_pushes'][m]):.1f}",
+                    ]
+                )
+    lines += markdown_table(
+        [
+            "method",
+            "category",
+            "friction",
+            "N",
+            "error mm (mean ± std)",
+            "CoM in final region",
+            "CoM lost at some push",
+            "pushes",
+        ],
+        rows,
+    )
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for method in methods:
+        steps = sorted(int(k.rsplit("_", 1)[1]) for k in r if k.startswith(f"{method}_error_mm_"))
+        series = [r[f"{method}_initial_error_mm"]] + [r[f"{method}_error_mm_{t}"] for t in steps]
+        mean = np.array([np.mean(s) for s in series])
+        std = np.array([np.std(s) for s in series])
+        x = np.arange(len(series))
+        ax.plot(x, mean, "o-", label=method)
+        ax.fill_between(x, mean - std, mean + std, alpha=0.15)
+    ax.set_xlabel("number of pushes")
+    ax.set_ylabel("CoM error (mm), mean ± std over trials")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "error_vs_pushes.png", dpi=110)
+    plt.close(fig)
+    lines += [
+        "## Error against the number of pushes (Fig. 12)",
+        "",
+        "![error vs pushes](error_vs_pushes.png)",
+        "",
+    ]
+
+    library = load_library()
+    objects = sorted(set(r["object"]))
+    method = methods[0]
+    cols = min(5, len(objects))
+    rows_n = int(np.ceil(len(objects) / cols))
+    fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.2 * rows_n), squeeze=False)
+    for ax, name in zip(axes.flat, objects, strict=False):
+        spec = library[name]
+        draw_outline(ax, spec)
+        m = r["object"] == name
+        first = np.flatnonzero(m)[:3]
+        for i in first:
+            ring = np.asarray(json.loads(r[f"{method}_region_mm"][i]))
+            if len(ring):
+                ax.fill(ring[:, 0], ring[:, 1], color="tab:green", alpha=0.25, lw=0)
+            ax.plot(r["com_x_mm"][i], r["com_y_mm"][i], "o", color="tab:green", mec="k", ms=5)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("")
+        ax.set_ylabel("")
+    for ax in axes.flat[len(objects) :]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "regions.png", dpi=100)
+    plt.close(fig)
+    lines += [
+        f"## Final CoM regions ({method}, first three trials per object; dots: true CoM; Fig. 14)",
+        "",
+        "![regions](regions.png)",
+        "",
+    ]
+    return lines
+
+
+REPORT_SECTIONS = {"single_push": single_push_section, "com_estimation": com_estimation_section}
 
 
 def plot_estimate(result, path: Path) -> None:
