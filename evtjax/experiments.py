@@ -151,6 +151,14 @@ def _single_push_fields() -> dict[str, Field]:
         "assumed.delta_deg": Field(
             "dist", 3.0, "perceived contact normal error bound (half angle)", lo=0.0, hi=45.0
         ),
+        "physics.push_angle_deg": Field(
+            "dist",
+            0.0,
+            "commanded push direction, counter-clockwise from the "
+            "estimated normal (Alg. 1 pushes along it: 0)",
+            lo=-80.0,
+            hi=80.0,
+        ),
         "true.normal_error_scale": Field(
             "number",
             1.0,
@@ -198,15 +206,29 @@ def _validate_single_push(study: Study, library) -> None:
 
 @jax.jit
 def _votes_and_rules(
-    alpha, normal, contact, push, com, est, delta, d_e, theta_e, sense, contact_cmd
+    alpha,
+    normal,
+    contact,
+    push,
+    com,
+    est,
+    delta,
+    d_e,
+    theta_e,
+    sense,
+    contact_cmd,
+    commanded,
+    push_angle,
 ):
     """Per trial: the MVT's predicted sense (true quantities), and whether the band and the EVT 1
     update rules, applied for the observed sense, keep the true CoM."""
     predicted = jax.vmap(voting.mvt_vote)(alpha, normal, contact, push, com)
-    band_n = jax.vmap(voting.normal_band, in_axes=(0, 0, 0, None, None))(
-        contact_cmd, est, delta, d_e, theta_e
+    band_n = jax.vmap(voting.normal_band, in_axes=(0, 0, 0, None, None, 0))(
+        contact_cmd, est, delta, d_e, theta_e, push_angle
     )
-    band_p = jax.vmap(voting.push_band, in_axes=(0, 0, None, None))(contact_cmd, est, d_e, theta_e)
+    band_p = jax.vmap(voting.push_band, in_axes=(0, 0, None, None))(
+        contact_cmd, commanded, d_e, theta_e
+    )
     kept_band = jax.vmap(voting.keeps_point)(band_n, sense, com)
     kept_evt1 = jax.vmap(voting.keeps_point)(band_p, sense, com)
     return predicted, kept_band, kept_evt1
@@ -243,6 +265,8 @@ def _run_single_push(
     offset = scale * d_e * unit("contact_offset")
     direction_error = scale * theta_e * unit("direction_error")
     alpha = np.arctan(params["true_mu_p"])
+    push_angle = np.radians(params["physics_push_angle_deg"])
+    commanded = np.asarray(voting.rotate(est, push_angle))
 
     engine = v["physics.engine"]
     out: dict[str, np.ndarray] = {}
@@ -252,7 +276,7 @@ def _run_single_push(
         boundary = Boundary(spec.outline)
         s, _ = boundary.project(contact)
         actual_contact, _ = boundary.point(s + offset)
-        actual_direction = np.asarray(voting.rotate(est, direction_error))
+        actual_direction = np.asarray(voting.rotate(commanded, direction_error))
         sense = np.asarray(
             jax.vmap(voting.mvt_vote)(alpha, normal_true, actual_contact, actual_direction, com)
         )
@@ -264,32 +288,13 @@ def _run_single_push(
             slid_mm=np.zeros(n),
         )
     else:
-        from evtjax.physics import finger_pushes, make_params, push
+        from evtjax.physics import finger_pushes, push
 
         scene = cached_scene(spec, v["physics.pressure"])
-        if v["true.com"] == "blocks":
-            per_config = {c: make_params(spec, 1, config=c) for c in set(config)}
-            physics_params = jax.tree_util.tree_map(
-                lambda *xs: jnp.concatenate(xs), *[per_config[c] for c in config]
-            )
-            physics_params = dataclasses.replace(
-                physics_params,
-                mu_p=jnp.asarray(params["true_mu_p"]),
-                mu_g=jnp.asarray(params["true_mu_g"]),
-                speed=jnp.asarray(params["physics_speed_mm_s"] * 1e-3),
-            )
-        else:
-            physics_params = make_params(
-                spec,
-                n,
-                com=com,
-                mu_p=params["true_mu_p"],
-                mu_g=params["true_mu_g"],
-                speed=params["physics_speed_mm_s"] * 1e-3,
-            )
+        physics_params = trial_physics_params(study, spec, params, com, config)
         pushes = finger_pushes(
             contact,
-            est,
+            commanded,
             distance=v["physics.distance_mm"] * 1e-3,
             contact_offset=offset,
             direction_error=direction_error,
@@ -319,6 +324,8 @@ def _run_single_push(
         theta_e,
         sense,
         contact,
+        commanded,
+        push_angle,
     )
     push_offset = np.arctan2(
         cross2(normal_true, actual_direction), np.sum(normal_true * actual_direction, 1)
@@ -428,6 +435,39 @@ def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
     return select_contacts(perceive(spec, camera, key_perceive), m)
 
 
+def trial_physics_params(
+    study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
+):
+    """(B,) PushParams of a chunk's true quantities: mass and inertia of each trial's lead-block
+    configuration (or of the shell plus blocks of 'A' for CoMs drawn in the hull; the CoM is
+    moved, the mass kept), and the drawn frictions and speeds."""
+    from evtjax.physics import make_params
+
+    v = study.values
+    speed = params["physics_speed_mm_s"] * 1e-3
+    if v["true.com"] == "blocks":
+        per_config = {c: make_params(spec, 1, config=c) for c in set(config)}
+        stacked = jax.tree_util.tree_map(
+            lambda *xs: jnp.concatenate(xs), *[per_config[c] for c in config]
+        )
+        return dataclasses.replace(
+            stacked,
+            mu_p=jnp.asarray(params["true_mu_p"]),
+            mu_g=jnp.asarray(params["true_mu_g"]),
+            speed=jnp.asarray(speed),
+        )
+    mass_config = "A" if "A" in spec.configs else None
+    return make_params(
+        spec,
+        len(com),
+        config=mass_config,
+        com=com,
+        mu_p=params["true_mu_p"],
+        mu_g=params["true_mu_g"],
+        speed=speed,
+    )
+
+
 def trial_push_fn(
     study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
 ):
@@ -437,29 +477,7 @@ def trial_push_fn(
     v = study.values
     if v["physics.engine"] == "mvt":
         return mvt_push_fn(spec, com, params["true_mu_p"])
-    from evtjax.physics import make_params
-
-    n = len(com)
-    if v["true.com"] == "blocks":
-        per_config = {c: make_params(spec, 1, config=c) for c in set(config)}
-        physics_params = jax.tree_util.tree_map(
-            lambda *xs: jnp.concatenate(xs), *[per_config[c] for c in config]
-        )
-        physics_params = dataclasses.replace(
-            physics_params,
-            mu_p=jnp.asarray(params["true_mu_p"]),
-            mu_g=jnp.asarray(params["true_mu_g"]),
-            speed=jnp.asarray(params["physics_speed_mm_s"] * 1e-3),
-        )
-    else:
-        physics_params = make_params(
-            spec,
-            n,
-            com=com,
-            mu_p=params["true_mu_p"],
-            mu_g=params["true_mu_g"],
-            speed=params["physics_speed_mm_s"] * 1e-3,
-        )
+    physics_params = trial_physics_params(study, spec, params, com, config)
     return physics_push_fn(
         cached_scene(spec, v["physics.pressure"]),
         physics_params,

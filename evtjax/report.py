@@ -237,7 +237,45 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
             ],
         ],
     )
+    lines += evt2_lines(r)
     return lines
+
+
+def evt2_lines(r: dict) -> list[str]:
+    """EVT 2: how often the final sense differs from the initial one, polygonal against curved
+    edges, pushes inside and outside the friction cone, per mu_p range."""
+    if not np.isfinite(r["dtheta_deg"]).any():
+        return []  # the ideal MVT engine has no motion to compare
+    from evtjax.objects import load_library
+
+    library = load_library()
+    straight = np.array(
+        [library[o].edges[e].straight for o, e in zip(r["object"], r["edge"], strict=True)]
+    )
+    decided = (r["initial_sense"] != 0) & (r["sense"] != 0)
+    flipped = r["initial_sense"] != r["sense"]
+    inside = r["push_inside_cone"].astype(bool)
+    mu = r["true_mu_p"]
+    edges = np.quantile(mu, [0, 1 / 3, 2 / 3, 1]) if len(mu) > 3 else np.array([mu.min(), mu.max()])
+    rows = []
+    for edge_name, e_mask in (("straight", straight), ("curved", ~straight)):
+        for cone_name, c_mask in (("inside", inside), ("outside", ~inside)):
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+                m = decided & e_mask & c_mask & (mu >= lo) & (mu <= hi)
+                if m.any():
+                    rows.append(
+                        [edge_name, cone_name, f"[{lo:.2f}, {hi:.2f}]", rate_cell(flipped[m])]
+                    )
+    lines = [
+        "## EVT 2: final sense of rotation differs from the initial sense",
+        "",
+        "Initial sense over the first 2 mm of finger travel; final from the rotation at rest "
+        "(beyond theta_PT); pushes where either is undecided are left out.",
+        "",
+    ]
+    return lines + markdown_table(
+        ["contact edge", "push vs friction cone", "mu_p", "sense changed"], rows
+    )
 
 
 def _methods(results: dict) -> list[str]:

@@ -64,16 +64,23 @@ def mvt_vote(
     return jnp.where(jnp.abs(m) <= tolerance, TRANSLATION, jnp.sign(m)).astype(jnp.int32)
 
 
-def band(contact: jax.Array, direction: jax.Array, half_angle: jax.Array, d_e: jax.Array) -> Band:
-    """All rays with a base point within d_e of `contact` and a direction within `half_angle` of
-    `direction`, bounded by two lines: the left edge runs along `direction` turned CCW by
-    half_angle from the contact shifted d_e to its left, the right edge mirrors it.
+def band(
+    contact: jax.Array,
+    direction: jax.Array,
+    half_angle: jax.Array,
+    d_e: jax.Array,
+    right_angle: jax.Array | None = None,
+) -> Band:
+    """All rays with a base point within d_e of `contact` and a direction from `right_angle`
+    clockwise to `half_angle` counter-clockwise of `direction` (right_angle defaults to
+    half_angle), bounded by two lines: the left edge runs along the most counter-clockwise
+    direction from the contact shifted d_e to its left, the right edge mirrors it.
 
     Shifting perpendicular to each edge (not along the boundary) keeps every such ray on the inner
     side of both edges ahead of the contact, whatever the boundary's curvature.
     """
     d_left = rotate(direction, half_angle)
-    d_right = rotate(direction, -half_angle)
+    d_right = rotate(direction, -(half_angle if right_angle is None else right_angle))
     left = Line(contact + d_e * left_normal(d_left), d_left)
     right = Line(contact - d_e * left_normal(d_right), d_right)
     return Band(left, right)
@@ -84,11 +91,14 @@ def push_band(contact, direction, d_e, theta_e) -> Band:
     return band(contact, direction, theta_e, d_e)
 
 
-def normal_band(contact, normal_est, delta, d_e, theta_e) -> Band:
+def normal_band(contact, normal_est, delta, d_e, theta_e, push_angle=0.0) -> Band:
     """+C_n: every ray that can decide when R_p may lie outside the friction cone. The deciding
     ray lies between the true normal (within delta of the estimate) and R_p (within theta_e of
-    it), so its direction is within max(delta, theta_e) of the estimated normal."""
-    return band(contact, normal_est, jnp.maximum(delta, theta_e), d_e)
+    the commanded direction, `push_angle` counter-clockwise of the estimate; Alg. 1 pushes along
+    the estimate, angle 0), so its direction is within max(delta, theta_e) of the estimate."""
+    left = jnp.maximum(delta, push_angle + theta_e)
+    right = jnp.maximum(delta, theta_e - push_angle)
+    return band(contact, normal_est, left, d_e, right)
 
 
 def observed_sense(dtheta: jax.Array, theta_pt: float) -> jax.Array:
