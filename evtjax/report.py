@@ -256,16 +256,22 @@ def evt2_lines(r: dict) -> list[str]:
     flipped = r["initial_sense"] != r["sense"]
     inside = r["push_inside_cone"].astype(bool)
     mu = r["true_mu_p"]
-    edges = np.quantile(mu, [0, 1 / 3, 2 / 3, 1]) if len(mu) > 3 else np.array([mu.min(), mu.max()])
+    values = np.unique(mu)
+    if len(values) <= 6:  # a grid: one row per value
+        groups = [(f"{v:g}", mu == v) for v in values]
+    else:  # terciles, half-open
+        q = np.quantile(mu, [0, 1 / 3, 2 / 3, 1])
+        groups = [
+            (f"[{lo:.2f}, {hi:.2f})", (mu >= lo) & ((mu < hi) | (hi == q[-1])))
+            for lo, hi in zip(q[:-1], q[1:], strict=True)
+        ]
     rows = []
     for edge_name, e_mask in (("straight", straight), ("curved", ~straight)):
         for cone_name, c_mask in (("inside", inside), ("outside", ~inside)):
-            for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-                m = decided & e_mask & c_mask & (mu >= lo) & (mu <= hi)
+            for label, mu_mask in groups:
+                m = decided & e_mask & c_mask & mu_mask
                 if m.any():
-                    rows.append(
-                        [edge_name, cone_name, f"[{lo:.2f}, {hi:.2f}]", rate_cell(flipped[m])]
-                    )
+                    rows.append([edge_name, cone_name, label, rate_cell(flipped[m])])
     lines = [
         "## EVT 2: final sense of rotation differs from the initial sense",
         "",
