@@ -52,7 +52,9 @@ def _run_objects(args) -> None:
                 "size_mm": round(spec.size * 1e3, 1),
                 "thickness_mm": round(spec.thickness * 1e3, 1),
                 "shell_mass_g": round(spec.shell_mass * 1e3, 1),
-                "mass_g": round(spec.mass_properties("A" if "A" in spec.configs else None).mass * 1e3, 1),
+                "mass_g": round(
+                    spec.mass_properties("A" if "A" in spec.configs else None).mass * 1e3, 1
+                ),
                 "edges": len(spec.edges),
                 "curved_edges": sum(not e.straight for e in spec.edges),
                 "cells": len(spec.cells),
@@ -106,23 +108,48 @@ def add_estimate_flags(p) -> None:
     p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
     com = p.add_mutually_exclusive_group(required=False)
     com.add_argument("--com-mm", type=parse_point_mm, metavar="X,Y", help="true CoM in O, mm")
-    com.add_argument("--blocks", choices=("A", "B", "C"), help="lead-block configuration (true CoM, mass)")
-    p.add_argument("--method", choices=METHODS, default="evt",
-                   help="evt: Algorithm 1 with +C_n; evt1: with C_p")
-    p.add_argument("--mu-p", type=non_negative_float, default=0.8, help="true pusher-object friction")
-    p.add_argument("--mu-g", type=non_negative_float, default=0.4, help="true object-ground friction")
-    p.add_argument("--d-e-mm", type=non_negative_float, default=2.0, help="assumed contact error bound")
-    p.add_argument("--theta-e-deg", type=non_negative_float, default=3.0, help="assumed direction error bound")
+    com.add_argument(
+        "--blocks", choices=("A", "B", "C"), help="lead-block configuration (true CoM, mass)"
+    )
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default="evt",
+        help="evt: Algorithm 1 with +C_n; evt1: with C_p",
+    )
+    p.add_argument(
+        "--mu-p", type=non_negative_float, default=0.8, help="true pusher-object friction"
+    )
+    p.add_argument(
+        "--mu-g", type=non_negative_float, default=0.4, help="true object-ground friction"
+    )
+    p.add_argument(
+        "--d-e-mm", type=non_negative_float, default=2.0, help="assumed contact error bound"
+    )
+    p.add_argument(
+        "--theta-e-deg", type=non_negative_float, default=3.0, help="assumed direction error bound"
+    )
     p.add_argument("--pushes", type=int, default=8, help="most pushes (T of Alg. 1)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--engine", choices=("mujoco", "mjx", "mvt"), default=None,
-                   help="push outcomes: native MuJoCo, MJX, or the MVT itself (no simulation); "
-                        "default: the fastest simulator on this machine")
-    p.add_argument("--pressure", choices=("pads", "corners"), default="pads", help="ground pressure model")
+    p.add_argument(
+        "--engine",
+        choices=("mujoco", "mjx", "mvt"),
+        default=None,
+        help="push outcomes: native MuJoCo, MJX, or the MVT itself (no simulation); "
+        "default: the fastest simulator on this machine",
+    )
+    p.add_argument(
+        "--pressure", choices=("pads", "corners"), default="pads", help="ground pressure model"
+    )
     p.add_argument("--speed-mm-s", type=positive_float, default=50.0)
-    p.add_argument("--px-per-mm", type=positive_float, default=2.0, help="camera scale for perception")
-    p.add_argument("--exact-normals", action="store_true",
-                   help="skip perception: candidates on the true outline with exact normals")
+    p.add_argument(
+        "--px-per-mm", type=positive_float, default=2.0, help="camera scale for perception"
+    )
+    p.add_argument(
+        "--exact-normals",
+        action="store_true",
+        help="skip perception: candidates on the true outline with exact normals",
+    )
 
 
 def _add_estimate(sub) -> None:
@@ -146,18 +173,26 @@ def _run_estimate(args) -> None:
     if args.json:
         print_json(summary)
         return
-    print(f"{args.object}: {args.method}, true CoM ({summary['true_com_mm'][0]:.1f}, "
-          f"{summary['true_com_mm'][1]:.1f}) mm, mu_p {args.mu_p:g}")
-    print(f"{'push':>4} {'contact mm':>16} {'dir deg':>8} {'dtheta deg':>10} {'area mm2':>9} "
-          f"{'error mm':>8} contained")
+    print(
+        f"{args.object}: {args.method}, true CoM ({summary['true_com_mm'][0]:.1f}, "
+        f"{summary['true_com_mm'][1]:.1f}) mm, mu_p {args.mu_p:g}"
+    )
+    print(
+        f"{'push':>4} {'contact mm':>16} {'dir deg':>8} {'dtheta deg':>10} {'area mm2':>9} "
+        f"{'error mm':>8} contained"
+    )
     for i, rec in enumerate(summary["pushes"], 1):
         x, y = rec["contact_mm"]
         dth = "—" if rec["dtheta_deg"] is None else f"{rec['dtheta_deg']:.2f}"
-        print(f"{i:>4} ({x:7.1f},{y:7.1f}) {rec['direction_deg']:8.1f} {dth:>10} "
-              f"{rec['area_mm2']:9.1f} {rec['error_mm']:8.2f} {rec['contained']}")
+        print(
+            f"{i:>4} ({x:7.1f},{y:7.1f}) {rec['direction_deg']:8.1f} {dth:>10} "
+            f"{rec['area_mm2']:9.1f} {rec['error_mm']:8.2f} {rec['contained']}"
+        )
     ex, ey = summary["estimate_mm"]
-    print(f"estimate ({ex:.1f}, {ey:.1f}) mm, error {summary['error_mm']:.2f} mm, "
-          f"contained {summary['contained']}")
+    print(
+        f"estimate ({ex:.1f}, {ey:.1f}) mm, error {summary['error_mm']:.2f} mm, "
+        f"contained {summary['contained']}"
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -167,9 +202,16 @@ def _run_estimate(args) -> None:
 def _add_run(sub) -> None:
     p = sub.add_parser("run", help="run a study (TOML) into a results directory, then report")
     p.add_argument("study", type=Path, help="the study file, e.g. studies/quick.toml")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR",
-                   help="results directory; an existing one is resumed from its finished chunks")
-    p.add_argument("--chunks", metavar="A:B", help="run only chunks A..B-1 (half-open, like a slice)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="results directory; an existing one is resumed from its finished chunks",
+    )
+    p.add_argument(
+        "--chunks", metavar="A:B", help="run only chunks A..B-1 (half-open, like a slice)"
+    )
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_run)
@@ -177,23 +219,43 @@ def _add_run(sub) -> None:
 
 def _run_run(args) -> None:
     from evtjax.report import write_report
-    from evtjax.study import is_complete, load_study, parse_chunks, run_study
+    from evtjax.study import is_complete, load_studies, parse_chunks, run_study
 
-    study = load_study(args.study)  # the whole file is validated before anything is written
-    chunks = parse_chunks(args.chunks, study.n_chunks)
-    print(f"study {study.name}: {study.experiment}, {len(study.objects)} objects x {study.trials} trials, "
-          f"{study.n_chunks} chunks of {study.chunk_size}", file=sys.stderr)
-    manifest = run_study(study, args.out, chunks=chunks, progress=not args.quiet)
-    done = len(manifest["chunks_done"])
-    print(f"{done}/{study.n_chunks} chunks done in {args.out}", file=sys.stderr)
-    if not args.no_report and done:
+    studies = load_studies(args.study)  # the whole file is validated before anything is written
+    suite = studies[0].part
+    if suite and args.chunks is not None:
+        raise EvtjaxError(
+            f"{args.study}: --chunks applies to single studies, not to a file of parts"
+        )
+    complete = True
+    if suite:
+        from evtjax.study import write_suite_index
+
+        write_suite_index(args.out, studies)
+    for study in studies:
+        out = args.out / study.name if suite else args.out
+        chunks = parse_chunks(args.chunks, study.n_chunks)
+        print(
+            f"study {study.name}: {study.experiment}, {len(study.objects)} objects x {study.trials} "
+            f"trials, {study.n_chunks} chunks of {study.chunk_size}",
+            file=sys.stderr,
+        )
+        manifest = run_study(study, out, chunks=chunks, progress=not args.quiet)
+        done = len(manifest["chunks_done"])
+        complete &= is_complete(manifest)
+        print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
+        if not args.no_report and done:
+            write_report(out)
+    if not args.no_report:
         path = write_report(args.out)
-        note = "" if is_complete(manifest) else " (partial: not every chunk is done)"
+        note = "" if complete else " (partial: not every chunk is done)"
         print(f"wrote {path}{note}", file=sys.stderr)
 
 
 def _add_report(sub) -> None:
-    p = sub.add_parser("report", help="write DIR/report.md and its figures from a results directory")
+    p = sub.add_parser(
+        "report", help="write DIR/report.md and its figures from a results directory"
+    )
     p.add_argument("dir", type=Path)
     p.set_defaults(run=_run_report)
 
@@ -227,18 +289,37 @@ def _add_replay(sub) -> None:
     p = sub.add_parser(
         "replay", help="real MIT pushes through the MVT vote and the CoM-region update (issue 7)"
     )
-    p.add_argument("paths", type=Path, nargs="+", metavar="PATH",
-                   help="raw recordings (motion_surface=...json) and real_push_endpoints_*.json")
-    p.add_argument("--mu-p", type=float, default=0.25,
-                   help="assumed pusher-object friction for the vote (default 0.25)")
+    p.add_argument(
+        "paths",
+        type=Path,
+        nargs="+",
+        metavar="PATH",
+        help="raw recordings (motion_surface=...json) and real_push_endpoints_*.json",
+    )
+    p.add_argument(
+        "--mu-p",
+        type=float,
+        default=0.25,
+        help="assumed pusher-object friction for the vote (default 0.25)",
+    )
     p.add_argument("--d-e-mm", type=float, default=2.0, help="contact bound d_e (default 2 mm)")
-    p.add_argument("--theta-e-deg", type=float, default=3.0,
-                   help="push-direction bound theta_e (default 3 deg)")
-    p.add_argument("--delta-deg", type=float, default=1.0,
-                   help="assumed normal error delta (default 1 deg)")
-    p.add_argument("--sim-sample", type=int, default=100, metavar="N",
-                   help="simulate up to N non-corner pushes per file on a grid of pressure models "
-                   "and frictions (default 100; 0 skips the simulation)")
+    p.add_argument(
+        "--theta-e-deg",
+        type=float,
+        default=3.0,
+        help="push-direction bound theta_e (default 3 deg)",
+    )
+    p.add_argument(
+        "--delta-deg", type=float, default=1.0, help="assumed normal error delta (default 1 deg)"
+    )
+    p.add_argument(
+        "--sim-sample",
+        type=int,
+        default=100,
+        metavar="N",
+        help="simulate up to N non-corner pushes per file on a grid of pressure models "
+        "and frictions (default 100; 0 skips the simulation)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_replay)
 
@@ -278,22 +359,42 @@ def _run_replay(args) -> None:
 def _add_push(sub) -> None:
     p = sub.add_parser("push", help="simulate one straight-line push, all in the object frame")
     p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
-    p.add_argument("--contact-mm", type=parse_point_mm, required=True, metavar="X,Y",
-                   help="contact point; projected onto the outline (at most 5 mm away)")
-    p.add_argument("--direction-deg", type=float,
-                   help="push direction from +x, counter-clockwise (default: inward normal)")
-    p.add_argument("--com-mm", type=parse_point_mm, metavar="X,Y",
-                   help="true CoM (default: the outline centroid)")
-    p.add_argument("--config", help="lead-block configuration for mass and inertia (default: "
-                   "the shell alone)")
+    p.add_argument(
+        "--contact-mm",
+        type=parse_point_mm,
+        required=True,
+        metavar="X,Y",
+        help="contact point; projected onto the outline (at most 5 mm away)",
+    )
+    p.add_argument(
+        "--direction-deg",
+        type=float,
+        help="push direction from +x, counter-clockwise (default: inward normal)",
+    )
+    p.add_argument(
+        "--com-mm",
+        type=parse_point_mm,
+        metavar="X,Y",
+        help="true CoM (default: the outline centroid)",
+    )
+    p.add_argument(
+        "--config", help="lead-block configuration for mass and inertia (default: the shell alone)"
+    )
     p.add_argument("--mu-p", type=float, default=0.4, help="pusher-object friction (0.4)")
     p.add_argument("--mu-g", type=float, default=0.4, help="object-ground friction (0.4)")
     p.add_argument("--speed-mm-s", type=float, default=50.0, help="finger speed (50)")
     p.add_argument("--distance-mm", type=float, default=50.0, help="push distance (50)")
-    p.add_argument("--pressure", choices=("corners", "pads"), default="pads",
-                   help="ground pressure model (default pads)")
-    p.add_argument("--engine", choices=("mjx", "mujoco"),
-                   help="physics engine (default: mujoco on CPU, mjx on an accelerator)")
+    p.add_argument(
+        "--pressure",
+        choices=("corners", "pads"),
+        default="pads",
+        help="ground pressure model (default pads)",
+    )
+    p.add_argument(
+        "--engine",
+        choices=("mjx", "mujoco"),
+        help="physics engine (default: mujoco on CPU, mjx on an accelerator)",
+    )
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
     p.set_defaults(run=_run_push)
 
@@ -325,12 +426,22 @@ def _run_push(args) -> None:
         direction = np.array([math.cos(a), math.sin(a)])
     com = np.zeros(2) if args.com_mm is None else np.asarray(args.com_mm)
     if not spec.polygon.convex_hull.buffer(1e-9).contains(Point(com)):
-        raise input_error("command line", "--com-mm", "a CoM inside the object's convex hull",
-                          f"{com[0] * 1e3:g},{com[1] * 1e3:g}")
-    params = physics.make_params(spec, 1, config=args.config, com=com, mu_p=args.mu_p,
-                                 mu_g=args.mu_g, speed=args.speed_mm_s * 1e-3)
-    pushes = physics.finger_pushes(contact[None], direction[None],
-                                   distance=args.distance_mm * 1e-3)
+        raise input_error(
+            "command line",
+            "--com-mm",
+            "a CoM inside the object's convex hull",
+            f"{com[0] * 1e3:g},{com[1] * 1e3:g}",
+        )
+    params = physics.make_params(
+        spec,
+        1,
+        config=args.config,
+        com=com,
+        mu_p=args.mu_p,
+        mu_g=args.mu_g,
+        speed=args.speed_mm_s * 1e-3,
+    )
+    pushes = physics.finger_pushes(contact[None], direction[None], distance=args.distance_mm * 1e-3)
     engine = args.engine or physics.default_engine()
     out = physics.push(scene, params, pushes, engine=engine)
     row = {
@@ -354,13 +465,19 @@ def _run_push(args) -> None:
     if args.json:
         print_json(row)
         return
-    print(f"{spec.name}: push at ({row['contact_mm'][0]:.1f}, {row['contact_mm'][1]:.1f}) mm, "
-          f"{row['direction_deg']:.1f} deg, {args.speed_mm_s:g} mm/s, {engine}, {args.pressure}")
-    print(f"  dtheta {row['dtheta_deg']:+.2f} deg, displacement ({row['dx_mm']:+.2f}, "
-          f"{row['dy_mm']:+.2f}) mm, initial sense {row['initial_sense']:+d}, "
-          f"slid {row['slid_mm']:+.2f} mm")
-    print(f"  contact lost {row['contact_lost']}, max penetration "
-          f"{row['max_penetration_mm']:.3f} mm, broken {row['broken']}")
+    print(
+        f"{spec.name}: push at ({row['contact_mm'][0]:.1f}, {row['contact_mm'][1]:.1f}) mm, "
+        f"{row['direction_deg']:.1f} deg, {args.speed_mm_s:g} mm/s, {engine}, {args.pressure}"
+    )
+    print(
+        f"  dtheta {row['dtheta_deg']:+.2f} deg, displacement ({row['dx_mm']:+.2f}, "
+        f"{row['dy_mm']:+.2f}) mm, initial sense {row['initial_sense']:+d}, "
+        f"slid {row['slid_mm']:+.2f} mm"
+    )
+    print(
+        f"  contact lost {row['contact_lost']}, max penetration "
+        f"{row['max_penetration_mm']:.3f} mm, broken {row['broken']}"
+    )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -303,7 +303,9 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
         actual_dir = np.asarray(voting.rotate(jnp.asarray(direction), jnp.asarray(turn)))
         sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
         nan = np.full(len(s), np.nan)
-        return PushResult(actual, actual_dir, nan, sense, np.zeros(len(s), bool), np.full((len(s), 2), np.nan))
+        return PushResult(
+            actual, actual_dir, nan, sense, np.zeros(len(s), bool), np.full((len(s), 2), np.nan)
+        )
 
     return push
 
@@ -325,6 +327,7 @@ def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str
             dtheta,
             sense,
             np.asarray(out.broken, bool),
+            np.asarray(out.displacement, dtype=float),
         )
 
     return run

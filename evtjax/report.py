@@ -99,10 +99,18 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def write_report(out_dir: Path) -> Path:
-    """DIR/report.md with PNG figures beside it, from DIR/results.parquet and the manifest."""
-    from evtjax.study import read_manifest, read_results
+    """DIR/report.md with PNG figures beside it, from DIR/results.parquet and the manifest; for
+    a suite (DIR/<part>/ study directories) the parts' reports one after the other."""
+    import json
+
+    from evtjax.study import MANIFEST, SUITE, read_manifest, read_results
 
     out_dir = Path(out_dir)
+    if not (out_dir / MANIFEST).exists() and (out_dir / SUITE).exists():
+        names = json.loads((out_dir / SUITE).read_text())["parts"]
+        return _write_suite_report(
+            out_dir, [out_dir / n for n in names if (out_dir / n / MANIFEST).exists()]
+        )
     manifest = read_manifest(out_dir)
     results = read_results(out_dir)
     n = len(results["trial"])
@@ -131,6 +139,30 @@ def write_report(out_dir: Path) -> Path:
     section = REPORT_SECTIONS.get(manifest["experiment"])
     if section is not None:
         lines += section(results, ~broken, out_dir)
+    path = out_dir / "report.md"
+    tmp = out_dir / ".report.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def _write_suite_report(out_dir: Path, parts: list[Path]) -> Path:
+    import re
+
+    lines = [f"# Suite `{out_dir.name}`: {len(parts)} studies", ""]
+    lines += [f"- [{p.name}](#{p.name}) (`{p.name}/report.md`)" for p in parts] + [""]
+    for part in parts:
+        report = part / "report.md"
+        if not report.exists():
+            write_report(part)
+        text = report.read_text()
+        text = re.sub(
+            r"\]\(([^)#:/][^):]*\.png)\)", lambda m, d=part.name: f"]({d}/{m.group(1)})", text
+        )
+        text = text.replace("\n## ", "\n### ").replace(
+            "# Study", f'<a id="{part.name}"></a>\n## Study', 1
+        )
+        lines += [text, ""]
     path = out_dir / "report.md"
     tmp = out_dir / ".report.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")

@@ -72,6 +72,7 @@ class Study:
     chunk_size: int
     seed: int
     values: Mapping[str, Any]
+    part: bool = False  # one part of a suite file: it runs into DIR/<name>/
 
     @property
     def chunks_per_object(self) -> int:
@@ -104,12 +105,14 @@ TOP_LEVEL = {
 }
 
 
-def load_study(path: str | Path) -> Study:
+def load_studies(path: str | Path) -> list[Study]:
     """Reads and validates a whole study file before any work starts; raises EvtjaxError naming
-    the file and the field."""
-    from evtjax.experiments import EXPERIMENTS
-    from evtjax.objects import load_library
+    the file and the field.
 
+    A file is one study, or a suite: top-level `name`/`description`, defaults for the parts
+    (objects, trials, chunk_size, seed) and `[[parts]]`, each a study table of its own that
+    runs into DIR/<part name>/.
+    """
     path = Path(path)
     try:
         text = path.read_bytes()
@@ -119,42 +122,82 @@ def load_study(path: str | Path) -> Study:
         raw = tomllib.loads(text.decode())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise EvtjaxError(f"{path}: not valid TOML: {err}") from None
+    text_hash = hashlib.sha256(text).hexdigest()
+    if "parts" not in raw:
+        return [_parse_study(raw, path, text_hash, "")]
+    parts = raw["parts"]
+    if not isinstance(parts, list) or not parts or not all(isinstance(p, dict) for p in parts):
+        raise input_error(path, "parts", "an array of tables [[parts]]")
+    inherited = ("objects", "trials", "chunk_size", "seed")
+    for key in raw:
+        if key not in ("name", "description", "parts", *inherited):
+            raise input_error(
+                path, key, f"one of the keys name, description, parts, {', '.join(inherited)}"
+            )
+    studies = []
+    for i, part in enumerate(parts):
+        table = {k: raw[k] for k in inherited if k in raw} | part
+        studies.append(_parse_study(table, path, text_hash, f"parts[{i}]."))
+    names = [s.name for s in studies]
+    if len(set(names)) != len(names):
+        raise input_error(path, "parts", "parts with different names", names)
+    return studies
+
+
+def load_study(path: str | Path) -> Study:
+    """The one study of a file that is not a suite."""
+    studies = load_studies(path)
+    if len(studies) != 1:
+        raise EvtjaxError(f"{path}: holds {len(studies)} parts; run it with `evtjax run`")
+    return studies[0]
+
+
+def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
+    from evtjax.experiments import EXPERIMENTS
+    from evtjax.objects import load_library
 
     top = {}
     for key, field in TOP_LEVEL.items():
         if key not in raw:
             if field.default is None:
-                raise input_error(path, key, f"a value ({field.help})")
+                raise input_error(path, prefix + key, f"a value ({field.help})")
             top[key] = field.default
     sections = {k: v for k, v in raw.items() if isinstance(v, dict)}
     for key, value in raw.items():
         if key in sections:
             continue
         if key not in TOP_LEVEL:
-            raise input_error(path, key, f"one of the keys {', '.join(TOP_LEVEL)} or a [section]")
+            raise input_error(
+                path, prefix + key, f"one of the keys {', '.join(TOP_LEVEL)} or a [section]"
+            )
         top[key] = value
 
     for key in ("name", "experiment", "description"):
         if not isinstance(top[key], str):
-            raise input_error(path, key, "a string", top[key])
+            raise input_error(path, prefix + key, "a string", top[key])
     experiment = EXPERIMENTS.get(top["experiment"])
     if experiment is None:
-        raise input_error(path, "experiment", f"one of {', '.join(EXPERIMENTS)}", top["experiment"])
+        raise input_error(
+            path, prefix + "experiment", f"one of {', '.join(EXPERIMENTS)}", top["experiment"]
+        )
     for key in ("trials", "chunk_size", "seed"):
-        top[key] = _parse_value(TOP_LEVEL[key], top[key], path, key)
+        top[key] = _parse_value(TOP_LEVEL[key], top[key], path, prefix + key)
     objects = top["objects"]
     if isinstance(objects, str):
         objects = [objects]
     if not (isinstance(objects, list) and objects and all(isinstance(o, str) for o in objects)):
-        raise input_error(path, "objects", "a non-empty list of object names", objects)
+        raise input_error(path, prefix + "objects", "a non-empty list of object names", objects)
     library = load_library()
     for i, name in enumerate(objects):
         if name not in library:
             raise input_error(
-                path, f"objects[{i}]", f"an object of the library ({', '.join(library)})", name
+                path,
+                f"{prefix}objects[{i}]",
+                f"an object of the library ({', '.join(library)})",
+                name,
             )
     if len(set(objects)) != len(objects):
-        raise input_error(path, "objects", "each object once", objects)
+        raise input_error(path, prefix + "objects", "each object once", objects)
 
     fields = experiment.fields
     known_sections = {name.split(".")[0] for name in fields}
@@ -163,21 +206,21 @@ def load_study(path: str | Path) -> Study:
         if section not in known_sections:
             raise input_error(
                 path,
-                section,
+                prefix + section,
                 f"a section the experiment {top['experiment']!r} takes ({', '.join(sorted(known_sections))})",
             )
         for key, value in table.items():
             name = f"{section}.{key}"
             if name not in fields:
                 allowed = sorted(n.split(".", 1)[1] for n in fields if n.startswith(section + "."))
-                raise input_error(path, name, f"one of the keys {', '.join(allowed)}")
-            values[name] = _parse_value(fields[name], value, path, name)
+                raise input_error(path, prefix + name, f"one of the keys {', '.join(allowed)}")
+            values[name] = _parse_value(fields[name], value, path, prefix + name)
     for name, field in fields.items():
         if name not in values:
-            values[name] = _parse_value(field, field.default, path, name)
+            values[name] = _parse_value(field, field.default, path, prefix + name)
     study = Study(
         path=path,
-        text_hash=hashlib.sha256(text).hexdigest(),
+        text_hash=text_hash,
         name=top["name"],
         experiment=top["experiment"],
         objects=tuple(objects),
@@ -185,6 +228,7 @@ def load_study(path: str | Path) -> Study:
         chunk_size=top["chunk_size"],
         seed=top["seed"],
         values=values,
+        part=prefix != "",
     )
     experiment.validate(study, library)
     return study
@@ -379,6 +423,18 @@ def _open_run(study: Study, out_dir: Path) -> dict:
             "restore the file or run into a new directory"
         )
     return manifest
+
+
+SUITE = "suite.json"
+
+
+def write_suite_index(out_dir: Path, studies: list[Study]) -> None:
+    """DIR/suite.json: the parts of a suite file in file order (their directories are DIR/<name>)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(
+        out_dir / SUITE, {"study_file": str(studies[0].path), "parts": [s.name for s in studies]}
+    )
 
 
 def rebuild_results(out_dir: Path) -> int:

@@ -15,7 +15,7 @@ import pytest
 
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
-from evtjax.study import MANIFEST, RESULTS, load_study, read_results, run_study
+from evtjax.study import MANIFEST, RESULTS, load_studies, load_study, read_results, run_study
 
 TINY = """\
 # A tiny study for the tests.
@@ -163,8 +163,8 @@ def test_shipped_studies_validate():
     studies = sorted((Path(__file__).resolve().parents[1] / "studies").glob("*.toml"))
     assert studies, "no studies shipped"
     for path in studies:
-        study = load_study(path)
-        assert study.n_chunks >= 1
+        for study in load_studies(path):
+            assert study.n_chunks >= 1
         header = path.read_text().splitlines()[0]
         assert header.startswith("#"), f"{path}: needs a header comment"
 
@@ -183,3 +183,49 @@ def test_merge_refuses_different_studies(study_file, tmp_path, capsys):
     assert main(["merge", str(a), str(b), "--out", str(tmp_path / "m")]) == 2
     assert "differs" in capsys.readouterr().err
     shutil.rmtree(tmp_path / "m", ignore_errors=True)
+
+
+SUITE = """\
+# A suite of two parts sharing objects and seed.
+name = "suite"
+objects = ["rectangle"]
+trials = 4
+chunk_size = 4
+seed = 2
+
+[[parts]]
+name = "b_votes"
+experiment = "single_push"
+[parts.physics]
+engine = "mvt"
+
+[[parts]]
+name = "a_estimates"
+experiment = "com_estimation"
+[parts.physics]
+engine = "mvt"
+[parts.normals]
+source = "exact"
+[parts.algorithm]
+pushes = 2
+grid = 64
+"""
+
+
+def test_suite_runs_every_part_and_reports_in_file_order(tmp_path):
+    path = tmp_path / "suite.toml"
+    path.write_text(SUITE)
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    assert len(read_results(out / "b_votes")["trial"]) == 4
+    assert read_results(out / "a_estimates")["evt_contained"].all()
+    report = (out / "report.md").read_text()
+    assert report.index("b_votes") < report.index("a_estimates")
+    assert "](a_estimates/error_vs_pushes.png)" in report
+
+
+def test_suite_part_errors_name_the_part(tmp_path, capsys):
+    path = tmp_path / "suite.toml"
+    path.write_text(SUITE.replace("pushes = 2", "pushes = 0"))
+    assert main(["run", str(path), "--out", str(tmp_path / "x")]) == 2
+    assert ": parts[1].algorithm.pushes: expected an integer in [1, 64]" in capsys.readouterr().err
