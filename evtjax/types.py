@@ -10,6 +10,41 @@ import jax
 
 # --- region ----------------------------------------------------------------------------------
 
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RegionGrid:
+    """Static geometry of the N x N raster that holds a CoM region, in O.
+
+    Cell (j, i) (row j = y index, column i = x index) is the closed square
+    [x0 + i h, x0 + (i + 1) h] x [y0 + j h, y0 + (j + 1) h].
+    origin: (2,) m, (x0, y0), the lower-left corner of cell (0, 0).
+    h: () m, the side of a cell.
+    n: cells per side, a multiple of 32 (static: a different n compiles anew).
+    """
+
+    origin: jax.Array
+    h: jax.Array
+    n: int = dataclasses.field(metadata=dict(static=True))
+
+    @property
+    def words(self) -> int:
+        """uint32 words per row of a Region's bit mask."""
+        return self.n // 32
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Region:
+    """A CoM region A_CoM as a bit-packed conservative raster on a RegionGrid.
+
+    bits: (N, N // 32) uint32; bit b of word k in row j is cell (j, 32 k + b), set when the
+    region touches that cell's closed square. A 256 x 256 region is 8 KB.
+    """
+
+    bits: jax.Array
+
+
 # --- perception ------------------------------------------------------------------------------
 
 
@@ -209,3 +244,36 @@ class Band:
     left: Line
     right: Line
 
+
+
+# --- replay ----------------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RealPushes:
+    """Real pushes of one object (evtjax.replay), each in the object frame O at its push start.
+
+    tip_start: (2,) m, the tip centre at the start. gap: () m, its signed distance from the
+        outline (positive outside; about the tip radius when the tip starts at contact).
+    contact: (2,) m, the tip start projected onto the outline.
+    normal: (2,) unit, the inward contact normal (the side's; at a corner, tip centre to vertex).
+    corner: () bool, the contact lies within replay.CORNER_RADIUS_M of an outline vertex.
+    direction: (2,) unit, the push direction. push_angle: () rad, the direction's angle from the
+        normal (counter-clockwise positive). travel: () m, the tip's travel, start to end.
+    speed: () m/s, the tip speed (measured median, or the file's nominal speed).
+    dtheta: () rad, final minus initial yaw (counter-clockwise positive, unwrapped).
+    displacement: (2,) m, motion of the origin of O, in O at the start.
+    """
+
+    tip_start: jax.Array
+    gap: jax.Array
+    contact: jax.Array
+    normal: jax.Array
+    corner: jax.Array
+    direction: jax.Array
+    push_angle: jax.Array
+    travel: jax.Array
+    speed: jax.Array
+    dtheta: jax.Array
+    displacement: jax.Array
