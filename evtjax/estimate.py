@@ -26,6 +26,7 @@ from evtjax.objects import ObjectSpec
 from evtjax.types import Band, Contacts, Region, RegionGrid
 
 VARIANTS = ("band", "evt1")
+SCORE_GROUP = 8  # trials scored together (see choose_pushes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,7 +126,8 @@ def score_candidates(
 ):
     """One trial: (M,) weighted scores (-inf for invalid candidates) and (M, 3) split areas."""
     bands = candidate_bands(contacts, variant, d_e, theta_e)
-    areas = jax.vmap(voting.split_areas, in_axes=(None, None, 0))(grid, a_com, bands)
+    prefix = region.word_prefix(a_com)
+    areas = jax.vmap(voting.split_areas, in_axes=(None, None, None, 0))(grid, a_com, prefix, bands)
     _, axes = region.principal_axes(grid, a_com)
     minor = axes[:, 0]
     s_split = jax.vmap(voting.split_score)(areas)
@@ -147,7 +149,9 @@ def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights):
         worst_keep = jnp.maximum(total - left, total - right) / jnp.maximum(total, 1e-30)
         return best, score[best], worst_keep
 
-    return jax.vmap(one)(regions, contacts)
+    # Trials in small vmapped groups, one group after another: each group's regions and
+    # candidates stay in cache while all its candidates are scored.
+    return jax.lax.map(lambda x: one(*x), (regions, contacts), batch_size=SCORE_GROUP)
 
 
 @functools.partial(jax.jit, static_argnames=("variant",))

@@ -397,13 +397,41 @@ def area(grid: RegionGrid, region: Region) -> jax.Array:
 
 
 @jax.jit
+def word_prefix(region: Region) -> jax.Array:
+    """(N, N // 32 + 1) int32: set cells in each row before each word boundary. With it, the
+    cells of a row in any run [first, end) cost two word lookups and two popcounts, so a push
+    score never builds a mask (compute it once per region, share it across candidates)."""
+    counts = _popcount(region.bits)
+    return jnp.concatenate(
+        [jnp.zeros((counts.shape[0], 1), jnp.int32), jnp.cumsum(counts, axis=1)], axis=1
+    )
+
+
+def _cells_before(bits: jax.Array, prefix: jax.Array, col: jax.Array) -> jax.Array:
+    """(N,) int32: set cells of row j in columns < col[j] (0 <= col <= N)."""
+    k = col // 32
+    word = jnp.take_along_axis(bits, jnp.clip(k, 0, bits.shape[1] - 1)[:, None], axis=1)[:, 0]
+    below = jax.lax.shift_left(jnp.uint32(1), (col % 32).astype(jnp.uint32)) - jnp.uint32(1)
+    return jnp.take_along_axis(prefix, k[:, None], axis=1)[:, 0] + _popcount(word & below)
+
+
+def _run_area(grid: RegionGrid, region: Region, prefix, first, end) -> jax.Array:
+    if prefix is None:
+        prefix = word_prefix(region)
+    inside = _cells_before(region.bits, prefix, end) - _cells_before(region.bits, prefix, first)
+    count = jnp.sum(jnp.where(end > first, inside, 0))
+    return count.astype(jnp.float32) * grid.h**2
+
+
+@jax.jit
 def area_in_half_plane(
-    grid: RegionGrid, region: Region, point: jax.Array, direction: jax.Array, side
+    grid: RegionGrid, region: Region, point: jax.Array, direction: jax.Array, side, prefix=None
 ) -> jax.Array:
     """() m^2, area(intersect(region, half_plane(grid, point, direction, side))), fused: the
-    half-plane's words are built, masked and counted without writing a region (push scores)."""
-    words = _half_plane_words(grid, point, direction, side)
-    return jnp.sum(_popcount(region.bits & words)).astype(jnp.float32) * grid.h**2
+    half-plane's run per row is counted against the region's `word_prefix` (computed here when
+    not given) without building words (push scores)."""
+    first, end = _half_plane_runs(grid, point, direction, side)
+    return _run_area(grid, region, prefix, first, end)
 
 
 @jax.jit
@@ -414,11 +442,50 @@ def area_in_band(
     d_left: jax.Array,
     p_right: jax.Array,
     d_right: jax.Array,
+    prefix=None,
 ) -> jax.Array:
     """() m^2, area(intersect(region, band(grid, p_left, d_left, p_right, d_right))), fused."""
-    rows = _two_line_rows(grid, p_left, d_left, -1.0, p_right, d_right, 1.0)
-    words = _rows_to_words(grid, *rows)
-    return jnp.sum(_popcount(region.bits & words)).astype(jnp.float32) * grid.h**2
+    umin, umax = _two_line_rows(grid, p_left, d_left, -1.0, p_right, d_right, 1.0)
+    first, end = _runs(umin, umax, grid.n)
+    return _run_area(grid, region, prefix, first, end)
+
+
+@jax.jit
+def band_split_areas(
+    grid: RegionGrid,
+    region: Region,
+    prefix: jax.Array,
+    p_left: jax.Array,
+    d_left: jax.Array,
+    p_right: jax.Array,
+    d_right: jax.Array,
+) -> jax.Array:
+    """(3,) m^2: a region's cells left of the left ray's line, in the band between the lines,
+    and right of the right ray's line (the push scores of Eq. 2/3, for many candidates against
+    one region). prefix: the region's `word_prefix`.
+
+    Each piece is counted from its half-planes' row runs; the band's runs are the intersection
+    of its two half-planes' runs, which is the band's own conservative raster except in the
+    rows next to the lines' crossing (a cell or two more there): the same counts as
+    `area_in_half_plane` for the sides, and at least `area_in_band` for the middle.
+    """
+
+    def count(first, end):
+        inside = _cells_before(region.bits, prefix, end) - _cells_before(region.bits, prefix, first)
+        return jnp.sum(jnp.where(end > first, inside, 0))
+
+    f_ll, e_ll = _half_plane_runs(grid, p_left, d_left, 1.0)
+    f_lr, e_lr = _half_plane_runs(grid, p_left, d_left, -1.0)
+    f_rl, e_rl = _half_plane_runs(grid, p_right, d_right, 1.0)
+    f_rr, e_rr = _half_plane_runs(grid, p_right, d_right, -1.0)
+    cells = jnp.stack(
+        [
+            count(f_ll, e_ll),
+            count(jnp.maximum(f_lr, f_rl), jnp.minimum(e_lr, e_rl)),
+            count(f_rr, e_rr),
+        ]
+    )
+    return cells.astype(jnp.float32) * grid.h**2
 
 
 def _row_moments(bits: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -139,15 +139,13 @@ def update_region(grid: RegionGrid, a_com: Region, b: Band, sense: jax.Array) ->
     return region.intersect(a_com, Region(keep))
 
 
-def split_areas(grid: RegionGrid, a_com: Region, b: Band) -> jax.Array:
+def split_areas(grid: RegionGrid, a_com: Region, prefix: jax.Array, b: Band) -> jax.Array:
     """(3,) m^2: the parts of A_CoM left of the band (A_l, cut by a clockwise observation),
-    inside it (kept whatever happens) and right of it (A_r, cut by a counter-clockwise one)."""
-    left = region.area_in_half_plane(grid, a_com, b.left.point, b.left.direction, 1.0)
-    inside = region.area_in_band(
-        grid, a_com, b.left.point, b.left.direction, b.right.point, b.right.direction
+    inside it (kept whatever happens) and right of it (A_r, cut by a counter-clockwise one).
+    prefix: A_CoM's `region.word_prefix`, shared by all candidates of a round."""
+    return region.band_split_areas(
+        grid, a_com, prefix, b.left.point, b.left.direction, b.right.point, b.right.direction
     )
-    right = region.area_in_half_plane(grid, a_com, b.right.point, b.right.direction, -1.0)
-    return jnp.stack([left, inside, right])
 
 
 def split_score(areas: jax.Array) -> jax.Array:

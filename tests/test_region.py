@@ -531,6 +531,25 @@ def test_fused_areas_equal_area_of_intersection(grid_small, cases_small):
         assert float(fused) == float(plain)
 
 
+def test_band_split_areas_match_the_fused_areas(grid_small, cases_small):
+    """The push-score split (left of L, band, right of R) counts the same sides as
+    area_in_half_plane, and a band of at least area_in_band, at most a few cells per row more
+    (only near the lines' crossing)."""
+    rng = np.random.default_rng(23)
+    h2 = float(grid_small.h) ** 2
+    for raster, _, _, _ in cases_small[:60]:
+        rays = [jnp.asarray(v) for v in _band_rays(rng, grid_small, _square_hull(0.05))]
+        prefix = R.word_prefix(raster)
+        left, inside, right = (
+            float(a) for a in R.band_split_areas(grid_small, raster, prefix, *rays)
+        )
+        assert left == float(R.area_in_half_plane(grid_small, raster, rays[0], rays[1], 1.0))
+        assert right == float(R.area_in_half_plane(grid_small, raster, rays[2], rays[3], -1.0))
+        exact_band = float(R.area_in_band(grid_small, raster, *rays))
+        assert exact_band <= inside + 1e-12
+        assert inside <= exact_band + 6 * h2
+
+
 def test_mask_round_trip_outline_and_cell_centres(grid_small, cases_small):
     centres = np.asarray(R.cell_centres(grid_small))
     x0, y0, h = _grid_numbers(grid_small)

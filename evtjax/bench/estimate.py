@@ -71,7 +71,9 @@ def _shapely_round(spec, batch: int, m: int, repeats: int):
 
     def half_plane(p, d, side):
         normal = side * np.stack([-d[:, 1], d[:, 0]], axis=1)  # towards the kept side
-        corners = np.stack([p - far * d, p + far * d, p + far * d + far * normal, p - far * d + far * normal], 1)
+        corners = np.stack(
+            [p - far * d, p + far * d, p + far * d + far * normal, p - far * d + far * normal], 1
+        )
         return shapely.polygons(corners)
 
     hull = shapely.Polygon(spec.hull)
@@ -119,7 +121,9 @@ def run(args) -> None:
 
     spec = get_object(args.object)
     raster, compile_s, raster_out = _raster_round(spec, args.trials, args.candidates, args.repeats)
-    reference, shapely_out = _shapely_round(spec, args.trials, args.candidates, max(1, args.repeats // 2))
+    reference, shapely_out = _shapely_round(
+        spec, args.trials, args.candidates, max(1, args.repeats // 2)
+    )
     # Same round, same answer: the raster areas cover the exact ones.
     grid = region.make_grid([spec.hull])[0]
     import jax
@@ -134,14 +138,20 @@ def run(args) -> None:
         "shapely_rounds_per_s": reference,
         "ratio": raster / reference,
         "raster_compile_s": compile_s,
-        "raster_over_exact_area_median": float(np.median(raster_area / np.maximum(exact_area, 1e-30))),
+        "raster_over_exact_area_median": float(
+            np.median(raster_area / np.maximum(exact_area, 1e-30))
+        ),
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return
-    print(f"Algorithm 1 round ({args.candidates} candidates scored + 1 update) for {args.trials} trials, "
-          f"{args.object}, 256 x 256 raster")
-    print(f"  raster (jit, vmapped) : {raster:10.1f} trial-rounds/s   (compile {compile_s:.1f} s)")
+    print(
+        f"Algorithm 1 round ({args.candidates} candidates scored + 1 update) for {args.trials} trials, "
+        f"{args.object}, 256 x 256 raster"
+    )
+    print(f"  raster (jit)          : {raster:10.1f} trial-rounds/s   (compile {compile_s:.1f} s)")
     print(f"  shapely 2 vectorised  : {reference:10.1f} trial-rounds/s")
     print(f"  ratio                 : {raster / reference:10.1f}x")
-    print(f"  raster / exact area after the round (median): {result['raster_over_exact_area_median']:.4f}")
+    print(
+        f"  raster / exact area after the round (median): {result['raster_over_exact_area_median']:.4f}"
+    )
