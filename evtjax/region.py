@@ -460,29 +460,29 @@ def band_split_areas(
     p_right: jax.Array,
     d_right: jax.Array,
 ) -> jax.Array:
-    """(3,) m^2: a region's cells left of the left ray's line, in the band between the lines,
-    and right of the right ray's line (the push scores of Eq. 2/3, for many candidates against
-    one region). prefix: the region's `word_prefix`.
+    """(3,) m^2: what a push with this band removes from a region or keeps (the push scores of
+    Eq. 2/3, for many candidates against one region). prefix: the region's `word_prefix`.
 
-    Each piece is counted from its half-planes' row runs; the band's runs are the intersection
-    of its two half-planes' runs, which is the band's own conservative raster except in the
-    rows next to the lines' crossing (a cell or two more there): the same counts as
-    `area_in_half_plane` for the sides, and at least `area_in_band` for the middle.
+    [0]: the cells wholly left of the left ray's line (they touch none of its right side: what
+    a clockwise sense cuts away, A_l); [1]: the cells of the band, right of the left line and
+    left of the right one (all a pure translation keeps); [2]: the cells wholly right of the
+    right line (what a counter-clockwise sense cuts away, A_r). Counting from row runs: the
+    band's runs are the intersection of its two half-planes' runs, its own conservative raster
+    except in the rows next to the lines' crossing (a cell or two more there).
     """
 
     def count(first, end):
         inside = _cells_before(region.bits, prefix, end) - _cells_before(region.bits, prefix, first)
         return jnp.sum(jnp.where(end > first, inside, 0))
 
-    f_ll, e_ll = _half_plane_runs(grid, p_left, d_left, 1.0)
+    total = prefix[:, -1].sum()
     f_lr, e_lr = _half_plane_runs(grid, p_left, d_left, -1.0)
     f_rl, e_rl = _half_plane_runs(grid, p_right, d_right, 1.0)
-    f_rr, e_rr = _half_plane_runs(grid, p_right, d_right, -1.0)
     cells = jnp.stack(
         [
-            count(f_ll, e_ll),
+            total - count(f_lr, e_lr),
             count(jnp.maximum(f_lr, f_rl), jnp.minimum(e_lr, e_rl)),
-            count(f_rr, e_rr),
+            total - count(f_rl, e_rl),
         ]
     )
     return cells.astype(jnp.float32) * grid.h**2

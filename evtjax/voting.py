@@ -140,9 +140,10 @@ def update_region(grid: RegionGrid, a_com: Region, b: Band, sense: jax.Array) ->
 
 
 def split_areas(grid: RegionGrid, a_com: Region, prefix: jax.Array, b: Band) -> jax.Array:
-    """(3,) m^2: the parts of A_CoM left of the band (A_l, cut by a clockwise observation),
-    inside it (kept whatever happens) and right of it (A_r, cut by a counter-clockwise one).
-    prefix: A_CoM's `region.word_prefix`, shared by all candidates of a round."""
+    """(3,) m^2: the parts of A_CoM wholly left of the band (A_l, cut away by a clockwise
+    observation), in it (kept whatever happens) and wholly right of it (A_r, cut away by a
+    counter-clockwise one), as the raster update would cut them. prefix: A_CoM's
+    `region.word_prefix`, shared by all candidates of a round."""
     return region.band_split_areas(
         grid, a_com, prefix, b.left.point, b.left.direction, b.right.point, b.right.direction
     )

@@ -532,9 +532,9 @@ def test_fused_areas_equal_area_of_intersection(grid_small, cases_small):
 
 
 def test_band_split_areas_match_the_fused_areas(grid_small, cases_small):
-    """The push-score split (left of L, band, right of R) counts the same sides as
-    area_in_half_plane, and a band of at least area_in_band, at most a few cells per row more
-    (only near the lines' crossing)."""
+    """The push-score split counts the cells wholly left of L and wholly right of R (all but
+    those touching the other side), and a band of at least area_in_band, at most a few cells
+    more (only near the lines' crossing)."""
     rng = np.random.default_rng(23)
     h2 = float(grid_small.h) ** 2
     for raster, _, _, _ in cases_small[:60]:
@@ -543,8 +543,13 @@ def test_band_split_areas_match_the_fused_areas(grid_small, cases_small):
         left, inside, right = (
             float(a) for a in R.band_split_areas(grid_small, raster, prefix, *rays)
         )
-        assert left == float(R.area_in_half_plane(grid_small, raster, rays[0], rays[1], 1.0))
-        assert right == float(R.area_in_half_plane(grid_small, raster, rays[2], rays[3], -1.0))
+        total = float(R.area(grid_small, raster))
+        touching_right_of_l = float(
+            R.area_in_half_plane(grid_small, raster, rays[0], rays[1], -1.0)
+        )
+        touching_left_of_r = float(R.area_in_half_plane(grid_small, raster, rays[2], rays[3], 1.0))
+        assert left == pytest.approx(total - touching_right_of_l, rel=1e-5, abs=1e-3 * h2)
+        assert right == pytest.approx(total - touching_left_of_r, rel=1e-5, abs=1e-3 * h2)
         exact_band = float(R.area_in_band(grid_small, raster, *rays))
         assert exact_band <= inside + 1e-12
         assert inside <= exact_band + 6 * h2

@@ -1,0 +1,168 @@
+"""Algorithm 1 batched over trials: containment, shrinking regions, the paper's accuracy, the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from evtjax import region
+from evtjax.cli import main
+from evtjax.estimate import (
+    EstimateConfig,
+    choose_pushes,
+    mvt_push_fn,
+    outline_contacts,
+    physics_push_fn,
+    run_algorithm1,
+)
+from evtjax.objects import get_object
+
+N_IDEAL = 48  # trials per object with the ideal-MVT engine
+
+
+def batch_contacts(contacts, b):
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (b, *x.shape)), contacts)
+
+
+@pytest.mark.parametrize("name", ["rectangle", "triangle", "ellipse", "l-shape", "crescent"])
+@pytest.mark.parametrize("variant", ["band", "evt1"])
+def test_exact_normals_no_execution_error_contain_and_shrink(name, variant):
+    """Exact normals (delta = 0.2 deg), no applied execution error, the MVT deciding: the true
+    CoM stays in every region, and every push shrinks the region until the trial stops.
+    N = 48 CoMs uniform in the hull per object, seed 0, friction mu_p in [0.05, 1]."""
+    spec = get_object(name)
+    grid = region.make_grid([spec.hull], n=128)[0]
+    key_com, key_mu, key_run = jax.random.split(jax.random.key(0), 3)
+    com = np.asarray(spec.sample_com_in_hull(key_com, N_IDEAL))
+    mu = np.asarray(jax.random.uniform(key_mu, (N_IDEAL,), minval=0.05, maxval=1.0))
+    contacts = batch_contacts(outline_contacts(spec, 64, delta=math.radians(0.2)), N_IDEAL)
+    config = EstimateConfig(variant=variant, applied_scale=0.0)
+    rec = run_algorithm1(spec, grid, contacts, com, mvt_push_fn(spec, com, mu), key_run, config)
+    assert rec.contained.all()
+    areas = np.concatenate([rec.initial_area[:, None], rec.area], axis=1)
+    shrink = np.diff(areas, axis=1)
+    assert (shrink[rec.pushed] < 0).all()  # each push that ran made the region smaller
+    assert (shrink[~rec.pushed] == 0).all()  # a stopped trial keeps its region
+    assert np.mean(rec.area[:, -1] / rec.initial_area) < 0.5  # at least halved on average
+
+
+def test_no_recompile_across_rounds():
+    spec = get_object("hexagon")
+    grid = region.make_grid([spec.hull], n=64)[0]
+    com = np.asarray(spec.sample_com_in_hull(jax.random.key(3), 8))
+    contacts = batch_contacts(outline_contacts(spec, 32, delta=math.radians(1.0)), 8)
+    before = choose_pushes._cache_size()
+    run_algorithm1(
+        spec,
+        grid,
+        contacts,
+        com,
+        mvt_push_fn(spec, com, np.full(8, 0.5)),
+        jax.random.key(4),
+        EstimateConfig(pushes=5),
+    )
+    assert (
+        choose_pushes._cache_size() - before <= 1
+    )  # one compile for this grid and batch, not one per round
+
+
+def test_paper_settings_high_friction_convex_polygons():
+    """Simulated pushes (native MuJoCo, pads), perceived-like normals (delta 1 deg), the paper's
+    settings (8 pushes of 5 cm, d_e 2 mm, theta_e 3 deg, theta_PT 1 deg), mu_p 0.8: the true CoM
+    stays contained and the mean error after 8 pushes on the convex polygons is at most 5 mm.
+    N = 3 objects x 3 lead-block configurations, seed 1 (measured: see the printed mean)."""
+    from evtjax.physics import make_params
+    from evtjax.scene import SceneConfig, build_scene
+
+    errors = []
+    for name in ("rectangle", "triangle", "hexagon"):
+        spec = get_object(name)
+        grid = region.make_grid([spec.hull])[0]
+        configs = ["A", "B", "C"]
+        com = np.stack([spec.mass_properties(c).com_xy for c in configs])
+        params = jax.tree.map(
+            lambda *xs: jnp.concatenate(xs),
+            *[make_params(spec, 1, config=c, mu_p=0.8, mu_g=0.4, speed=0.05) for c in configs],
+        )
+        scene = build_scene(spec, SceneConfig(pressure="pads"))
+        config = EstimateConfig()
+        push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, "mujoco")
+        contacts = batch_contacts(outline_contacts(spec, 64, delta=math.radians(1.0)), len(configs))
+        rec = run_algorithm1(spec, grid, contacts, com, push_fn, jax.random.key(1), config)
+        assert not rec.broken.any()
+        assert rec.contained.all(), name
+        errors.extend(rec.error[:, -1])
+    mean_mm = 1e3 * float(np.mean(errors))
+    print(
+        f"\nAlgorithm 1, mu_p 0.8, convex polygons: mean error after 8 pushes {mean_mm:.2f} mm (N = {len(errors)})"
+    )
+    assert mean_mm <= 5.0
+
+
+def test_estimate_cli_json(capsys):
+    argv = [
+        "estimate",
+        "--object",
+        "rectangle",
+        "--blocks",
+        "B",
+        "--engine",
+        "mvt",
+        "--exact-normals",
+        "--pushes",
+        "4",
+        "--json",
+    ]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["pushes"]) == 4
+    for rec in out["pushes"]:
+        assert set(rec) >= {
+            "contact_mm",
+            "direction_deg",
+            "actual_contact_mm",
+            "actual_direction_deg",
+            "dtheta_deg",
+            "area_mm2",
+            "estimate_mm",
+            "error_mm",
+            "contained",
+        }
+    assert out["contained"] and len(out["region_mm"]) >= 4
+    assert out["error_mm"] == pytest.approx(
+        math.dist(out["estimate_mm"], out["true_com_mm"]), abs=1e-2
+    )
+    areas = [p["area_mm2"] for p in out["pushes"]]
+    assert areas == sorted(areas, reverse=True)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--object", "nope"], "unknown object 'nope'"),
+        (["--object", "rectangle", "--com-mm", "500,0"], "inside the convex hull"),
+        (["--object", "mit-hex", "--blocks", "A"], "no lead-block configuration A"),
+        (["--object", "rectangle", "--pushes", "0"], "--pushes: expected at least 1"),
+    ],
+)
+def test_estimate_cli_bad_input(capsys, argv, message):
+    assert main(["estimate", *argv, "--engine", "mvt", "--exact-normals"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_bench_estimate_json(capsys):
+    assert (
+        main(
+            ["bench", "estimate", "--trials", "8", "--candidates", "16", "--repeats", "1", "--json"]
+        )
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["ratio"] > 0 and out["raster_rounds_per_s"] > 0 and out["shapely_rounds_per_s"] > 0
+    assert out["raster_over_exact_area_median"] >= 1.0  # the raster covers the exact region
