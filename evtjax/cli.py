@@ -481,6 +481,90 @@ def _run_push(args) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# translate
+
+
+def _add_translate(sub) -> None:
+    p = sub.add_parser(
+        "translate",
+        help="estimate the CoM region (or read one), plan pure translations with the modified "
+        "ZMTEP and execute them with the two-finger pusher",
+        description="Estimates the CoM region with `evtjax estimate`'s flags (unless "
+        "--region-from gives one), plans one or two two-finger pushes to --target-mm, and "
+        "executes them in simulation (--engine mvt: estimate with the MVT, execute with the "
+        "default simulator). --speed-mm-s and --mu-p apply to both stages.",
+    )
+    add_estimate_flags(p)
+    p.add_argument(
+        "--target-mm",
+        type=parse_point_mm,
+        required=True,
+        metavar="DX,DY",
+        help="target displacement of the object, in O at its canonical pose",
+    )
+    p.add_argument(
+        "--region-from",
+        type=Path,
+        metavar="FILE",
+        help="take the CoM region from this JSON's region_mm (e.g. `evtjax estimate --json`) "
+        "instead of estimating it",
+    )
+    p.add_argument(
+        "--asynchrony-mm",
+        type=float,
+        default=0.0,
+        help="finger 1 touches this much finger travel after finger 0 (default 0)",
+    )
+    p.add_argument(
+        "--max-stroke-mm", type=float, default=85.0, help="widest jaw opening (default 85)"
+    )
+    p.add_argument(
+        "--cosine-threshold",
+        type=non_negative_float,
+        default=0.005,
+        help="one push when a stable direction is this close to the target (1 - cos)",
+    )
+    p.add_argument("--pairs", type=int, default=4096, help="contact pairs to evaluate")
+    p.add_argument(
+        "--limits",
+        choices=("normal", "friction"),
+        default="normal",
+        help="force limits: the normal bounds (paper) or the friction cone narrowed by delta",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", type=Path, metavar="FILE", help="draw the directions and plan (PNG)")
+    p.set_defaults(run=_run_translate)
+
+
+def _run_translate(args) -> None:
+    from evtjax.translate import plot_translation, run_cli
+
+    summary, spec, stable, plan = run_cli(args)
+    if args.plot is not None:
+        plot_translation(spec, stable, plan, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    if args.json:
+        print_json(summary)
+        return
+    print(
+        f"{spec.name}: target ({summary['target_mm'][0]:.1f}, {summary['target_mm'][1]:.1f}) mm, "
+        f"{summary['n_configurations']} stable configurations, {summary['n_directions']} "
+        f"directions, spans R^2: {summary['spans_plane']}"
+    )
+    for i, push in enumerate(summary["plan"]):
+        print(
+            f"  push {i + 1}: {push['direction_deg']:7.1f} deg, {push['distance_mm']:6.1f} mm, "
+            f"stroke {push['width_mm']:.1f} mm, Eq. 5 {push['friction_condition_ok']}; relative "
+            f"to the pusher {summary['relative_translation_mm'][i]:.2f} mm, "
+            f"{summary['relative_rotation_deg'][i]:+.2f} deg"
+        )
+    print(
+        f"  against the target: {summary['translation_error_mm']:.2f} mm, "
+        f"{summary['rotation_error_deg']:+.2f} deg"
+    )
+
+
+# ---------------------------------------------------------------------------------------------
 # bench
 
 
@@ -515,6 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_merge(sub)
     _add_replay(sub)
     _add_push(sub)
+    _add_translate(sub)
     _add_bench(sub)
     return parser
 

@@ -59,7 +59,8 @@ class Contacts:
     n_r: (M, 2) unit, ñ_r: ñ rotated clockwise by delta.
     delta: (M,) rad, half the angle between n_r and n_l.
     edge_id: (M,) int32, the ObjectSpec edge whose segment is nearest to p.
-    valid: (M,) bool, False for padding (and for repeats when fewer candidates exist than asked).
+    valid: (M,) bool, False where Eq. 1 ended infeasible, and for repeats when fewer candidates
+        exist than asked.
     """
 
     p: jax.Array
@@ -89,6 +90,7 @@ class NormalBounds:
     v_l: jax.Array
     v_r: jax.Array
     feasible: jax.Array
+
 
 # --- physics ---------------------------------------------------------------------------------
 # The true quantities of a trial (what the simulation uses, never what an algorithm assumes), the
@@ -244,6 +246,41 @@ class Band:
     left: Line
     right: Line
 
+
+
+# --- translate -------------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Configurations:
+    """Two-edge-contact configurations of the modified ZMTEP (Sec. IV, Fig. 10), in O.
+
+    contacts: (P, 2, 2) m, the two contact points p^i, p^j. normals: (P, 2, 2) unit, their
+        estimated inward normals ñ^i, ñ^j. direction: (P, 2) unit, n_d, from the CoM-region
+        centroid through R_ñ^i ∩ R_ñ^j, signed into the cone of the two normals.
+    x_left, x_right: (P, 2) m, R_ñl^i ∩ R_ñl^j and R_ñr^i ∩ R_ñr^j; the CoM tolerance range is the
+        strip between the lines through them along n_d.
+    margin: (P,) m, the least distance from the CoM region to either strip line (negative when
+        a line meets the region or the region lies outside the strip).
+    width: (P,) m, the distance between the two finger centres (the jaw stroke it needs).
+    delta: (P,) rad, the larger of the two normal bounds. spans: (P,) bool, both the left and the
+        right limits positively span n_d. covers: (P,) bool, margin > 0. kept: (P,) bool, both
+        sufficient conditions hold, the pair fits the stroke, and both fingers press into their
+        edges along n_d and reach them without hitting the object (translate.plan_configurations).
+    """
+
+    contacts: jax.Array
+    normals: jax.Array
+    direction: jax.Array
+    x_left: jax.Array
+    x_right: jax.Array
+    margin: jax.Array
+    width: jax.Array
+    delta: jax.Array
+    spans: jax.Array
+    covers: jax.Array
+    kept: jax.Array
 
 
 # --- replay ----------------------------------------------------------------------------------
