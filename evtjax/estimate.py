@@ -443,7 +443,7 @@ def region_outline_mm(grid: RegionGrid, a_com: Region) -> list[list[float]]:
 def run_single_estimate(args) -> SingleEstimate:
     """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial."""
     from evtjax.objects import get_object
-    from evtjax.perception import Camera, perceive, select_contacts
+    from evtjax.perception import Camera, perceive
 
     spec = get_object(args.object)
     config_name = args.blocks
@@ -471,7 +471,7 @@ def run_single_estimate(args) -> SingleEstimate:
         contacts = outline_contacts(spec)
     else:
         camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
-        contacts = select_contacts(perceive(spec, camera, key_perception), 64)
+        contacts = perceive(spec, camera, key_perception, m=64)
     batched = jax.tree.map(lambda x: jnp.asarray(x)[None], contacts)
     config = EstimateConfig(
         variant="evt1" if args.method == "evt1" else "band",

@@ -422,7 +422,7 @@ def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
     m = v["algorithm.candidates"]
     if v["normals.source"] == "exact":
         return outline_contacts(spec, m, math.radians(v["normals.delta_deg"]))
-    from evtjax.perception import Camera, perceive, select_contacts
+    from evtjax.perception import Camera, perceive
 
     key_pose, key_perceive = jax.random.split(key)
     theta, du, dv = np.asarray(jax.random.uniform(key_pose, (3,), minval=-1.0, maxval=1.0))
@@ -432,7 +432,7 @@ def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
         theta=float(theta * math.pi),
         offset_px=(float(du) / 2, float(dv) / 2),
     )
-    return select_contacts(perceive(spec, camera, key_perceive), m)
+    return perceive(spec, camera, key_perceive, m=m)
 
 
 def trial_physics_params(
