@@ -1,0 +1,809 @@
+"""Pure translation with the modified ZMTEP (Sec. IV, Eq. 5 and 6): two-edge-contact
+configurations from perceived contacts and a CoM region, the stable pushing directions, one- or
+two-push plans, and their execution with the two-finger pusher (evtjax.physics.push_jaw).
+
+    region = PlanningRegion.from_outline(vertices)                     # e.g. estimate's region_mm
+    stable = plan_configurations(spec, contacts, region, key, mu_p=0.8)  # StableSet
+    plan = plan_translation(stable, target)                            # Plan: one or two pushes
+    result = execute_plans(scene, params, [plan] * B)                  # TranslationResult (B,)
+
+The per-pair geometry is one jitted vmap over the P sampled pairs (static shapes); what needs
+shapely (can the fingers reach their contacts) and the plan itself (variable length) run on the
+host. All in O and SI units; mm and degrees only in `run_cli`'s JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from evtjax.errors import EvtjaxError, input_error
+from evtjax.objects import ObjectSpec
+from evtjax.types import Configurations, Contacts, PushParams
+from evtjax.voting import cross, left_normal, rotate
+
+# |sin| of the angle between two directions below which they count as parallel (their lines
+# meet too far away, or not at all, for an intersection to mean anything).
+PARALLEL_SIN = 1e-3
+LIMITS = ("normal", "friction")
+
+
+@dataclasses.dataclass(frozen=True)
+class TranslateConfig:
+    """How the modified ZMTEP plans (the issue's defaults). SI units.
+
+    n_pairs: pairs of contacts evaluated; when fewer pairs exist, every pair is.
+    cosine_threshold: a stable direction within this cosine distance (1 - cos) of the target
+        allows a single push.
+    max_stroke: m, the widest jaw opening (distance between the finger centres).
+    finger_radius: m, the fingers' radius (the finger centre sits this far out along -ñ).
+    approach: m, the fingers start this far behind their contacts along n_d.
+    min_normal_angle: rad, the two normals of a pair must be at least this far from parallel
+        and antiparallel; it is also what makes two points of one curved edge "two edges" (an
+        ellipse has a single edge).
+    direction_bin: rad, stable directions closer than this are one direction (Eq. 6 runs over
+        one configuration per bin).
+    clearance: m, how much thinner than the finger the swept approach may be and still clear
+        the object (soft contacts and outline simplification).
+    limits: which rays bound the contact forces: "normal" (the paper's R_ñl, R_ñr, ñ turned by
+        ±δ: inside every possible friction cone when Eq. 5 holds) or "friction" (ñ turned by
+        ±(α - δ), the largest cone inside every possible friction cone; the exact friction cone
+        when δ = 0, where "normal" leaves no tolerance range at all).
+    min_press: both fingers must move into their edges, n_d · ñ at least this (a finger that
+        moves within 10 deg of its edge's tangent slides along it more than it pushes).
+    max_detour: a two-push plan may travel at most this many times the target distance (two
+        nearly opposite directions span a target only with absurd distances).
+    """
+
+    n_pairs: int = 4096
+    cosine_threshold: float = 0.005
+    max_stroke: float = 85e-3
+    finger_radius: float = 5e-3
+    approach: float = 10e-3
+    min_normal_angle: float = math.radians(20.0)
+    direction_bin: float = math.radians(1.0)
+    clearance: float = 0.2e-3
+    limits: str = "normal"
+    max_detour: float = 3.0
+    min_press: float = math.sin(math.radians(10.0))
+
+    def __post_init__(self):
+        if self.n_pairs < 1:
+            raise input_error("translate", "n_pairs", "at least 1", self.n_pairs)
+        if not self.cosine_threshold >= 0:
+            raise input_error("translate", "cosine_threshold", ">= 0", self.cosine_threshold)
+        if not self.max_stroke > 0:
+            raise input_error("translate", "max_stroke", "> 0 m", self.max_stroke)
+        if self.limits not in LIMITS:
+            raise input_error("translate", "limits", f"one of {LIMITS}", self.limits)
+
+
+# ---------------------------------------------------------------------------------------------
+# The CoM region the planner works with
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanningRegion:
+    """A CoM region as the planner sees it: its outline (K, 2) m in O and its area centroid
+    (2,) m. The strip test only needs the outline's convex hull (a strip is convex)."""
+
+    vertices: np.ndarray
+    centroid: np.ndarray
+
+    @classmethod
+    def from_outline(cls, vertices, source: str = "region") -> PlanningRegion:
+        vertices = np.asarray(vertices, dtype=float)
+        if vertices.ndim != 2 or vertices.shape[1] != 2 or len(vertices) < 3:
+            raise input_error(source, "region_mm", "at least 3 [x, y] points", vertices.shape)
+        if not np.all(np.isfinite(vertices)):
+            raise input_error(source, "region_mm", "finite coordinates")
+        polygon = Polygon(vertices)
+        if not polygon.is_valid or polygon.area <= 0:
+            raise input_error(source, "region_mm", "a simple polygon of positive area")
+        c = polygon.centroid
+        return cls(vertices, np.array([c.x, c.y]))
+
+    @property
+    def hull(self) -> np.ndarray:
+        """(H, 2) m, the convex hull's vertices."""
+        ring = np.asarray(shapely.convex_hull(shapely.multipoints(self.vertices)).exterior.coords)
+        return ring[:-1]
+
+
+def region_area_mm2(region: PlanningRegion) -> float:
+    return float(Polygon(region.vertices).area) * 1e6
+
+
+def region_from_json(path: Path, spec: ObjectSpec) -> PlanningRegion:
+    """The `region_mm` outline of a JSON file (e.g. `evtjax estimate --json`), checked to lie
+    inside the object's convex hull (1 mm tolerance)."""
+    try:
+        payload = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise input_error(path, "file", "an existing JSON file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise input_error(path, "file", f"JSON ({err})") from None
+    if not isinstance(payload, dict) or "region_mm" not in payload:
+        raise input_error(path, "region_mm", "a list of [x, y] points in mm (field missing)")
+    try:
+        vertices = np.asarray(payload["region_mm"], dtype=float) * 1e-3
+    except (TypeError, ValueError):
+        raise input_error(path, "region_mm", "a list of [x, y] points in mm") from None
+    region = PlanningRegion.from_outline(vertices, str(path))
+    hull = spec.polygon.convex_hull.buffer(1e-3)
+    if not hull.contains(Polygon(region.vertices)):
+        raise input_error(path, "region_mm", f"a region inside the convex hull of {spec.name}")
+    return region
+
+
+# ---------------------------------------------------------------------------------------------
+# Pair geometry (jitted, one pair at a time under vmap)
+
+
+def _solve2(a: jax.Array, b: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Coefficients (x, y) with x a + y b = v for (2,) vectors, and whether a, b are far enough
+    from parallel for them to mean anything."""
+    det = cross(a, b)
+    ok = jnp.abs(det) > PARALLEL_SIN
+    safe = jnp.where(ok, det, 1.0)
+    return cross(v, b) / safe, cross(a, v) / safe, ok
+
+
+def _positively_span(a: jax.Array, b: jax.Array, v: jax.Array) -> jax.Array:
+    """() bool: v = x a + y b with x, y >= 0 (the two rays' directions positively span v)."""
+    x, y, ok = _solve2(a, b, v)
+    return ok & (x >= 0) & (y >= 0)
+
+
+def _meet(p1, d1, p2, d2) -> tuple[jax.Array, jax.Array]:
+    """(2,) m, where the lines (p1, d1) and (p2, d2) meet, and whether they do."""
+    det = cross(d1, d2)
+    ok = jnp.abs(det) > PARALLEL_SIN
+    t = cross(p2 - p1, d2) / jnp.where(ok, det, 1.0)
+    return p1 + t * d1, ok
+
+
+def _configuration(p, n, n_l, n_r, delta, centroid, region_hull, radius, max_stroke, min_press):
+    """One two-edge-contact configuration (Sec. IV, Fig. 10): p, n, n_l, n_r (2, 2) for the
+    contacts i, j; delta (2,) rad; centroid (2,) m; region_hull (H, 2) m. Returns the fields of
+    `Configurations` for this pair (kept before the host-side reach test)."""
+    x, ok_x = _meet(p[0], n[0], p[1], n[1])
+    v = x - centroid
+    dist = jnp.linalg.norm(v)
+    bisector = (n[0] + n[1]) / jnp.maximum(jnp.linalg.norm(n[0] + n[1]), 1e-12)
+    # n_d runs along the line from the region's centroid through R_ñ^i ∩ R_ñ^j.
+    nd = jnp.where(dist > 1e-9, v / jnp.maximum(dist, 1e-12), bisector)
+    a, b, ok_n = _solve2(n[0], n[1], nd)
+    nd = jnp.where(a + b < 0, -nd, nd)  # the sign that puts it in the cone of the normals
+    in_cone = _positively_span(n[0], n[1], nd)
+    spans = _positively_span(n_l[0], n_l[1], nd) & _positively_span(n_r[0], n_r[1], nd)
+    x_left, ok_l = _meet(p[0], n_l[0], p[1], n_l[1])
+    x_right, ok_r = _meet(p[0], n_r[0], p[1], n_r[1])
+    # The tolerance range is the strip between the lines along n_d through x_left and x_right;
+    # the region is inside it when its extent across n_d lies strictly between theirs.
+    u = left_normal(nd)
+    lines = jnp.stack([x_left @ u, x_right @ u])
+    extent = region_hull @ u
+    margin = jnp.minimum(jnp.min(extent) - jnp.min(lines), jnp.max(lines) - jnp.max(extent))
+    covers = ok_l & ok_r & (margin > 0)
+    fingers = p - radius * n
+    width = jnp.linalg.norm(fingers[1] - fingers[0])
+    presses = (nd @ n[0] >= min_press) & (nd @ n[1] >= min_press)
+    kept = ok_x & ok_n & in_cone & spans & covers & presses & (width <= max_stroke)
+    return dict(
+        contacts=p,
+        normals=n,
+        direction=nd,
+        x_left=x_left,
+        x_right=x_right,
+        margin=margin,
+        width=width,
+        delta=jnp.max(delta),
+        spans=spans,
+        covers=covers,
+        kept=kept,
+    )
+
+
+@jax.jit
+def evaluate_pairs(
+    contacts: Contacts,
+    pairs: jax.Array,
+    pair_ok: jax.Array,
+    centroid: jax.Array,
+    region_hull: jax.Array,
+    radius: jax.Array,
+    max_stroke: jax.Array,
+    min_press: jax.Array,
+) -> Configurations:
+    """The configurations of P contact pairs (Sec. IV's pipeline: n_d, positive span of the
+    limits, tolerance range covering the CoM region, stroke).
+
+    contacts: (M,) candidates. pairs: (P, 2) int32 indices into them. pair_ok: (P,) bool, the
+    pair is admissible (two edges, both valid, normals far from (anti)parallel). centroid: (2,)
+    m. region_hull: (H, 2) m. radius, max_stroke: () m. min_press: () the least n_d · ñ.
+    """
+    take = lambda x: x[pairs]  # noqa: E731 - (M, ...) -> (P, 2, ...)
+    out = jax.vmap(_configuration, in_axes=(0, 0, 0, 0, 0, None, None, None, None, None))(
+        take(contacts.p),
+        take(contacts.n),
+        take(contacts.n_l),
+        take(contacts.n_r),
+        take(contacts.delta),
+        centroid,
+        region_hull,
+        radius,
+        max_stroke,
+        min_press,
+    )
+    out["kept"] = out["kept"] & pair_ok
+    return Configurations(**out)
+
+
+def sample_pairs(key: jax.Array, m: int, n_pairs: int) -> np.ndarray:
+    """(P, 2) int32 unordered pairs i < j of m contacts: all of them when there are at most
+    n_pairs, else n_pairs drawn uniformly without replacement (P = min(n_pairs, m(m-1)/2))."""
+    i, j = np.triu_indices(m, k=1)
+    if len(i) > n_pairs:
+        pick = np.sort(np.asarray(jax.random.choice(key, len(i), (n_pairs,), replace=False)))
+        i, j = i[pick], j[pick]
+    return np.stack([i, j], axis=1).astype(np.int32)
+
+
+def admissible_pairs(spec: ObjectSpec, contacts: Contacts, pairs: np.ndarray, config) -> np.ndarray:
+    """(P,) bool: both contacts valid, on two different edges (or far enough apart in normal
+    on one curved edge), and normals at least `min_normal_angle` from parallel both ways."""
+    valid = np.asarray(contacts.valid)
+    edge = np.asarray(contacts.edge_id)
+    n = np.asarray(contacts.n, dtype=float)
+    i, j = pairs[:, 0], pairs[:, 1]
+    straight = np.array([e.straight for e in spec.edges])[edge]
+    sin = np.abs(n[i, 0] * n[j, 1] - n[i, 1] * n[j, 0])
+    apart = sin >= math.sin(config.min_normal_angle)
+    two_edges = (edge[i] != edge[j]) | (~straight[i] & ~straight[j])
+    return valid[i] & valid[j] & two_edges & apart
+
+
+def _reachable(spec: ObjectSpec, configs: dict, config: TranslateConfig) -> np.ndarray:
+    """(K,) bool: both fingers, swept along -n_d from their touch positions to outside the
+    object's reach, clear the true outline (a concave object can shadow a contact)."""
+    if len(configs["direction"]) == 0:
+        return np.zeros(0, bool)
+    r = config.finger_radius
+    d = configs["direction"][:, None, :]
+    touch = configs["contacts"] - r * configs["normals"]
+    near = touch - 0.5e-3 * d
+    far = touch - (spec.size + config.approach) * d
+    lines = shapely.linestrings(np.stack([near, far], axis=2).reshape(-1, 2, 2))
+    swept = shapely.buffer(lines, r - config.clearance)
+    hit = shapely.intersects(swept, spec.polygon).reshape(-1, 2)
+    return ~hit.any(axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# The stable set
+
+
+@dataclasses.dataclass(frozen=True)
+class StableSet:
+    """The kept configurations of one object and CoM region (host side, numpy).
+
+    configs: dict of `Configurations` fields for the K kept pairs, sorted by direction angle.
+    friction_ok: (K,) bool, Eq. 5 alpha >= 2 delta for the true mu_p and the pair's larger delta.
+    evaluated: how many pairs were tested. region: the CoM region used. mu_p: the true friction.
+    """
+
+    configs: dict
+    friction_ok: np.ndarray
+    evaluated: int
+    region: PlanningRegion
+    mu_p: float
+
+    @property
+    def angles(self) -> np.ndarray:
+        """(K,) rad, the directions n_d from +x, counter-clockwise."""
+        d = self.configs["direction"]
+        return np.arctan2(d[:, 1], d[:, 0])
+
+    def __len__(self) -> int:
+        return len(self.friction_ok)
+
+    @property
+    def spans_plane(self) -> bool:
+        """The stable directions positively span R^2 (every target reachable): no angular gap
+        between consecutive directions reaches pi."""
+        if len(self) < 3:
+            return False
+        a = np.sort(self.angles)
+        gaps = np.diff(np.concatenate([a, a[:1] + 2 * math.pi]))
+        return bool(gaps.max() < math.pi)
+
+    def preference(self) -> np.ndarray:
+        """(K,) sort key, larger is better: Eq. 5 first, then the widest pair (the largest
+        tolerance range, Sec. IV)."""
+        return self.friction_ok * 1e3 + self.configs["width"]
+
+    def directions(self, bin_width: float) -> list[np.ndarray]:
+        """The stable directions, binned by angle: one index array (into the configurations)
+        per non-empty bin, best first within each."""
+        bins = np.floor((self.angles + math.pi) / bin_width).astype(int)
+        pref = self.preference()
+        groups = []
+        for b in np.unique(bins):
+            members = np.flatnonzero(bins == b)
+            groups.append(members[np.argsort(-pref[members])])
+        return groups
+
+
+def plan_configurations(
+    spec: ObjectSpec,
+    contacts: Contacts,
+    region: PlanningRegion,
+    key: jax.Array,
+    *,
+    mu_p: float,
+    config: TranslateConfig = TranslateConfig(),
+) -> StableSet:
+    """The modified ZMTEP's stable pushing directions and their configurations (Sec. IV).
+
+    contacts: (M,) perceived candidates. key: draws the pairs when there are more than
+    config.n_pairs. Raises EvtjaxError when no configuration survives, saying why.
+    """
+    if config.limits == "friction":
+        spread = jnp.maximum(jnp.arctan(mu_p) - contacts.delta, 0.0)
+        contacts = dataclasses.replace(
+            contacts, n_l=rotate(contacts.n, spread), n_r=rotate(contacts.n, -spread)
+        )
+    pairs = sample_pairs(key, int(np.shape(contacts.p)[0]), config.n_pairs)
+    ok = admissible_pairs(spec, contacts, pairs, config)
+    if not ok.any():
+        raise EvtjaxError(
+            f"{spec.name}: no stable configuration: no two contacts lie on different edges "
+            "with normals far enough apart"
+        )
+    hull = region.hull
+    padded = np.concatenate([hull, np.repeat(hull[:1], (-len(hull)) % 32, axis=0)])
+    out = evaluate_pairs(
+        contacts,
+        jnp.asarray(pairs),
+        jnp.asarray(ok),
+        jnp.asarray(region.centroid, jnp.float32),
+        jnp.asarray(padded, jnp.float32),
+        jnp.float32(config.finger_radius),
+        jnp.float32(config.max_stroke),
+        jnp.float32(config.min_press),
+    )
+    host = {f.name: np.asarray(getattr(out, f.name), dtype=float) for f in dataclasses.fields(out)}
+    kept = host["kept"].astype(bool)
+    unstroked = ok & host["spans"].astype(bool) & host["covers"].astype(bool)
+    if not kept.any():
+        if unstroked.any():
+            need = host["width"][unstroked].min()
+            raise EvtjaxError(
+                f"{spec.name}: no stable configuration fits the stroke of "
+                f"{config.max_stroke * 1e3:g} mm (the narrowest needs {need * 1e3:.1f} mm)"
+            )
+        raise EvtjaxError(
+            f"{spec.name}: no stable configuration: no pair of contacts has {config.limits} "
+            "limits that positively span its direction with a tolerance range covering the CoM "
+            f"region ({region_area_mm2(region):.0f} mm^2; a smaller region, larger normal "
+            "bounds with limits 'normal', or limits 'friction' widen the ranges)"
+        )
+    chosen = {k: v[kept] for k, v in host.items() if k not in ("kept", "spans", "covers")}
+    reach = _reachable(spec, chosen, config)
+    if not reach.any():
+        raise EvtjaxError(f"{spec.name}: no stable configuration the fingers can reach")
+    chosen = {k: v[reach] for k, v in chosen.items()}
+    order = np.argsort(np.arctan2(chosen["direction"][:, 1], chosen["direction"][:, 0]))
+    chosen = {k: v[order] for k, v in chosen.items()}
+    friction_ok = np.arctan(mu_p) >= 2 * chosen["delta"]  # Eq. 5
+    return StableSet(chosen, friction_ok, len(pairs), region, float(mu_p))
+
+
+# ---------------------------------------------------------------------------------------------
+# Plans
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedPush:
+    """One jaw push of a plan, in O at the pose the push starts from.
+
+    contacts: (2, 2) m. direction: (2,) unit n_d. distance: m, travel after touching.
+    width: m, the stroke it needs. margin: m, the tolerance range's margin around the region.
+    friction_ok: Eq. 5 holds for this configuration.
+    """
+
+    contacts: np.ndarray
+    direction: np.ndarray
+    distance: float
+    width: float
+    margin: float
+    friction_ok: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A translation plan: target (2,) m in O (from the canonical pose), one or two pushes."""
+
+    target: np.ndarray
+    pushes: tuple[PlannedPush, ...]
+
+
+def _push(stable: StableSet, k: int, distance: float) -> PlannedPush:
+    c = stable.configs
+    return PlannedPush(
+        contacts=c["contacts"][k],
+        direction=c["direction"][k],
+        distance=float(distance),
+        width=float(c["width"][k]),
+        margin=float(c["margin"][k]),
+        friction_ok=bool(stable.friction_ok[k]),
+    )
+
+
+def plan_translation(
+    stable: StableSet, target, config: TranslateConfig = TranslateConfig()
+) -> Plan:
+    """One push when a stable direction lies within the cosine threshold of the target (the
+    widest such configuration, preferring those that meet Eq. 5), else the two stable directions
+    that positively span it with the least total distance (Eq. 6).
+
+    target: (2,) m. The single push travels the target's projection on its direction (the
+    closest it can get). Raises EvtjaxError for a zero target or one no pair can reach.
+    """
+    target = np.asarray(target, dtype=float)
+    d_target = float(np.linalg.norm(target))
+    if not d_target > 1e-6:
+        raise input_error("translate", "target", "a displacement of non-zero length", target)
+    n_target = target / d_target
+    d = stable.configs["direction"]
+    cosine = d @ n_target
+    near = np.flatnonzero(1.0 - cosine <= config.cosine_threshold)
+    if near.size:
+        k = near[np.argmax(stable.preference()[near])]
+        return Plan(target, (_push(stable, k, d_target * cosine[k]),))
+    best = np.array([g[0] for g in stable.directions(config.direction_bin)])
+    a, b = np.meshgrid(best, best, indexing="ij")
+    a, b = a.ravel(), b.ravel()
+    # Eq. 6: [d_i, d_j] = d_target [n_i, n_j]^-1 n_target, both >= 0, least d_i + d_j.
+    det = d[a, 0] * d[b, 1] - d[a, 1] * d[b, 0]
+    ok = np.abs(det) > PARALLEL_SIN
+    safe = np.where(ok, det, 1.0)
+    di = d_target * (n_target[0] * d[b, 1] - n_target[1] * d[b, 0]) / safe
+    dj = d_target * (d[a, 0] * n_target[1] - d[a, 1] * n_target[0]) / safe
+    feasible = ok & (di >= 0) & (dj >= 0) & (di + dj <= config.max_detour * d_target)
+    if not feasible.any():
+        deg = math.degrees(math.atan2(n_target[1], n_target[0]))
+        raise EvtjaxError(
+            f"translate: target: the direction {deg:.1f} deg is not reachable: no stable "
+            f"direction lies within the cosine threshold and no two of the {len(best)} stable "
+            f"directions positively span it within {config.max_detour:g} times its distance"
+        )
+    total = np.where(feasible, di + dj, np.inf)
+    w = int(np.argmin(total))
+    return Plan(target, (_push(stable, a[w], di[w]), _push(stable, b[w], dj[w])))
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution
+
+
+@dataclasses.dataclass(frozen=True)
+class TranslationResult:
+    """Executed plans, (B, ...) numpy; per-push fields have two columns (NaN where a plan has
+    a single push).
+
+    pose_end: (B, 3) [x m, y m, θ rad], world = O at the canonical pose.
+    translation_error: (B,) m, |final position - target|. rotation_error: (B,) rad, final θ.
+    relative_translation: (B, 2) m, per push, how far the object moved relative to the pusher
+        from the commanded touch to the end (Table I). relative_rotation: (B, 2) rad, the
+        object's rotation over the push (the pusher does not turn).
+    touch_asynchrony: (B, 2) m, finger 1's minus finger 0's travel at first touch.
+    touched: (B, 2, 2) bool, per push and finger. broken: (B,) bool, any push broken.
+    n_pushes: (B,) int.
+    """
+
+    pose_end: np.ndarray
+    translation_error: np.ndarray
+    rotation_error: np.ndarray
+    relative_translation: np.ndarray
+    relative_rotation: np.ndarray
+    touch_asynchrony: np.ndarray
+    touched: np.ndarray
+    broken: np.ndarray
+    n_pushes: np.ndarray
+
+
+def _subset(params: PushParams, index: np.ndarray) -> PushParams:
+    return jax.tree.map(lambda x: jnp.asarray(x)[index], params)
+
+
+def execute_plans(
+    scene,
+    params: PushParams,
+    plans: list[Plan],
+    *,
+    asynchrony=0.0,
+    engine: str | None = None,
+    config: TranslateConfig = TranslateConfig(),
+) -> TranslationResult:
+    """Runs B plans with the two-finger pusher, batched over trials push by push; the second
+    push starts where the first left the object. The fingers start `config.approach` behind
+    their contacts along n_d and move together at each trial's `params.speed`.
+
+    asynchrony: () or (B,) m, how much later finger 1 touches than finger 0 (the failure mode
+    of Sec. VII). engine: "mujoco" or "mjx" (default physics.default_engine()).
+    """
+    from evtjax import physics
+    from evtjax.types import JawPush
+
+    batch = len(plans)
+    asynchrony = np.broadcast_to(np.asarray(asynchrony, dtype=float), (batch,))
+    pose = np.zeros((batch, 3))
+    nan2 = lambda: np.full((batch, 2), np.nan)  # noqa: E731
+    rel_t, rel_r, async_, touched = nan2(), nan2(), nan2(), np.zeros((batch, 2, 2), bool)
+    broken = np.zeros(batch, bool)
+    n_pushes = np.array([len(p.pushes) for p in plans])
+    push_config = physics.PushConfig(gap=config.approach)
+    for k in range(int(n_pushes.max())):
+        index = np.flatnonzero(n_pushes > k)
+        steps = [plans[i].pushes[k] for i in index]
+        pushes = JawPush(
+            contacts=jnp.asarray(np.stack([s.contacts for s in steps])),
+            direction=jnp.asarray(np.stack([s.direction for s in steps])),
+            distance=jnp.asarray([s.distance for s in steps]),
+            asynchrony=jnp.asarray(asynchrony[index]),
+            pose=jnp.asarray(pose[index]),
+        )
+        out = physics.push_jaw(
+            scene, _subset(params, index), pushes, engine=engine, config=push_config
+        )
+        start = pose[index]
+        pose[index] = np.asarray(out.pose_end, dtype=float)
+        theta0 = start[:, 2]
+        d_obj = np.stack([s.direction for s in steps])
+        d_world = np.stack(
+            [
+                np.cos(theta0) * d_obj[:, 0] - np.sin(theta0) * d_obj[:, 1],
+                np.sin(theta0) * d_obj[:, 0] + np.cos(theta0) * d_obj[:, 1],
+            ],
+            axis=1,
+        )
+        hit = np.asarray(out.touched, bool)
+        tt = np.asarray(out.touch_travel, dtype=float)
+        travel_end = np.asarray(out.travel, dtype=float)[:, -1]
+        # Relative to the pusher from the commanded touch (after config.approach of travel, or
+        # |asynchrony| more when finger 1 is to touch first): the measured first touch is no
+        # reference, a finger that approaches its edge obliquely reads as touching early.
+        touch = config.approach + np.maximum(0.0, -asynchrony[index])
+        moved = np.asarray(out.displacement, dtype=float)
+        rel_t[index, k] = np.linalg.norm(moved - (travel_end - touch)[:, None] * d_world, axis=1)
+        rel_r[index, k] = np.asarray(out.dtheta, dtype=float)
+        async_[index, k] = np.where(hit.all(1), tt[:, 1] - tt[:, 0], np.nan)
+        touched[index, k] = hit
+        broken[index] |= np.asarray(out.broken, bool)
+    targets = np.stack([p.target for p in plans])
+    return TranslationResult(
+        pose_end=pose,
+        translation_error=np.linalg.norm(pose[:, :2] - targets, axis=1),
+        rotation_error=pose[:, 2],
+        relative_translation=rel_t,
+        relative_rotation=rel_r,
+        touch_asynchrony=async_,
+        touched=touched,
+        broken=broken,
+        n_pushes=n_pushes,
+    )
+
+
+def error_table(categories, result: TranslationResult) -> list[dict]:
+    """Table I per object category: mean and std of the translation (mm) and rotation (deg)
+    errors relative to the pusher (every push) and against the target (every plan), with N.
+    categories: (B,) the category of each trial's object."""
+    categories = np.asarray(categories)
+    rows = []
+    for cat in dict.fromkeys(categories.tolist()):
+        m = categories == cat
+        rel_t = result.relative_translation[m].ravel() * 1e3
+        rel_r = np.degrees(np.abs(result.relative_rotation[m].ravel()))
+        rel_t, rel_r = rel_t[np.isfinite(rel_t)], rel_r[np.isfinite(rel_r)]
+        tgt_t = result.translation_error[m] * 1e3
+        tgt_r = np.degrees(np.abs(result.rotation_error[m]))
+        rows.append(
+            dict(
+                category=cat,
+                n_pushes=int(rel_t.size),
+                relative_translation_mm=(float(rel_t.mean()), float(rel_t.std())),
+                relative_rotation_deg=(float(rel_r.mean()), float(rel_r.std())),
+                n_plans=int(m.sum()),
+                target_translation_mm=(float(tgt_t.mean()), float(tgt_t.std())),
+                target_rotation_deg=(float(tgt_r.mean()), float(tgt_r.std())),
+            )
+        )
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# `evtjax translate`
+
+
+def _true_com(args, spec: ObjectSpec) -> tuple[np.ndarray, str | None]:
+    """The true CoM (2,) m and the lead-block configuration for mass and inertia (None: the
+    shell alone), from --com-mm or --blocks (default A where the object has it)."""
+    if args.com_mm is not None:
+        com = np.asarray(args.com_mm, dtype=float)
+        if not spec.polygon.convex_hull.buffer(1e-9).contains(shapely.Point(com)):
+            raise input_error(
+                "command line",
+                "--com-mm",
+                f"a point inside the convex hull of {spec.name}",
+                f"{com[0] * 1e3:g},{com[1] * 1e3:g}",
+            )
+        return com, None
+    name = args.blocks or ("A" if "A" in spec.configs else None)
+    if name is not None and name not in spec.configs:
+        raise input_error("command line", "--blocks", f"one of {sorted(spec.configs)}", name)
+    return spec.mass_properties(name).com_xy, name
+
+
+def _mm(v) -> list:
+    return np.round(np.asarray(v, dtype=float) * 1e3, 3).tolist()
+
+
+def _deg_of(d) -> float:
+    return round(math.degrees(math.atan2(float(d[1]), float(d[0]))), 3)
+
+
+def run_cli(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
+    """`evtjax translate`: a CoM region (estimated first, or --region-from), plan, execute.
+    Returns the JSON summary (keys are an interface: keep them) and what --plot draws."""
+    from evtjax import physics
+    from evtjax.estimate import outline_contacts, run_single_estimate
+    from evtjax.objects import get_object
+    from evtjax.scene import SceneConfig, build_scene
+
+    target = np.asarray(args.target_mm, dtype=float)
+    if not np.linalg.norm(target) > 1e-6:
+        raise input_error("command line", "--target-mm", "a displacement of non-zero length")
+    if not args.max_stroke_mm > 0:
+        raise input_error(
+            "command line", "--max-stroke-mm", "a positive number", args.max_stroke_mm
+        )
+    spec = get_object(args.object)
+    com, blocks = _true_com(args, spec)
+    key_perception, key_pairs = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 5))
+    if args.region_from is not None:
+        region = region_from_json(args.region_from, spec)
+        source = str(args.region_from)
+        if args.exact_normals:
+            contacts = outline_contacts(spec)
+        else:
+            from evtjax.perception import Camera, perceive
+
+            camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
+            contacts = perceive(spec, camera, key_perception, m=64)
+    else:
+        estimate = run_single_estimate(args)
+        region = PlanningRegion.from_outline(
+            np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
+        )
+        contacts, source = estimate.contacts, "estimate"
+    config = TranslateConfig(
+        limits=args.limits,
+        n_pairs=args.pairs,
+        cosine_threshold=args.cosine_threshold,
+        max_stroke=args.max_stroke_mm * 1e-3,
+    )
+    stable = plan_configurations(spec, contacts, region, key_pairs, mu_p=args.mu_p, config=config)
+    plan = plan_translation(stable, target, config)
+    scene = build_scene(
+        spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
+    )
+    params = physics.make_params(
+        spec,
+        1,
+        config=blocks,
+        com=com,
+        mu_p=args.mu_p,
+        mu_g=args.mu_g,
+        speed=args.speed_mm_s * 1e-3,
+    )
+    engine = physics.default_engine() if args.engine in (None, "mvt") else args.engine
+    result = execute_plans(
+        scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config
+    )
+    n = len(plan.pushes)
+    summary = {
+        "object": spec.name,
+        "target_mm": _mm(target),
+        "true_com_mm": _mm(com),
+        "region_source": source,
+        "region_centroid_mm": _mm(region.centroid),
+        "n_configurations": len(stable),
+        "n_directions": len(stable.directions(config.direction_bin)),
+        "spans_plane": stable.spans_plane,
+        "plan": [
+            {
+                "contacts_mm": _mm(p.contacts),
+                "direction_deg": _deg_of(p.direction),
+                "distance_mm": round(p.distance * 1e3, 3),
+                "width_mm": round(p.width * 1e3, 3),
+                "margin_mm": round(p.margin * 1e3, 3),
+                "friction_condition_ok": p.friction_ok,
+            }
+            for p in plan.pushes
+        ],
+        "n_pushes": n,
+        "friction_condition_ok": all(p.friction_ok for p in plan.pushes),
+        "engine": engine,
+        "speed_mm_s": args.speed_mm_s,
+        "asynchrony_mm": args.asynchrony_mm,
+        "final_pose_mm_deg": [
+            *_mm(result.pose_end[0, :2]),
+            round(math.degrees(result.pose_end[0, 2]), 3),
+        ],
+        "translation_error_mm": round(float(result.translation_error[0]) * 1e3, 3),
+        "rotation_error_deg": round(math.degrees(float(result.rotation_error[0])), 3),
+        "relative_translation_mm": _mm(result.relative_translation[0, :n]),
+        "relative_rotation_deg": np.round(np.degrees(result.relative_rotation[0, :n]), 3).tolist(),
+        "touch_asynchrony_mm": [
+            None if not np.isfinite(a) else round(float(a) * 1e3, 3)
+            for a in result.touch_asynchrony[0, :n]
+        ],
+        "broken": bool(result.broken[0]),
+    }
+    return summary, spec, stable, plan
+
+
+def plot_translation(
+    spec: ObjectSpec, stable: StableSet, plan: Plan, path: Path, max_directions: int = 12
+) -> None:
+    """Like Fig. 16: the object, the CoM region, up to `max_directions` stable directions (at
+    the region's centroid) with their configurations' contacts in the same colour, and the plan
+    (black arrows, numbered) towards the target (dashed)."""
+    import matplotlib.pyplot as plt
+
+    from evtjax.report import draw_outline
+
+    fig, ax = plt.subplots(figsize=(6, 5.5))
+    draw_outline(ax, spec)
+    region = np.vstack([stable.region.vertices, stable.region.vertices[:1]]) * 1e3
+    ax.fill(region[:, 0], region[:, 1], color="tab:green", alpha=0.4, lw=0, label="CoM region")
+    groups = stable.directions(TranslateConfig().direction_bin)
+    show = [
+        groups[i] for i in np.unique(np.linspace(0, len(groups) - 1, max_directions).astype(int))
+    ]
+    colours = plt.cm.hsv(np.linspace(0, 1, len(show), endpoint=False))
+    c = stable.region.centroid * 1e3
+    for colour, members in zip(colours, show, strict=True):
+        k = members[0]
+        p = stable.configs["contacts"][k] * 1e3
+        d = stable.configs["direction"][k]
+        ax.plot(p[:, 0], p[:, 1], "o", color=colour, ms=5, mec="k", mew=0.4)
+        ax.annotate("", xy=c + 25 * d, xytext=c, arrowprops=dict(arrowstyle="->", color=colour))
+    origin = np.zeros(2)
+    for i, push in enumerate(plan.pushes, 1):
+        step = push.direction * push.distance * 1e3
+        ax.annotate(
+            "", xy=origin + step, xytext=origin, arrowprops=dict(arrowstyle="->", color="k", lw=1.6)
+        )
+        ax.text(*(origin + step / 2), str(i), fontsize=9, ha="right", va="bottom")
+        origin = origin + step
+    t = plan.target * 1e3
+    ax.plot([0, t[0]], [0, t[1]], "k--", lw=1, label="target")
+    ax.set_title(
+        f"{spec.name}: {len(stable)} configurations, {len(groups)} directions, "
+        f"spans R^2: {stable.spans_plane}"
+    )
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
