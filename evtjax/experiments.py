@@ -89,13 +89,14 @@ def engine_choices() -> tuple[str, ...]:
 _SCENES: dict = {}
 
 
-def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger"):
-    """One scene per object and pressure model for the whole process (compiles are per scene)."""
+def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **options):
+    """One scene per object, pressure model and pusher for the whole process (compiles are per
+    scene). options: further SceneConfig fields (e.g. max_stroke for the jaw)."""
     from evtjax.scene import SceneConfig, build_scene
 
-    key = (str(spec.source), spec.name, pressure, pusher)
+    key = (str(spec.source), spec.name, pressure, pusher, tuple(sorted(options.items())))
     if key not in _SCENES:
-        _SCENES[key] = build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher))
+        _SCENES[key] = build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher, **options))
     return _SCENES[key]
 
 
@@ -556,6 +557,280 @@ def study_grid(study: Study, spec: ObjectSpec):
     return grids[study.objects.index(spec.name)]
 
 
+# ---------------------------------------------------------------------------------------------
+# translation (Table I) and friction_condition (Eq. 5): the modified ZMTEP
+
+
+def _zmtep_fields() -> dict[str, Field]:
+    fields = physics_fields(("mujoco", "mjx"))
+    fields["true.com"] = Field(
+        "choice", "blocks", fields["true.com"].help, choices=("hull", "blocks")
+    )
+    fields["true.mu_p"] = Field("dist", 0.8, "true pusher-object friction", lo=0.0, hi=5.0)
+    return {
+        **fields,
+        "region.radius_mm": Field(
+            "number",
+            5.0,
+            "the planner's CoM region: a regular octagon of this "
+            "circumradius around the true CoM (as after an estimation)",
+            lo=0.5,
+            hi=50.0,
+        ),
+        "normals.source": Field(
+            "choice",
+            "synthetic",
+            "synthetic: estimated normals the true ones turned "
+            "uniformly within delta_deg, bounds +-delta_deg; perception: the camera and "
+            "Eq. 1, once per chunk",
+            choices=("synthetic", "perception"),
+        ),
+        "normals.delta_deg": Field("number", 3.0, "synthetic normal bound", lo=0.0, hi=30.0),
+        "normals.px_per_mm": Field("number", 2.0, "camera scale (perception)", lo=0.25, hi=20.0),
+        "planner.limits": Field(
+            "choice",
+            "normal",
+            "force limits of a configuration: the normal bounds "
+            "(the paper) or the friction cone shrunk by delta",
+            choices=("normal", "friction"),
+        ),
+        "planner.max_stroke_mm": Field("number", 85.0, "widest jaw opening", lo=10.0, hi=500.0),
+        "planner.cosine_threshold": Field(
+            "number",
+            0.005,
+            "one push when a stable direction is this close (1 - cos) to the target",
+            lo=0.0,
+            hi=1.0,
+        ),
+        "planner.asynchrony_mm": Field(
+            "dist", 0.0, "finger 1 touches this much later than finger 0", lo=-20.0, hi=20.0
+        ),
+    }
+
+
+def synthetic_contacts(spec: ObjectSpec, key: jax.Array, m: int, delta: float):
+    """(M,) candidates on the true outline whose estimated normals are the true ones turned
+    uniformly within +-delta, with bounds +-delta: the truth inside [n_r, n_l], not at its centre."""
+    from evtjax.estimate import outline_contacts
+
+    exact = outline_contacts(spec, m, delta)
+    turn = jax.random.uniform(key, (m,), minval=-delta, maxval=delta)
+    n = voting.rotate(exact.n, turn)
+    return dataclasses.replace(
+        exact, n=n, n_l=voting.rotate(n, delta), n_r=voting.rotate(n, -delta)
+    )
+
+
+def _zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray):
+    """The chunk's true CoMs, contacts, per-CoM stable sets (or the EvtjaxError that says why
+    there are none) and physics parameters, shared by both ZMTEP experiments."""
+    from evtjax.errors import EvtjaxError
+    from evtjax.translate import PlanningRegion, TranslateConfig, plan_configurations
+
+    v = study.values
+    n = study.chunk_size
+    com, config = sample_coms(spec, param_key(key, "com"), n, v["true.com"], trials)
+    if v["normals.source"] == "synthetic":
+        contacts = synthetic_contacts(
+            spec, param_key(key, "normals"), 64, math.radians(v["normals.delta_deg"])
+        )
+    else:
+        from evtjax.perception import Camera, perceive
+
+        camera = Camera.fit(spec, px_per_m=v["normals.px_per_mm"] * 1e3)
+        contacts = perceive(spec, camera, param_key(key, "perception"), m=64)
+    tconfig = TranslateConfig(
+        limits=v["planner.limits"],
+        max_stroke=v["planner.max_stroke_mm"] * 1e-3,
+        cosine_threshold=v["planner.cosine_threshold"],
+    )
+    octagon = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], 1)
+    stable = {}
+    for i in range(n):
+        cache_key = (tuple(np.round(com[i], 9)), float(params["true_mu_p"][i]))
+        if cache_key not in stable:
+            region = PlanningRegion.from_outline(com[i] + v["region.radius_mm"] * 1e-3 * octagon)
+            try:
+                stable[cache_key] = plan_configurations(
+                    spec,
+                    contacts,
+                    region,
+                    param_key(key, "pairs"),
+                    mu_p=float(params["true_mu_p"][i]),
+                    config=tconfig,
+                )
+            except EvtjaxError as err:
+                stable[cache_key] = err
+    per_trial = [
+        stable[(tuple(np.round(com[i], 9)), float(params["true_mu_p"][i]))] for i in range(n)
+    ]
+    return com, config, per_trial, tconfig
+
+
+def _run_translation(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    from evtjax.errors import EvtjaxError
+    from evtjax.translate import execute_plans, plan_translation
+
+    v = study.values
+    n = study.chunk_size
+    com, config, stables, tconfig = _zmtep_setup(study, spec, params, key, trials)
+    angle = np.radians(params["target_direction_deg"])
+    target = (params["target_distance_mm"] * 1e-3)[:, None] * np.stack(
+        [np.cos(angle), np.sin(angle)], 1
+    )
+    plans, why = [], np.array([""] * n, dtype=object)
+    for i in range(n):
+        try:
+            if isinstance(stables[i], EvtjaxError):
+                raise stables[i]
+            plans.append(plan_translation(stables[i], target[i], tconfig))
+        except EvtjaxError as err:
+            plans.append(None)
+            why[i] = str(err)
+    planned = np.array([p is not None for p in plans])
+    out = {
+        "block_config": config,
+        "com_x_mm": com[:, 0] * 1e3,
+        "com_y_mm": com[:, 1] * 1e3,
+        "planned": planned,
+        "unplanned_reason": why.astype(str),
+        "n_pushes": np.zeros(n, np.int64),
+        "translation_error_mm": np.full(n, np.nan),
+        "rotation_error_deg": np.full(n, np.nan),
+        "relative_translation_mm_1": np.full(n, np.nan),
+        "relative_translation_mm_2": np.full(n, np.nan),
+        "relative_rotation_deg_1": np.full(n, np.nan),
+        "relative_rotation_deg_2": np.full(n, np.nan),
+        "friction_condition_ok": np.zeros(n, bool),
+        "spans_plane": np.array(
+            [not isinstance(s, EvtjaxError) and s.spans_plane for s in stables]
+        ),
+        "broken": np.zeros(n, bool),
+    }
+    index = np.flatnonzero(planned)
+    if index.size:
+        scene = cached_scene(
+            spec, v["physics.pressure"], pusher="jaw", max_stroke=tconfig.max_stroke
+        )
+        physics_params = jax.tree.map(
+            lambda x: jnp.asarray(x)[index], trial_physics_params(study, spec, params, com, config)
+        )
+        result = execute_plans(
+            scene,
+            physics_params,
+            [plans[i] for i in index],
+            asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
+            engine=v["physics.engine"],
+            config=tconfig,
+        )
+        out["n_pushes"][index] = result.n_pushes
+        out["translation_error_mm"][index] = result.translation_error * 1e3
+        out["rotation_error_deg"][index] = np.degrees(np.abs(result.rotation_error))
+        for k in range(2):
+            out[f"relative_translation_mm_{k + 1}"][index] = result.relative_translation[:, k] * 1e3
+            out[f"relative_rotation_deg_{k + 1}"][index] = np.degrees(
+                np.abs(result.relative_rotation[:, k])
+            )
+        out["friction_condition_ok"][index] = [
+            all(p.friction_ok for p in plans[i].pushes) for i in index
+        ]
+        out["broken"][index] = result.broken
+    return out
+
+
+def _run_friction_condition(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    """One push per trial with a stable configuration drawn at random from the planner's set."""
+    from evtjax.errors import EvtjaxError
+    from evtjax.translate import Plan, configuration_push, execute_plans
+
+    v = study.values
+    n = study.chunk_size
+    com, config, stables, tconfig = _zmtep_setup(study, spec, params, key, trials)
+    pick = np.asarray(jax.random.uniform(param_key(key, "configuration"), (n,)))
+    plans = []
+    delta = np.full(n, np.nan)
+    for i in range(n):
+        if isinstance(stables[i], EvtjaxError):
+            plans.append(None)
+            continue
+        k = int(pick[i] * len(stables[i]))
+        push_ = configuration_push(stables[i], k, v["physics.distance_mm"] * 1e-3)
+        plans.append(Plan(push_.direction * push_.distance, (push_,)))
+        delta[i] = stables[i].configs["delta"][k]
+    planned = np.array([p is not None for p in plans])
+    alpha = np.arctan(params["true_mu_p"])
+    out = {
+        "block_config": config,
+        "com_x_mm": com[:, 0] * 1e3,
+        "com_y_mm": com[:, 1] * 1e3,
+        "planned": planned,
+        "alpha_deg": deg(alpha),
+        "delta_deg": deg(delta),
+        "alpha_over_delta": alpha / np.maximum(delta, 1e-9),
+        "eq5_holds": alpha >= 2 * delta,
+        "rotation_deg": np.full(n, np.nan),
+        "relative_translation_mm": np.full(n, np.nan),
+        "broken": np.zeros(n, bool),
+    }
+    index = np.flatnonzero(planned)
+    if index.size:
+        scene = cached_scene(
+            spec, v["physics.pressure"], pusher="jaw", max_stroke=tconfig.max_stroke
+        )
+        physics_params = jax.tree.map(
+            lambda x: jnp.asarray(x)[index], trial_physics_params(study, spec, params, com, config)
+        )
+        result = execute_plans(
+            scene,
+            physics_params,
+            [plans[i] for i in index],
+            asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
+            engine=v["physics.engine"],
+            config=tconfig,
+        )
+        out["rotation_deg"][index] = np.degrees(np.abs(result.relative_rotation[:, 0]))
+        out["relative_translation_mm"][index] = result.relative_translation[:, 0] * 1e3
+        out["broken"][index] = result.broken
+    out["translated"] = out["rotation_deg"] <= v["success.max_rotation_deg"]
+    return out
+
+
+def _translation_fields() -> dict[str, Field]:
+    return {
+        **_zmtep_fields(),
+        "target.direction_deg": Field(
+            "dist",
+            {"grid": [0, 40, 80, 120, 160, 200, 240, 280, 320]},
+            "target displacement direction",
+            lo=-360.0,
+            hi=360.0,
+        ),
+        "target.distance_mm": Field(
+            "dist", {"grid": [100.0, 180.0]}, "target displacement length", lo=1.0, hi=1000.0
+        ),
+    }
+
+
+def _friction_condition_fields() -> dict[str, Field]:
+    fields = _zmtep_fields()
+    fields["true.mu_p"] = Field(
+        "dist", {"uniform": [0.05, 0.45]}, "true pusher-object friction", lo=0.0, hi=5.0
+    )
+    fields["physics.distance_mm"] = Field("number", 100.0, "push length", lo=1.0, hi=300.0)
+    fields["success.max_rotation_deg"] = Field(
+        "number", 2.0, "a push with |rotation| up to this translated", lo=0.0, hi=90.0
+    )
+    return fields
+
+
+def _validate_zmtep(study: Study, library) -> None:
+    _validate_com_estimation(study, library)
+
+
 def _build() -> dict[str, Experiment]:
     return {
         "single_push": Experiment(
@@ -574,6 +849,20 @@ def _build() -> dict[str, Experiment]:
             run_chunk=_run_com_estimation,
             validate=_validate_com_estimation,
             conditions=("object", "category", "true_mu_p"),
+        ),
+        "translation": Experiment(
+            name="translation",
+            description="modified ZMTEP plans executed with the two-finger pusher: Table I errors",
+            fields=_translation_fields(),
+            run_chunk=_run_translation,
+            validate=_validate_zmtep,
+        ),
+        "friction_condition": Experiment(
+            name="friction_condition",
+            description="single ZMTEP pushes: pure translation against alpha / delta (Eq. 5)",
+            fields=_friction_condition_fields(),
+            run_chunk=_run_friction_condition,
+            validate=_validate_zmtep,
         ),
     }
 

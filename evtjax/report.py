@@ -421,7 +421,110 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
     return lines
 
 
-REPORT_SECTIONS = {"single_push": single_push_section, "com_estimation": com_estimation_section}
+def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
+    """Table I (errors relative to the pusher and against the target, per category) and the
+    translation/rotation joint plot (Fig. 17)."""
+    from evtjax.stats import mean_std
+
+    r = {k: np.asarray(v)[valid] for k, v in results.items()}
+    planned = r["planned"].astype(bool)
+    lines = [
+        "## Plans",
+        "",
+        f"Planned: {rate_cell(planned)}; the rest had no stable configuration or an "
+        "unreachable target (reasons in the `unplanned_reason` column).",
+        "",
+    ]
+    rows = []
+    for category in sorted(set(r["category"])):
+        m = planned & (r["category"] == category)
+        rel_t = np.concatenate(
+            [r["relative_translation_mm_1"][m], r["relative_translation_mm_2"][m]]
+        )
+        rel_r = np.concatenate([r["relative_rotation_deg_1"][m], r["relative_rotation_deg_2"][m]])
+        cells = [category.replace("_", " ")]
+        for values in (rel_t, rel_r, r["translation_error_mm"][m], r["rotation_error_deg"][m]):
+            mean, std, n = mean_std(values)
+            cells.append(f"{mean:.2f} ± {std:.2f} (N={n})" if n else "— (N=0)")
+        cells.append(f"{np.mean(r['n_pushes'][m]):.2f}" if m.any() else "—")
+        rows.append(cells)
+    lines += ["## Table I: translation and rotation errors (mean ± std)", ""]
+    lines += markdown_table(
+        [
+            "category",
+            "relative translation mm",
+            "relative rotation deg",
+            "translation error to target mm",
+            "rotation error deg",
+            "pushes per plan",
+        ],
+        rows,
+    )
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    for category in sorted(set(r["category"])):
+        m = planned & (r["category"] == category)
+        ax.scatter(
+            r["translation_error_mm"][m],
+            r["rotation_error_deg"][m],
+            s=14,
+            label=category.replace("_", " "),
+        )
+    ax.set_xlabel("translation error against the target (mm)")
+    ax.set_ylabel("rotation error (deg)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_dir / "translation_joint.png", dpi=110)
+    plt.close(fig)
+    return lines + ["![translation and rotation errors](translation_joint.png)", ""]
+
+
+def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
+    """Pure-translation success of single ZMTEP pushes against alpha / delta (Eq. 5: alpha >= 2
+    delta is sufficient)."""
+    from evtjax.stats import rate
+
+    r = {k: np.asarray(v)[valid] for k, v in results.items()}
+    m = r["planned"].astype(bool)
+    ratio, ok = r["alpha_over_delta"][m], r["translated"][m].astype(bool)
+    lines = ["## Pure translation against alpha / delta (Eq. 5)", ""]
+    lines += markdown_table(
+        ["condition", "translated (rotation within the threshold)"],
+        [
+            ["Eq. 5 holds (alpha >= 2 delta)", rate_cell(ok[ratio >= 2])],
+            ["Eq. 5 fails (alpha < 2 delta)", rate_cell(ok[ratio < 2])],
+        ],
+    )
+    edges = np.arange(0.0, max(4.5, float(np.nanmax(ratio, initial=0)) + 0.5), 0.5)
+    rows, xs, rates = [], [], []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (ratio >= lo) & (ratio < hi)
+        if sel.any():
+            rows.append([f"[{lo:.1f}, {hi:.1f})", int(sel.sum()), rate_cell(ok[sel])])
+            xs.append((lo + hi) / 2)
+            rates.append(rate(ok[sel]))
+    lines += markdown_table(["alpha / delta", "pushes", "translated"], rows)
+    if rates:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        y = np.array([q.value for q in rates])
+        err = np.array([[q.value - q.low for q in rates], [q.high - q.value for q in rates]])
+        ax.errorbar(xs, 100 * y, yerr=100 * err, fmt="o-", capsize=3)
+        ax.axvline(2.0, color="0.5", ls="--", lw=1, label="Eq. 5: alpha = 2 delta")
+        ax.set_xlabel("alpha / delta")
+        ax.set_ylabel("pure translation (% of pushes, 95% CI)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out_dir / "translation_vs_alpha_over_delta.png", dpi=110)
+        plt.close(fig)
+        lines += ["![success vs alpha/delta](translation_vs_alpha_over_delta.png)", ""]
+    return lines
+
+
+REPORT_SECTIONS = {
+    "single_push": single_push_section,
+    "com_estimation": com_estimation_section,
+    "translation": translation_section,
+    "friction_condition": friction_condition_section,
+}
 
 
 def plot_estimate(result, path: Path) -> None:

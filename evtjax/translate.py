@@ -437,7 +437,8 @@ class Plan:
     pushes: tuple[PlannedPush, ...]
 
 
-def _push(stable: StableSet, k: int, distance: float) -> PlannedPush:
+def configuration_push(stable: StableSet, k: int, distance: float) -> PlannedPush:
+    """A push of `distance` m with the stable set's configuration k."""
     c = stable.configs
     return PlannedPush(
         contacts=c["contacts"][k],
@@ -469,7 +470,7 @@ def plan_translation(
     near = np.flatnonzero(1.0 - cosine <= config.cosine_threshold)
     if near.size:
         k = near[np.argmax(stable.preference()[near])]
-        return Plan(target, (_push(stable, k, d_target * cosine[k]),))
+        return Plan(target, (configuration_push(stable, k, d_target * cosine[k]),))
     best = np.array([g[0] for g in stable.directions(config.direction_bin)])
     a, b = np.meshgrid(best, best, indexing="ij")
     a, b = a.ravel(), b.ravel()
@@ -489,7 +490,7 @@ def plan_translation(
         )
     total = np.where(feasible, di + dj, np.inf)
     w = int(np.argmin(total))
-    return Plan(target, (_push(stable, a[w], di[w]), _push(stable, b[w], dj[w])))
+    return Plan(target, (configuration_push(stable, a[w], di[w]), configuration_push(stable, b[w], dj[w])))
 
 
 # ---------------------------------------------------------------------------------------------
