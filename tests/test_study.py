@@ -229,3 +229,33 @@ def test_suite_part_errors_name_the_part(tmp_path, capsys):
     path.write_text(SUITE.replace("pushes = 2", "pushes = 0"))
     assert main(["run", str(path), "--out", str(tmp_path / "x")]) == 2
     assert ": parts[1].algorithm.pushes: expected an integer in [1, 64]" in capsys.readouterr().err
+
+
+SMOKE = {
+    "single_push": '[physics]\nengine = "mujoco"\n',
+    "com_estimation": '[physics]\nengine = "mujoco"\n[algorithm]\npushes = 2\ngrid = 64\n[normals]\nsource = "exact"\n',
+    "translation": "[planner]\nmax_stroke_mm = 200.0\n[target]\ndirection_deg = 90.0\ndistance_mm = 60.0\n",
+    "friction_condition": "[planner]\nmax_stroke_mm = 200.0\n[physics]\ndistance_mm = 40.0\n",
+}
+
+
+@pytest.mark.parametrize("experiment", sorted(SMOKE))
+def test_every_experiment_runs_with_physics_and_reports(experiment, tmp_path):
+    """Smoke test: every experiment, two trials of a hexagon with the simulator, a report."""
+    from evtjax.experiments import EXPERIMENTS
+
+    assert set(SMOKE) == set(EXPERIMENTS)
+    path = tmp_path / "smoke.toml"
+    path.write_text(
+        f'# smoke\nname = "smoke"\nexperiment = "{experiment}"\nobjects = ["hexagon"]\n'
+        f"trials = 2\nchunk_size = 2\nseed = 0\n" + SMOKE[experiment]
+    )
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    results = read_results(out)
+    assert len(results["trial"]) == 2 and results["broken"].dtype == bool
+    broken = int(results["broken"].sum())
+    assert (
+        f"Broken rollouts** (NaN/inf or penetration over 2 mm; counted, excluded from the rates below): {broken}/2"
+        in (out / "report.md").read_text()
+    )
