@@ -1,0 +1,140 @@
+"""Pushes per second: MJX at several batch sizes against native MuJoCo (mujoco.rollout) on all cores.
+
+Both engines run the same scene, solver settings and pushes (line offsets spread over +-15 mm, CoM
+at the centroid), one call per engine and batch size; compiles happen ahead of time inside that
+call and are reported as compile_s, apart from the run time the rates use (for native MuJoCo the
+compile is the outcome reduction's). `--study` prints the timestep and iteration study
+(physics.solver_study) instead.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--object", default="rectangle", help="object name (default rectangle)")
+    parser.add_argument("--pressure", choices=("pads", "corners"), default="pads")
+    parser.add_argument("--speed-mm-s", type=float, default=50.0, help="push speed (default 50)")
+    parser.add_argument("--distance-mm", type=float, default=20.0, help="push distance (20)")
+    parser.add_argument(
+        "--mjx-batches", default="1,64,512,1024", help="MJX batch sizes (default 1,64,512,1024)"
+    )
+    parser.add_argument("--native-batch", type=int, default=256, help="native batch (256)")
+    parser.add_argument(
+        "--study", action="store_true", help="print the timestep/iteration study table instead"
+    )
+
+
+def _use_all_host_cores() -> None:
+    # XLA on CPU runs about one core per device; two host devices doubled MJX throughput in the
+    # probe. Only possible before JAX starts, and only for this process.
+    if "jax" not in sys.modules and "xla_force_host_platform_device_count" not in os.environ.get(
+        "XLA_FLAGS", ""
+    ):
+        flags = os.environ.get("XLA_FLAGS", "")
+        count = os.cpu_count() or 1
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+
+
+def run(args) -> None:
+    _use_all_host_cores()
+    import jax
+    import numpy as np
+
+    from evtjax import physics
+    from evtjax.cli import print_json
+    from evtjax.objects import get_object
+    from evtjax.scene import SceneConfig, build_scene
+
+    if args.study:
+        rows = physics.solver_study()
+        if args.json:
+            print_json({"solver_study": rows})
+            return
+        print(
+            f"{'dt ms':>6}{'iters':>6}{'steps':>7}{'max dθ°':>9}{'med dθ°':>9}"
+            f"{'max@30':>8}{'max@150':>8}{'max dx mm':>11}{'med dx mm':>11}"
+        )
+        for r in rows:
+            print(
+                f"{r['timestep_ms']:>6.1f}{r['iterations']:>6}{r['steps_per_push']:>7}"
+                f"{r['dtheta_max_deg']:>9.2f}{r['dtheta_median_deg']:>9.2f}"
+                f"{r['dtheta_max_deg_30mm_s']:>8.2f}{r['dtheta_max_deg_150mm_s']:>8.2f}"
+                f"{r['disp_max_mm']:>11.2f}{r['disp_median_mm']:>11.2f}"
+            )
+        print(
+            f"reference: dt {physics.STUDY_REFERENCE[0] * 1e3} ms, "
+            f"{physics.STUDY_REFERENCE[1]} iterations"
+        )
+        return
+
+    spec = get_object(args.object)
+    scene = build_scene(spec, SceneConfig(pressure=args.pressure))
+
+    def batch_of(n):
+        offsets = np.linspace(-15e-3, 15e-3, n) if n > 1 else np.zeros(1)
+        y = spec.outline[:, 1].min()
+        contact, _ = zip(*(physics.project_to_outline(scene, [x, y]) for x in offsets), strict=True)
+        params = physics.make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
+        pushes = physics.finger_pushes(
+            np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3
+        )
+        return params, pushes
+
+    def timed(engine, n):
+        """One call: wall time minus the ahead-of-time compiles it triggered."""
+        params, pushes = batch_of(n)
+        physics.COMPILE_SECONDS.clear()
+        t0 = time.perf_counter()
+        out = physics.push(scene, params, pushes, engine=engine)
+        np.asarray(out.dtheta)
+        total = time.perf_counter() - t0
+        compiled = sum(physics.COMPILE_SECONDS.values())
+        return total - compiled, compiled, out
+
+    pushes_per_s: dict = {"mjx": {}, "mujoco": {}}
+    compile_s: dict = {"mjx": {}, "mujoco": {}}
+    broken = 0
+    runs = [("mujoco", args.native_batch)]
+    runs += [("mjx", int(b)) for b in args.mjx_batches.split(",") if b]
+    for engine, n in runs:
+        run_s, compiled, out = timed(engine, n)
+        pushes_per_s[engine][str(n)] = n / run_s
+        compile_s[engine][str(n)] = compiled
+        broken += int(np.sum(out.broken))
+    best_mjx = max(pushes_per_s["mjx"].values())
+    best_native = max(pushes_per_s["mujoco"].values())
+    steps = physics.rollout_steps(scene, args.speed_mm_s * 1e-3, args.distance_mm * 1e-3)
+    payload = {
+        "object": spec.name,
+        "pressure": args.pressure,
+        "speed_mm_s": args.speed_mm_s,
+        "steps_per_push": steps,
+        "timestep_ms": scene.config.solver.timestep * 1e3,
+        "iterations": scene.config.solver.iterations,
+        "devices": [str(d) for d in jax.local_devices()],
+        "threads_native": os.cpu_count(),
+        "pushes_per_s": pushes_per_s,
+        "compile_s": compile_s,
+        "ratio_mjx_best_vs_native": best_mjx / best_native,
+        "broken": broken,
+        "default_engine": physics.default_engine(),
+    }
+    if args.json:
+        print_json(payload)
+        return
+    print(
+        f"{spec.name}, {args.pressure}, {args.speed_mm_s:g} mm/s, {steps} steps per push, "
+        f"devices {payload['devices']}"
+    )
+    print(f"{'engine':<8}{'batch':>7}{'pushes/s':>11}{'compile s':>11}")
+    for engine in ("mujoco", "mjx"):
+        for b, rate in pushes_per_s[engine].items():
+            print(f"{engine:<8}{b:>7}{rate:>11.1f}{compile_s[engine][b]:>11.1f}")
+    print(
+        f"best MJX / native: {payload['ratio_mjx_best_vs_native']:.2f}; broken rollouts: "
+        f"{broken}; default engine here: {payload['default_engine']}"
+    )

@@ -1,0 +1,450 @@
+"""MJCF scene for pushing one object: `ObjectSpec` → `Scene` (MJCF text, compiled MjModel, ids).
+
+One scene per object, pusher kind, ground pressure model and finger radius; the physics stage
+(evtjax.physics) compiles it once per batch size and varies the true per-trial quantities (CoM,
+mass, inertia, frictions, finger placement) through model fields, never by regenerating MJCF.
+
+Layout, all in the object frame O at the canonical pose (z = 0 on the support plane):
+- the slider on a free joint: the outline as one convex mesh prism, or several convex prisms from
+  a decomposition of the outline when it is concave or has more vertices than MJX keeps per face;
+- the ground plane, and either a grid of small support pads under the outline (`pads`) or the
+  prisms' own contacts with the plane (`corners`) as the ground pressure model;
+- the pusher: one vertical capsule (or sphere) finger, or a parallel-jaw pair of fingers on one
+  body, driven along x and y by position + velocity actuators on two slide joints. The pusher body
+  is heavy (100 kg) so contact loads barely slow it (probe notes: a mocap pusher is wrong for
+  friction and sinks into the slider).
+Every contact is an explicit `<pair>` (all geoms have contype = conaffinity = 0), so μ_p and μ_g are
+set independently per trial through `pair_friction`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from evtjax.errors import EvtjaxError
+from evtjax.objects import ObjectSpec
+
+PRESSURE_MODELS = ("pads", "corners")
+PUSHER_KINDS = ("finger", "jaw")
+FINGER_SHAPES = ("capsule", "sphere")
+
+# MJX keeps at most 20 vertices per coplanar hull face and decimates larger faces
+# (mjx/_src/mesh.py, _MAX_HULL_FACE_VERTICES), so no prism may have more than this many.
+MAX_PIECE_VERTICES = 20
+# Two vertices closer than this are one (matching triangulation output back to the outline).
+_SAME_POINT_M = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    """Solver and drive settings shared by both engines (evidence: `physics.solver_study`).
+
+    timestep: s. iterations / ls_iterations: Newton solver limits (MJX runs them as fixed loops
+    with early exit at `tolerance`, native MuJoCo the same). impratio: frictional-to-normal
+    impedance ratio; >= 10 stops creep under a sustained tangential load (probe notes).
+    pusher_mass: kg. drive_kp: N/m on the target position; drive_kv: N s/m on the target
+    velocity, chosen critically damped for the pusher mass (kv = 2 sqrt(kp m)).
+    contact_timeconst: s, the contacts' soft-constraint time constant (solref, damping ratio 1).
+    MuJoCo's default 20 ms lets a 0.1 kg slider sink 0.4 mm into the finger; 4 ms keeps
+    penetration near 0.1 mm and stays at >= 2 timesteps, MuJoCo's stability rule.
+    Euler, not implicitfast: with implicitfast and 10 Newton iterations native MuJoCo let the
+    slider bounce (penetration 4-10 mm) in this scene; Euler matched 100 iterations.
+    """
+
+    timestep: float = 2e-3
+    iterations: int = 10
+    ls_iterations: int = 10
+    tolerance: float = 1e-8
+    impratio: float = 10.0
+    integrator: str = "Euler"
+    cone: str = "elliptic"
+    pusher_mass: float = 100.0
+    drive_kp: float = 1e6
+    contact_timeconst: float = 4e-3
+
+    @property
+    def drive_kv(self) -> float:
+        return 2.0 * math.sqrt(self.drive_kp * self.pusher_mass)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """What a scene is built from besides the object.
+
+    pusher: "finger" (one finger) or "jaw" (two fingers on one body for ZMTEP).
+    finger_radius: m (default 5 mm). finger_shape: "capsule" (vertical, spans the object's
+    height) or "sphere" (at mid-height). max_stroke: m, the widest jaw opening (default 85 mm).
+    pressure: "pads" (pads_n x pads_n grid of support pads clipped to the outline, each a sphere
+    of pad_radius m) or "corners" (the prisms' contacts with the plane).
+    outline_tolerance: m, how far the physics outline may deviate from the asset's polyline
+    (curved edges are simplified so concave curves give fewer convex pieces).
+    """
+
+    pusher: str = "finger"
+    finger_radius: float = 5e-3
+    finger_shape: str = "capsule"
+    max_stroke: float = 85e-3
+    pressure: str = "pads"
+    pads_n: int = 5
+    pad_radius: float = 1e-3
+    pad_min_cell_fraction: float = 0.2
+    outline_tolerance: float = 1e-4
+    solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
+
+    def __post_init__(self):
+        if self.pusher not in PUSHER_KINDS:
+            raise EvtjaxError(f"scene: pusher: expected one of {PUSHER_KINDS}, got {self.pusher!r}")
+        if self.pressure not in PRESSURE_MODELS:
+            raise EvtjaxError(
+                f"scene: pressure: expected one of {PRESSURE_MODELS}, got {self.pressure!r}"
+            )
+        if self.finger_shape not in FINGER_SHAPES:
+            raise EvtjaxError(
+                f"scene: finger_shape: expected one of {FINGER_SHAPES}, got {self.finger_shape!r}"
+            )
+        if not self.finger_radius > 0:
+            raise EvtjaxError(f"scene: finger_radius: expected > 0 m, got {self.finger_radius}")
+        if self.pads_n < 1:
+            raise EvtjaxError(f"scene: pads_n: expected >= 1, got {self.pads_n}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity: engines cache per scene
+class Scene:
+    """A compiled pushing scene (host side; not a pytree).
+
+    outline: (V, 2) m, the physics outline in O (counter-clockwise), the asset's within
+        `config.outline_tolerance`; contact geometry and outcomes use it.
+    pieces: convex prisms' outlines, each (Vi, 2) m, counter-clockwise.
+    pads: (P, 2) m, support pad centres in O (empty for `corners`).
+    com_template: (3,) m, the template CoM (off zero on purpose, see `build_scene`).
+    Index fields name MuJoCo ids: slider body, its free joint's qpos/qvel addresses, the pusher's
+    slide joints (x, y), the finger geoms, the pusher-object pairs (μ_p) and ground pairs (μ_g).
+    """
+
+    spec: ObjectSpec
+    config: SceneConfig
+    xml: str
+    model: mujoco.MjModel
+    outline: np.ndarray
+    pieces: tuple[np.ndarray, ...]
+    pads: np.ndarray
+    com_template: np.ndarray
+    slider_body: int
+    slider_qpos: int
+    slider_qvel: int
+    pusher_body: int
+    pusher_qpos: np.ndarray
+    pusher_qvel: np.ndarray
+    finger_geoms: np.ndarray
+    finger_pairs: np.ndarray
+    ground_pairs: np.ndarray
+
+    @property
+    def thickness(self) -> float:
+        return self.spec.thickness
+
+    @property
+    def n_fingers(self) -> int:
+        return len(self.finger_geoms)
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+
+
+def physics_outline(outline: np.ndarray, tolerance: float) -> np.ndarray:
+    """(V', 2) m: the outline simplified within `tolerance` m (Douglas–Peucker, topology kept),
+    counter-clockwise, without the closing vertex. Straight-sided outlines come back unchanged."""
+    ring = shapely.simplify(Polygon(outline), tolerance, preserve_topology=True).exterior
+    points = np.asarray(ring.coords)[:-1]
+    return points if _signed_area(points) > 0 else points[::-1].copy()
+
+
+def is_convex(vertices: np.ndarray, eps: float = 1e-12) -> bool:
+    """Whether a counter-clockwise polygon (V, 2) turns left (or straight) at every vertex."""
+    return bool(np.all(_turns(vertices) >= -eps))
+
+
+def convex_decomposition(
+    outline: np.ndarray, max_vertices: int = MAX_PIECE_VERTICES
+) -> list[np.ndarray]:
+    """Convex pieces covering the outline exactly, each with at most `max_vertices` corners.
+
+    A constrained Delaunay triangulation (shapely), then Hertel–Mehlhorn merging: remove a shared
+    diagonal whenever the union stays convex and small enough, longest diagonals first (fewer,
+    rounder pieces). At most four times the minimum number of convex pieces.
+    outline: (V, 2) m counter-clockwise. Returns a list of (Vi, 2) m counter-clockwise polygons.
+    """
+    outline = np.asarray(outline, dtype=float)
+    if is_convex(outline):
+        return _split_convex(outline[_strict_corners(outline)], max_vertices)
+    triangles = shapely.constrained_delaunay_triangles(Polygon(outline))
+    index = {_key(p): i for i, p in enumerate(outline)}
+    pieces: list[list[int]] = []
+    for tri in shapely.get_parts(triangles):
+        ids = [index[_key(p)] for p in np.asarray(tri.exterior.coords)[:-1]]
+        if _signed_area(outline[ids]) < 0:
+            ids = ids[::-1]
+        pieces.append(ids)
+
+    def diagonals(pieces):
+        owner = {}
+        for k, ring in enumerate(pieces):
+            for a, b in zip(ring, ring[1:] + ring[:1], strict=True):
+                owner[(a, b)] = k
+        found = []
+        for (a, b), k in owner.items():
+            other = owner.get((b, a))
+            if other is not None and k < other:
+                found.append((np.linalg.norm(outline[a] - outline[b]), a, b, k, other))
+        return sorted(found, reverse=True)
+
+    merged = True
+    while merged:
+        merged = False
+        for _, a, b, k, other in diagonals(pieces):
+            ring = _join(pieces[k], pieces[other], a, b)
+            if is_convex(outline[ring]) and len(_strict_corners(outline[ring])) <= max_vertices:
+                pieces[k] = ring
+                del pieces[other]
+                merged = True
+                break
+    return [outline[_drop_straight(outline, ring)] for ring in pieces]
+
+
+def _split_convex(polygon: np.ndarray, max_vertices: int) -> list[np.ndarray]:
+    """Halves a convex polygon along the chord between opposite vertices until every piece has
+    at most `max_vertices` corners (balanced pieces, where triangulation merging makes slivers)."""
+    if len(polygon) <= max_vertices:
+        return [polygon]
+    half = len(polygon) // 2
+    return _split_convex(polygon[: half + 1], max_vertices) + _split_convex(
+        np.concatenate([polygon[half:], polygon[:1]]), max_vertices
+    )
+
+
+def support_pads(outline: np.ndarray, n: int, min_cell_fraction: float) -> np.ndarray:
+    """(P, 2) m: centres of an n x n grid of support pads over the outline's bounding box, each at
+    the centroid of its cell clipped to the outline; cells covering less than `min_cell_fraction`
+    of a cell are dropped (slivers would put a pad on the very edge)."""
+    polygon = Polygon(outline)
+    x0, y0, x1, y1 = polygon.bounds
+    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
+    cell_area = (xs[1] - xs[0]) * (ys[1] - ys[0])
+    pads = []
+    for i in range(n):
+        for j in range(n):
+            piece = polygon.intersection(shapely.box(xs[i], ys[j], xs[i + 1], ys[j + 1]))
+            if piece.area < min_cell_fraction * cell_area:
+                continue
+            centre = piece.centroid
+            if not polygon.contains(centre):
+                centre = piece.representative_point()
+            pads.append(centre.coords[0])
+    if not pads:
+        pads.append(polygon.representative_point().coords[0])
+    return np.asarray(pads)
+
+
+def _turns(vertices: np.ndarray) -> np.ndarray:
+    prev = np.roll(vertices, 1, axis=0)
+    nxt = np.roll(vertices, -1, axis=0)
+    a, b = vertices - prev, nxt - vertices
+    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+
+
+def _strict_corners(vertices: np.ndarray) -> np.ndarray:
+    scale = np.max(np.abs(vertices)) ** 2
+    return np.flatnonzero(_turns(vertices) > 1e-12 * scale)
+
+
+def _drop_straight(outline: np.ndarray, ring: list[int]) -> list[int]:
+    keep = _strict_corners(outline[ring])
+    return [ring[i] for i in keep]
+
+
+def _join(ring_a: list[int], ring_b: list[int], a: int, b: int) -> list[int]:
+    """Merges two rings sharing the edge a→b (in ring_a) / b→a (in ring_b)."""
+    ia = ring_a.index(b)
+    rot_a = ring_a[ia:] + ring_a[:ia]  # starts at b, ends at a
+    ib = ring_b.index(a)
+    rot_b = ring_b[ib:] + ring_b[:ib]  # starts at a, ends at b
+    return rot_a + rot_b[1:-1]
+
+
+def _key(p) -> tuple[int, int]:
+    return (round(p[0] / _SAME_POINT_M), round(p[1] / _SAME_POINT_M))
+
+
+def _signed_area(vertices: np.ndarray) -> float:
+    x, y = vertices.T
+    return float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) / 2)
+
+
+# ---------------------------------------------------------------------------------------------
+# MJCF
+
+
+def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
+    """Generates and compiles the MJCF scene for `spec`.
+
+    The template inertial uses the shell's mass and inertia with the CoM moved 1 mm off the
+    centroid and the inertia axes turned slightly: a CoM of exactly zero with diagonal inertia
+    makes MuJoCo treat the body as "simple" and drop the translation-rotation coupling when the
+    CoM is later edited per trial (probe notes, pitfall 1).
+    """
+    config = config or SceneConfig()
+    solver = config.solver
+    h = spec.thickness
+    outline = physics_outline(spec.outline, config.outline_tolerance)
+    pieces = convex_decomposition(outline)
+    pads = (
+        support_pads(outline, config.pads_n, config.pad_min_cell_fraction)
+        if config.pressure == "pads"
+        else np.zeros((0, 2))
+    )
+    shell = spec.shell_properties()
+    com_template = shell.com + np.array([1e-3, 0.5e-3, 0.0])
+    inertia = shell.inertia + np.array([[0, 1e-7, 0], [1e-7, 0, 0], [0, 0, 0]])
+    fullinertia = " ".join(
+        _f(v)
+        for v in (
+            inertia[0, 0],
+            inertia[1, 1],
+            inertia[2, 2],
+            inertia[0, 1],
+            inertia[0, 2],
+            inertia[1, 2],
+        )
+    )
+
+    r = config.finger_radius
+    if config.finger_shape == "capsule":
+        finger = f'type="capsule" size="{_f(r)} {_f(h / 2)}"'
+    else:
+        finger = f'type="sphere" size="{_f(r)}"'
+    n_fingers = 1 if config.pusher == "finger" else 2
+    # Physics places the fingers per trial (pusher qpos, and geom_pos for the jaw's fingers).
+    finger_geoms = "\n".join(
+        f'      <geom name="finger{k}" {finger} pos="{_f(k * 0.05)} 0 0" contype="0" '
+        f'conaffinity="0" rgba="0.8 0.2 0.2 1"/>'
+        for k in range(n_fingers)
+    )
+    meshes = "\n".join(
+        f'    <mesh name="piece{k}" vertex="{_prism_vertices(p, h)}"/>'
+        for k, p in enumerate(pieces)
+    )
+    piece_geoms = "\n".join(
+        f'      <geom name="piece{k}" type="mesh" mesh="piece{k}" contype="0" conaffinity="0" '
+        f'rgba="0.3 0.5 0.8 1"/>'
+        for k in range(len(pieces))
+    )
+    pad_geoms = "\n".join(
+        f'      <geom name="pad{k}" type="sphere" size="{_f(config.pad_radius)}" '
+        f'pos="{_f(x)} {_f(y)} {_f(config.pad_radius)}" contype="0" conaffinity="0" '
+        f'rgba="0.2 0.2 0.2 1"/>'
+        for k, (x, y) in enumerate(pads)
+    )
+    solref = f"{_f(solver.contact_timeconst)} 1"
+    finger_pairs = "\n".join(
+        f'    <pair name="push{f}_{k}" geom1="finger{f}" geom2="piece{k}" condim="3" '
+        f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{solref}"/>'
+        for f in range(n_fingers)
+        for k in range(len(pieces))
+    )
+    ground_names = (
+        [f"pad{k}" for k in range(len(pads))]
+        if config.pressure == "pads"
+        else [f"piece{k}" for k in range(len(pieces))]
+    )
+    ground_pairs = "\n".join(
+        f'    <pair name="ground_{g}" geom1="ground" geom2="{g}" condim="3" '
+        f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{solref}"/>'
+        for g in ground_names
+    )
+    kp, kv = solver.drive_kp, solver.drive_kv
+    xml = f"""<mujoco model="evtjax-{spec.name}-{config.pusher}-{config.pressure}">
+  <compiler angle="radian" boundmass="0" boundinertia="0"/>
+  <option timestep="{_f(solver.timestep)}" integrator="{solver.integrator}" cone="{solver.cone}"
+          impratio="{_f(solver.impratio)}" solver="Newton" iterations="{solver.iterations}"
+          ls_iterations="{solver.ls_iterations}" tolerance="{_f(solver.tolerance)}"
+          gravity="0 0 -9.81"/>
+  <asset>
+{meshes}
+  </asset>
+  <worldbody>
+    <geom name="ground" type="plane" size="0 0 1" contype="0" conaffinity="0"/>
+    <body name="slider" pos="0 0 0">
+      <freejoint name="slider"/>
+      <inertial pos="{_f(com_template[0])} {_f(com_template[1])} {_f(com_template[2])}"
+                mass="{_f(shell.mass)}" fullinertia="{fullinertia}"/>
+{piece_geoms}
+{pad_geoms}
+    </body>
+    <body name="pusher" pos="0 0 {_f(h / 2)}">
+      <inertial pos="0 0 0" mass="{_f(solver.pusher_mass)}" diaginertia="1 1 1"/>
+      <joint name="pusher_x" type="slide" axis="1 0 0"/>
+      <joint name="pusher_y" type="slide" axis="0 1 0"/>
+{finger_geoms}
+    </body>
+  </worldbody>
+  <contact>
+{finger_pairs}
+{ground_pairs}
+  </contact>
+  <actuator>
+    <position name="drive_x" joint="pusher_x" kp="{_f(kp)}" ctrllimited="false"/>
+    <position name="drive_y" joint="pusher_y" kp="{_f(kp)}" ctrllimited="false"/>
+    <velocity name="damp_x" joint="pusher_x" kv="{_f(kv)}" ctrllimited="false"/>
+    <velocity name="damp_y" joint="pusher_y" kv="{_f(kv)}" ctrllimited="false"/>
+  </actuator>
+</mujoco>
+"""
+    try:
+        model = mujoco.MjModel.from_xml_string(xml)
+    except ValueError as err:  # a bug here, not a user error: keep the MJCF in the message
+        raise RuntimeError(f"generated MJCF for {spec.name} did not compile: {err}") from err
+
+    def ids(kind, names):
+        return np.array([mujoco.mj_name2id(model, kind, n) for n in names], dtype=int)
+
+    slider_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "slider")
+    pusher_joints = ids(mujoco.mjtObj.mjOBJ_JOINT, ["pusher_x", "pusher_y"])
+    return Scene(
+        spec=spec,
+        config=config,
+        xml=xml,
+        model=model,
+        outline=outline,
+        pieces=tuple(pieces),
+        pads=pads,
+        com_template=com_template,
+        slider_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "slider"),
+        slider_qpos=int(model.jnt_qposadr[slider_joint]),
+        slider_qvel=int(model.jnt_dofadr[slider_joint]),
+        pusher_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "pusher"),
+        pusher_qpos=model.jnt_qposadr[pusher_joints].astype(int),
+        pusher_qvel=model.jnt_dofadr[pusher_joints].astype(int),
+        finger_geoms=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"finger{k}" for k in range(n_fingers)]),
+        finger_pairs=ids(
+            mujoco.mjtObj.mjOBJ_PAIR,
+            [f"push{f}_{k}" for f in range(n_fingers) for k in range(len(pieces))],
+        ),
+        ground_pairs=ids(mujoco.mjtObj.mjOBJ_PAIR, [f"ground_{g}" for g in ground_names]),
+    )
+
+
+def _prism_vertices(polygon: np.ndarray, height: float) -> str:
+    bottom = np.column_stack([polygon, np.zeros(len(polygon))])
+    top = np.column_stack([polygon, np.full(len(polygon), height)])
+    return " ".join(_f(v) for v in np.concatenate([bottom, top]).ravel())
+
+
+def _f(value: float) -> str:
+    return f"{float(value):.9g}"
