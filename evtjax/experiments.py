@@ -54,6 +54,9 @@ def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
             "dist", {"uniform": [0.05, 1.0]}, "true pusher-object friction", lo=0.0, hi=5.0
         ),
         "true.mu_g": Field("dist", 0.4, "true object-ground friction", lo=0.0, hi=5.0),
+        "true.com_margin_mm": Field(
+            "number", 3.0, "CoMs drawn in the hull keep this far from its rim", lo=0.0, hi=50.0
+        ),
         "true.com": Field(
             "choice",
             "hull",
@@ -118,10 +121,19 @@ def sample_contacts(spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner
     return point, normal, spec.segment_edge[segment]
 
 
-def sample_coms(spec: ObjectSpec, key: jax.Array, n: int, source: str, trials: np.ndarray):
-    """(n, 2) m true CoMs and the lead-block configuration name of each ('' for the hull)."""
+def sample_coms(
+    spec: ObjectSpec, key: jax.Array, n: int, source: str, trials: np.ndarray, margin: float = 0.0
+):
+    """(n, 2) m true CoMs and the lead-block configuration name of each ('' for the hull).
+    'hull': uniform in the convex hull shrunk by `margin` m (a CoM at the very rim tips the object
+    over when pushed, which says nothing about the theorems)."""
     if source == "hull":
-        return np.asarray(spec.sample_com_in_hull(key, n), dtype=float), np.array([""] * n)
+        from evtjax.objects import sample_in_convex_polygon
+
+        inner = spec.polygon.convex_hull.buffer(-margin) if margin > 0 else spec.polygon.convex_hull
+        vertices = np.asarray(inner.exterior.coords)[:-1]
+        com = sample_in_convex_polygon(key, jnp.asarray(vertices), n)
+        return np.asarray(com, dtype=float), np.array([""] * n)
     names = sorted(spec.configs)
     config = np.array([names[i % len(names)] for i in trials])
     coms = {c: spec.mass_properties(c).com_xy for c in names}
@@ -247,7 +259,9 @@ def _run_single_push(
         v["contacts.edges"],
         v["contacts.corner_margin_mm"] * 1e-3,
     )
-    com, config = sample_coms(spec, param_key(key, "com"), n, v["true.com"], trials)
+    com, config = sample_coms(
+        spec, param_key(key, "com"), n, v["true.com"], trials, v["true.com_margin_mm"] * 1e-3
+    )
     delta = np.radians(params["assumed_delta_deg"])
 
     def unit(name: str) -> np.ndarray:
@@ -495,7 +509,9 @@ def _run_com_estimation(
 
     v = study.values
     n = study.chunk_size
-    com, config = sample_coms(spec, param_key(key, "com"), n, v["true.com"], trials)
+    com, config = sample_coms(
+        spec, param_key(key, "com"), n, v["true.com"], trials, v["true.com_margin_mm"] * 1e-3
+    )
     contacts = chunk_contacts(study, spec, param_key(key, "perception"))
     batched = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n, *np.shape(x))), contacts)
     grid = study_grid(study, spec)
@@ -629,7 +645,9 @@ def _zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, t
 
     v = study.values
     n = study.chunk_size
-    com, config = sample_coms(spec, param_key(key, "com"), n, v["true.com"], trials)
+    com, config = sample_coms(
+        spec, param_key(key, "com"), n, v["true.com"], trials, v["true.com_margin_mm"] * 1e-3
+    )
     if v["normals.source"] == "synthetic":
         contacts = synthetic_contacts(
             spec, param_key(key, "normals"), 64, math.radians(v["normals.delta_deg"])

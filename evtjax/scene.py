@@ -31,6 +31,9 @@ from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
 
 PRESSURE_MODELS = ("pads", "corners")
+# Rim pads (see support_pads): the hull is simplified to this tolerance, and at most this many.
+RIM_TOLERANCE = 0.5e-3
+RIM_PADS = 32
 PUSHER_KINDS = ("finger", "jaw")
 FINGER_SHAPES = ("capsule", "sphere")
 
@@ -229,10 +232,20 @@ def _split_convex(polygon: np.ndarray, max_vertices: int) -> list[np.ndarray]:
     )
 
 
-def support_pads(outline: np.ndarray, n: int, min_cell_fraction: float) -> np.ndarray:
+def support_pads(
+    outline: np.ndarray, n: int, min_cell_fraction: float, rim_inset: float = 0.0
+) -> np.ndarray:
     """(P, 2) m: centres of an n x n grid of support pads over the outline's bounding box, each at
-    the centroid of its cell clipped to the outline; cells covering less than `min_cell_fraction`
-    of a cell are dropped (slivers would put a pad on the very edge)."""
+    the centroid of its cell clipped to the outline (cells covering less than `min_cell_fraction`
+    of a cell are dropped: slivers would put a pad on the very edge), then rim pads at the
+    vertices of the outline's convex hull (simplified to RIM_TOLERANCE; on a curved hull RIM_PADS
+    evenly spaced points),
+    moved `rim_inset` towards the centroid.
+
+    The rim pads make the pads' support polygon the object's own: with cell-centred pads alone it
+    is half a cell smaller, and a CoM in that margin (drawn uniformly in the hull, say) tips the
+    object over, which the outcome then flags as broken.
+    """
     polygon = Polygon(outline)
     x0, y0, x1, y1 = polygon.bounds
     xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
@@ -249,7 +262,17 @@ def support_pads(outline: np.ndarray, n: int, min_cell_fraction: float) -> np.nd
             pads.append(centre.coords[0])
     if not pads:
         pads.append(polygon.representative_point().coords[0])
-    return np.asarray(pads)
+    hull = polygon.convex_hull.simplify(RIM_TOLERANCE)
+    rim = np.asarray(hull.exterior.coords)[:-1]
+    if len(rim) > RIM_PADS:  # a curved hull: evenly spaced along the unsimplified one
+        ring = polygon.convex_hull.exterior
+        rim = np.array(
+            [ring.interpolate(t, normalized=True).coords[0] for t in np.arange(RIM_PADS) / RIM_PADS]
+        )
+    centroid = np.asarray(polygon.centroid.coords[0])
+    towards = centroid - rim
+    rim = rim + rim_inset * towards / np.linalg.norm(towards, axis=1, keepdims=True)
+    return np.concatenate([np.asarray(pads), rim])
 
 
 def _turns(vertices: np.ndarray) -> np.ndarray:
@@ -305,7 +328,7 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     outline = physics_outline(spec.outline, config.outline_tolerance)
     pieces = convex_decomposition(outline)
     pads = (
-        support_pads(outline, config.pads_n, config.pad_min_cell_fraction)
+        support_pads(outline, config.pads_n, config.pad_min_cell_fraction, config.pad_radius)
         if config.pressure == "pads"
         else np.zeros((0, 2))
     )

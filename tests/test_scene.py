@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 import shapely
-from shapely.geometry import Point, Polygon
+from shapely.geometry import MultiPoint, Point, Polygon
 
 from evtjax.objects import get_object, load_library
 from evtjax.scene import (
@@ -43,12 +43,23 @@ def test_concave_square_u_decomposes_into_three():
 
 def test_pads_lie_inside_and_grid_size():
     spec = get_object("rectangle")
-    pads = support_pads(spec.outline, 5, 0.2)
-    assert len(pads) == 25
+    pads = support_pads(spec.outline, 5, 0.2, 1e-3)
+    assert len(pads) == 25 + 4  # the grid and one rim pad per corner
     assert all(spec.polygon.contains(Point(p)) for p in pads)
     ring = get_object("c-ring")
-    pads = support_pads(ring.outline, 5, 0.2)
-    assert 0 < len(pads) < 25 and all(ring.polygon.buffer(1e-9).contains(Point(p)) for p in pads)
+    pads = support_pads(ring.outline, 5, 0.2, 1e-3)
+    assert all(ring.polygon.buffer(1e-9).contains(Point(p)) for p in pads)
+
+
+@pytest.mark.parametrize("name", ["rectangle", "ellipse", "c-ring", "crescent"])
+def test_pads_support_polygon_is_the_objects_own(name):
+    """A CoM anywhere in the hull but for a 2.5 mm rim lies inside the pads' support polygon
+    (the rim pads' reason: without them a CoM near the edge tips the object over)."""
+    spec = get_object(name)
+    pads = support_pads(spec.outline, 5, 0.2, 1e-3)
+    support = MultiPoint([tuple(p) for p in pads]).convex_hull
+    inner = spec.polygon.convex_hull.buffer(-2.5e-3)
+    assert support.contains(inner)
 
 
 def test_template_body_is_not_simple():
