@@ -100,7 +100,7 @@ def non_negative_float(text: str) -> float:
     return value
 
 
-METHODS = ("evt", "evt1")
+METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
 
 
 def add_estimate_flags(p) -> None:

@@ -374,13 +374,18 @@ class SingleEstimate:
     spec: ObjectSpec
     grid: RegionGrid
     com: np.ndarray
-    record: EstimateRecord
+    record: EstimateRecord | None  # None for qp-uniform, which keeps no region
     regions: list
     contacts: Contacts
     method: str
+    qp: object = None  # baselines.QPRecord for the QP methods
 
     def summary(self) -> dict:
-        """The JSON of `evtjax estimate --json` (keys are an interface: keep them)."""
+        """The JSON of `evtjax estimate --json` (keys are an interface: keep them). For the QP
+        methods each push's estimate and error are the QP's after that many pushes; qp-uniform
+        keeps no region (area_mm2, contained and region_mm are null / empty)."""
+        if self.record is None:
+            return self._qp_uniform_summary()
         r = self.record
         pushes = []
         for t in np.flatnonzero(r.pushed[0]):
@@ -404,7 +409,12 @@ class SingleEstimate:
             )
         final = jax.tree.map(lambda x: x[0], r.regions)
         last = pushes[-1] if pushes else None
-        centre = region.centroid(self.grid, final)
+        centre = np.asarray(region.centroid(self.grid, final))
+        if self.qp is not None:  # qp-evt: the QP's weighted point, constrained to the region
+            for t, rec in zip(np.flatnonzero(r.pushed[0]), pushes, strict=True):
+                rec["estimate_mm"] = _mm(self.qp.estimate[0, t])
+                rec["error_mm"] = round(float(self.qp.error[0, t]) * 1e3, 3)
+            centre = self.qp.estimate[0, np.flatnonzero(r.pushed[0])[-1]] if pushes else centre
         error = float(np.linalg.norm(np.asarray(centre) - self.com)) * 1e3
         return {
             "object": self.spec.name,
@@ -419,6 +429,40 @@ class SingleEstimate:
             "contained": bool(
                 region.contains(self.grid, final, jnp.asarray(self.com, jnp.float32))
             ),
+        }
+
+    def _qp_uniform_summary(self) -> dict:
+        q = self.qp
+        pushes = []
+        for t in range(q.estimate.shape[1]):
+            dtheta = q.dtheta[0, t]
+            pushes.append(
+                {
+                    "contact_mm": _mm(q.contact[0, t]),
+                    "direction_deg": _deg_of(q.direction[0, t]),
+                    "actual_contact_mm": _mm(q.actual_contact[0, t]),
+                    "actual_direction_deg": _deg_of(q.actual_direction[0, t]),
+                    "dtheta_deg": None
+                    if not np.isfinite(dtheta)
+                    else round(math.degrees(dtheta), 4),
+                    "broken": bool(q.broken[0, t]),
+                    "area_mm2": None,
+                    "estimate_mm": _mm(q.estimate[0, t]),
+                    "error_mm": round(float(q.error[0, t]) * 1e3, 3),
+                    "contained": None,
+                }
+            )
+        return {
+            "object": self.spec.name,
+            "method": self.method,
+            "true_com_mm": _mm(self.com),
+            "pushes": pushes,
+            "n_pushes": len(pushes),
+            "region_mm": [],
+            "area_mm2": None,
+            "estimate_mm": pushes[-1]["estimate_mm"],
+            "error_mm": pushes[-1]["error_mm"],
+            "contained": None,
         }
 
 
@@ -499,15 +543,26 @@ def run_single_estimate(args) -> SingleEstimate:
         )
         push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, args.engine)
 
+    from evtjax import baselines
+
+    key_qp = jax.random.fold_in(key_pushes, 1)
+    qp_config = baselines.QPConfig(pushes=args.pushes, d_e=config.d_e, theta_e=config.theta_e)
+    if args.method == "qp-uniform":
+        qp = baselines.run_qp_uniform(spec, batched, coms, push_fn, key_qp, qp_config)
+        return SingleEstimate(spec, grid, com, None, [], contacts, args.method, qp)
     regions = [jax.tree.map(lambda x: x[0], initial_regions(grid, spec, 1))]
+    history = baselines.RegionHistory()
+
+    def on_round(t, r):
+        regions.append(jax.tree.map(lambda x: x[0], r))
+        history(t, r)
+
     record = run_algorithm1(
-        spec,
-        grid,
-        batched,
-        coms,
-        push_fn,
-        key_pushes,
-        config,
-        on_round=lambda t, r: regions.append(jax.tree.map(lambda x: x[0], r)),
+        spec, grid, batched, coms, push_fn, key_pushes, config, on_round=on_round
     )
-    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method)
+    qp = None
+    if args.method == "qp-evt":
+        qp = baselines.qp_evt(
+            record, history.stacked(config.pushes), grid, spec, coms, key_qp, qp_config
+        )
+    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method, qp)

@@ -374,7 +374,7 @@ def _run_single_push(
 # ---------------------------------------------------------------------------------------------
 # com_estimation: Algorithm 1 per trial (Fig. 12 / 13 / 14)
 
-ESTIMATE_METHODS = ("evt", "evt1")
+ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
 
 
 def _com_estimation_fields() -> dict[str, Field]:
@@ -525,10 +525,23 @@ def _run_com_estimation(
         ),
         "alpha_deg": deg(np.arctan(params["true_mu_p"])),
     }
-    for method in v["algorithm.methods"]:
+    from evtjax import baselines
+
+    methods = v["algorithm.methods"]
+    pushes = v["algorithm.pushes"]
+    qp_config = baselines.QPConfig(
+        pushes=pushes,
+        distance=v["physics.distance_mm"] * 1e-3,
+        d_e=v["assumed.d_e_mm"] * 1e-3,
+        theta_e=math.radians(v["assumed.theta_e_deg"]),
+    )
+    # Algorithm 1 runs for evt and evt1, and for evt's pushes under qp-evt (the paper's QP-EVT
+    # reuses EVT-CoM's pushes); the QP baselines add their own columns.
+    runs = [m for m in ("evt", "evt1") if m in methods or (m == "evt" and "qp-evt" in methods)]
+    for method in runs:
         cfg = EstimateConfig(
             variant="evt1" if method == "evt1" else "band",
-            pushes=v["algorithm.pushes"],
+            pushes=pushes,
             distance=v["physics.distance_mm"] * 1e-3,
             d_e=v["assumed.d_e_mm"] * 1e-3,
             theta_e=math.radians(v["assumed.theta_e_deg"]),
@@ -536,9 +549,25 @@ def _run_com_estimation(
             stop_fraction=v["algorithm.stop_fraction"],
             applied_scale=v["assumed.applied_scale"],
         )
+        history = baselines.RegionHistory()
         rec = run_algorithm1(
-            spec, grid, batched, com, push_fn, param_key(key, f"pushes/{method}"), cfg
+            spec,
+            grid,
+            batched,
+            com,
+            push_fn,
+            param_key(key, f"pushes/{method}"),
+            cfg,
+            on_round=history if method == "evt" and "qp-evt" in methods else None,
         )
+        if method == "evt" and "qp-evt" in methods:
+            qp = baselines.qp_evt(
+                rec, history.stacked(pushes), grid, spec, com, param_key(key, "qp-evt"), qp_config
+            )
+            _qp_columns(out, "qp_evt", qp, rec.initial_error)
+            out["qp_evt_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
+        if method not in methods:
+            continue
         out[f"{method}_initial_error_mm"] = rec.initial_error * 1e3
         for t in range(cfg.pushes):
             out[f"{method}_error_mm_{t + 1}"] = rec.error[:, t] * 1e3
@@ -556,10 +585,30 @@ def _run_com_estimation(
                 for i in range(n)
             ]
         )
+    if "qp-uniform" in methods:
+        qp = baselines.run_qp_uniform(
+            spec, batched, com, push_fn, param_key(key, "qp-uniform"), qp_config
+        )
+        from evtjax.estimate import initial_regions, region_stats
+
+        _, _, error0, _ = region_stats(
+            grid, initial_regions(grid, spec, n), jnp.asarray(com, jnp.float32)
+        )
+        _qp_columns(out, "qp_uniform", qp, np.asarray(error0))
+        out["qp_uniform_broken_pushes"] = qp.broken.sum(axis=1)
     out["broken"] = np.zeros(n, bool)
-    for method in v["algorithm.methods"]:
-        out["broken"] |= out[f"{method}_broken_pushes"] > 0
+    for method in methods:
+        out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
+
+
+def _qp_columns(out: dict, prefix: str, qp, initial_error: np.ndarray) -> None:
+    """A QP baseline's estimate error after each number of pushes, like Algorithm 1's columns."""
+    out[f"{prefix}_initial_error_mm"] = np.asarray(initial_error) * 1e3
+    for t in range(qp.error.shape[1]):
+        out[f"{prefix}_error_mm_{t + 1}"] = qp.error[:, t] * 1e3
+    out[f"{prefix}_error_mm"] = qp.error[:, -1] * 1e3
+    out[f"{prefix}_n_pushes"] = qp.n_used[:, -1]
 
 
 def study_grid(study: Study, spec: ObjectSpec):

@@ -316,6 +316,12 @@ def evt2_lines(r: dict) -> list[str]:
     )
 
 
+def _rate_or_dash(r: dict, column: str, mask: np.ndarray) -> str:
+    """A rate cell for a boolean column, '—' where the method has no such outcome (the QP
+    baselines keep no region)."""
+    return rate_cell(r[column][mask].astype(bool)) if column in r else "—"
+
+
 def _methods(results: dict) -> list[str]:
     return [k[: -len("_n_pushes")] for k in results if k.endswith("_n_pushes")]
 
@@ -347,8 +353,8 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
                         level,
                         n,
                         f"{mean:.2f} ± {std:.2f}",
-                        rate_cell(r[f"{method}_contained"][m].astype(bool)),
-                        rate_cell(r[f"{method}_ever_lost"][m].astype(bool)),
+                        _rate_or_dash(r, f"{method}_contained", m),
+                        _rate_or_dash(r, f"{method}_ever_lost", m),
                         f"{np.mean(r[f'{method}_n_pushes'][m]):.1f}",
                     ]
                 )
@@ -390,7 +396,9 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
 
     library = load_library()
     objects = sorted(set(r["object"]))
-    method = methods[0]
+    method = next((m for m in methods if f"{m}_region_mm" in r), None)
+    if method is None:
+        return lines
     cols = min(5, len(objects))
     rows_n = int(np.ceil(len(objects) / cols))
     fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.2 * rows_n), squeeze=False)

@@ -141,6 +141,36 @@ def test_estimate_cli_json(capsys):
     assert areas == sorted(areas, reverse=True)
 
 
+@pytest.mark.parametrize("method", ["qp-uniform", "qp-evt"])
+def test_estimate_cli_qp_methods(capsys, method):
+    """The QP baselines from the command line on simulated pushes (native MuJoCo, pads): keys of
+    the JSON, one estimate per push, and the error within 5 mm after 6 pushes on the rectangle."""
+    argv = [
+        "estimate",
+        "--object",
+        "rectangle",
+        "--blocks",
+        "B",
+        "--method",
+        method,
+        "--exact-normals",
+        "--pushes",
+        "6",
+        "--engine",
+        "mujoco",
+        "--json",
+    ]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["method"] == method and len(out["pushes"]) == 6
+    assert {"region_mm", "estimate_mm", "error_mm", "contained"} <= set(out)
+    assert out["error_mm"] < 5.0
+    if method == "qp-evt":
+        assert out["contained"] and out["pushes"][-1]["area_mm2"] > 0
+    else:
+        assert out["contained"] is None and out["region_mm"] == []
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
