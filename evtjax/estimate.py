@@ -389,18 +389,10 @@ class SingleEstimate:
         r = self.record
         pushes = []
         for t in np.flatnonzero(r.pushed[0]):
-            dtheta = r.dtheta[0, t]
             pushes.append(
-                {
-                    "contact_mm": _mm(r.contact[0, t]),
-                    "direction_deg": _deg_of(r.direction[0, t]),
-                    "actual_contact_mm": _mm(r.actual_contact[0, t]),
-                    "actual_direction_deg": _deg_of(r.actual_direction[0, t]),
-                    "dtheta_deg": None
-                    if not np.isfinite(dtheta)
-                    else round(math.degrees(dtheta), 4),
+                _push_json(r, t)
+                | {
                     "sense": int(r.sense[0, t]),
-                    "broken": bool(r.broken[0, t]),
                     "area_mm2": round(float(r.area[0, t]) * 1e6, 3),
                     "estimate_mm": _mm(r.estimate[0, t]),
                     "error_mm": round(float(r.error[0, t]) * 1e3, 3),
@@ -435,17 +427,9 @@ class SingleEstimate:
         q = self.qp
         pushes = []
         for t in range(q.estimate.shape[1]):
-            dtheta = q.dtheta[0, t]
             pushes.append(
-                {
-                    "contact_mm": _mm(q.contact[0, t]),
-                    "direction_deg": _deg_of(q.direction[0, t]),
-                    "actual_contact_mm": _mm(q.actual_contact[0, t]),
-                    "actual_direction_deg": _deg_of(q.actual_direction[0, t]),
-                    "dtheta_deg": None
-                    if not np.isfinite(dtheta)
-                    else round(math.degrees(dtheta), 4),
-                    "broken": bool(q.broken[0, t]),
+                _push_json(q, t)
+                | {
                     "area_mm2": None,
                     "estimate_mm": _mm(q.estimate[0, t]),
                     "error_mm": round(float(q.error[0, t]) * 1e3, 3),
@@ -464,6 +448,19 @@ class SingleEstimate:
             "error_mm": pushes[-1]["error_mm"],
             "contained": None,
         }
+
+
+def _push_json(record, t: int) -> dict:
+    """The commanded and actual push t of trial 0 of a record (EstimateRecord or QPRecord)."""
+    dtheta = record.dtheta[0, t]
+    return {
+        "contact_mm": _mm(record.contact[0, t]),
+        "direction_deg": _deg_of(record.direction[0, t]),
+        "actual_contact_mm": _mm(record.actual_contact[0, t]),
+        "actual_direction_deg": _deg_of(record.actual_direction[0, t]),
+        "dtheta_deg": None if not np.isfinite(dtheta) else round(math.degrees(dtheta), 4),
+        "broken": bool(record.broken[0, t]),
+    }
 
 
 def _mm(point) -> list[float]:

@@ -734,13 +734,31 @@ def _zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, t
     return com, config, per_trial, tconfig
 
 
+def _execute_planned(study, spec, params, com, config, plans, index, tconfig):
+    """The plans of trials `index` on the jaw scene with those trials' true parameters."""
+    from evtjax.translate import execute_plans
+
+    v = study.values
+    scene = cached_scene(spec, v["physics.pressure"], pusher="jaw", max_stroke=tconfig.max_stroke)
+    physics_params = jax.tree.map(
+        lambda x: jnp.asarray(x)[index], trial_physics_params(study, spec, params, com, config)
+    )
+    return execute_plans(
+        scene,
+        physics_params,
+        [plans[i] for i in index],
+        asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
+        engine=v["physics.engine"],
+        config=tconfig,
+    )
+
+
 def _run_translation(
     study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
 ) -> dict:
     from evtjax.errors import EvtjaxError
-    from evtjax.translate import execute_plans, plan_translation
+    from evtjax.translate import plan_translation
 
-    v = study.values
     n = study.chunk_size
     com, config, stables, tconfig = _zmtep_setup(study, spec, params, key, trials)
     angle = np.radians(params["target_direction_deg"])
@@ -778,20 +796,7 @@ def _run_translation(
     }
     index = np.flatnonzero(planned)
     if index.size:
-        scene = cached_scene(
-            spec, v["physics.pressure"], pusher="jaw", max_stroke=tconfig.max_stroke
-        )
-        physics_params = jax.tree.map(
-            lambda x: jnp.asarray(x)[index], trial_physics_params(study, spec, params, com, config)
-        )
-        result = execute_plans(
-            scene,
-            physics_params,
-            [plans[i] for i in index],
-            asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
-            engine=v["physics.engine"],
-            config=tconfig,
-        )
+        result = _execute_planned(study, spec, params, com, config, plans, index, tconfig)
         out["n_pushes"][index] = result.n_pushes
         out["translation_error_mm"][index] = result.translation_error * 1e3
         out["rotation_error_deg"][index] = np.degrees(np.abs(result.rotation_error))
@@ -812,7 +817,7 @@ def _run_friction_condition(
 ) -> dict:
     """One push per trial with a stable configuration drawn at random from the planner's set."""
     from evtjax.errors import EvtjaxError
-    from evtjax.translate import Plan, configuration_push, execute_plans
+    from evtjax.translate import Plan, configuration_push
 
     v = study.values
     n = study.chunk_size
@@ -845,20 +850,7 @@ def _run_friction_condition(
     }
     index = np.flatnonzero(planned)
     if index.size:
-        scene = cached_scene(
-            spec, v["physics.pressure"], pusher="jaw", max_stroke=tconfig.max_stroke
-        )
-        physics_params = jax.tree.map(
-            lambda x: jnp.asarray(x)[index], trial_physics_params(study, spec, params, com, config)
-        )
-        result = execute_plans(
-            scene,
-            physics_params,
-            [plans[i] for i in index],
-            asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
-            engine=v["physics.engine"],
-            config=tconfig,
-        )
+        result = _execute_planned(study, spec, params, com, config, plans, index, tconfig)
         out["rotation_deg"][index] = np.degrees(np.abs(result.relative_rotation[:, 0]))
         out["relative_translation_mm"][index] = result.relative_translation[:, 0] * 1e3
         out["broken"][index] = result.broken
