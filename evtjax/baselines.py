@@ -12,10 +12,10 @@ Quasi-statically the ground friction has no moment about the pusher contact p_k,
 the quadratic form of [14]'s linear programme that Sec. VI-B uses. QP-EVT adds the CoM region of
 Algorithm 1 as linear inequalities on the weighted point: the region's convex hull as D
 half-planes (its support function in D fixed directions), so every problem has the same rows and
-a batch of trials solves as one vmapped call.
+a batch of trials is built as one vmapped call.
 
-The problems are solved with qpax (a primal-dual interior-point QP solver in JAX), jit-compiled and
-vmapped over trials and push counts. Two terms make each problem well posed: a small Tikhonov term
+The problem matrices are built jit-compiled and vmapped over trials and push counts; each problem is
+solved by Clarabel (an interior-point conic solver, through qpsolvers) on the host. Two terms make each problem well posed: a small Tikhonov term
 on w (with few pushes the weights are not identifiable; the term picks the most uniform weights
 among the optimal ones, so solvers agree and an uninformed estimate falls back to the support
 points' mean), and a slack on the region rows with a quadratic penalty (a region may poke outside
@@ -31,7 +31,6 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-import qpax
 
 from evtjax import region
 from evtjax.errors import EvtjaxError
@@ -59,11 +58,6 @@ class QPConfig:
     regularization: Tikhonov weight on w, relative to the normalised moment term (O(1)).
     hull_directions: D, rows of the region constraint in QP-EVT.
     slack_penalty: weight of the squared region violation (in units of the length scale).
-    iterations: qpax interior-point iterations, run in full. Its own stop test (KKT residual
-        below a tolerance) does not fit float32 here: it floors slacks and duals at sqrt(eps), so
-        a tight tolerance is never met and a loose one (1e-3) stops some problems 3 mm from the
-        optimum (measured against Clarabel). 30 iterations agree with Clarabel to 0.01 mm.
-    gap_tol: a problem counts as converged when the mean complementarity s z is below this.
     """
 
     n_support: int = 32
@@ -76,8 +70,6 @@ class QPConfig:
     regularization: float = 1e-3
     hull_directions: int = 32
     slack_penalty: float = 1e3
-    iterations: int = 30
-    gap_tol: float = 1e-5
 
     def __post_init__(self):
         if self.n_support < 3:
@@ -95,7 +87,8 @@ class QPRecord:
     estimate: (B, K, 2) m, the weighted support point. error: (B, K) m, to the true CoM.
     weights: (B, K, S). n_used: (B, K) pushes that entered the QP (pushed, not broken, moved).
     slack: (B, K) m, how far the estimate lies outside the region's hull (QP-EVT; 0 otherwise).
-    converged: (B, K) bool, the complementarity gap is below QPConfig.gap_tol. support: (B, S, 2) m.
+    converged: (B, K) bool, Clarabel found a solution (else the estimate is the support mean).
+    support: (B, S, 2) m.
     contact, actual_contact (B, K, 2) m; direction, actual_direction (B, K, 2) unit; dtheta
     (B, K) rad; displacement (B, K, 2) m; broken (B, K): the pushes (QP-uniform: in perimeter
     order; QP-EVT: Algorithm 1's rounds).
@@ -188,7 +181,8 @@ def friction_moments(support, dtheta, displacement, contact, direction_eps):
 
 
 def qp_problem(support, dtheta, displacement, contact, used, region_g, region_h, config: QPConfig):
-    """The QP of one trial and push set as qpax matrices, over z = [w (S), t]: t >= 0 is the
+    """The QP of one trial and push set, min 1/2 z'Qz + q'z s.t. Az = b, Gz <= h, over
+    z = [w (S), t]: t >= 0 is the
     region slack (m / L).
 
     used: (K,) bool, the pushes to include. region_g (R, 2), region_h (R,) m: the weighted point
@@ -207,8 +201,8 @@ def qp_problem(support, dtheta, displacement, contact, used, region_g, region_h,
     centre = jnp.mean(support, axis=0)
     scale = jnp.sqrt(jnp.mean(jnp.sum((support - centre) ** 2, axis=-1)))
     mm = jnp.where(mask[:, None], m / scale, 0.0)
-    # Divided by the regularisation weight, so the objective is O(1) or larger: qpax floors its
-    # slacks and duals at sqrt(eps) (3e-4 in float32), which stalls it on an objective of 1e-5.
+    # Divided by the regularisation weight, so the objective is O(1) or larger (well scaled for
+    # an interior point: one in float32 stalls on an objective of 1e-5).
     moment_term = mm.T @ mm / (jnp.maximum(jnp.sum(mask), 1) * config.regularization)
     big_q = jnp.zeros((n_s + 1, n_s + 1)).at[:n_s, :n_s].set(moment_term + jnp.eye(n_s))
     big_q = big_q.at[n_s, n_s].set(config.slack_penalty / config.regularization)
@@ -225,45 +219,51 @@ def qp_problem(support, dtheta, displacement, contact, used, region_g, region_h,
     return (big_q, q, a, b, g, h), mask, scale
 
 
-def _solve_one(support, dtheta, displacement, contact, used, region_g, region_h, config):
-    problem, mask, scale = qp_problem(
-        support, dtheta, displacement, contact, used, region_g, region_h, config
-    )
-    # solver_tol 0: never stop early (see QPConfig.iterations).
-    z, s, dual, _, _, _ = qpax.solve_qp(*problem, solver_tol=0.0, max_iter=config.iterations)
-    w = jnp.clip(z[:-1], 0.0, None)
-    w = w / jnp.sum(w)  # the interior point ends within its residual of the simplex
-    converged = jnp.all(jnp.isfinite(z)) & (jnp.mean(s * dual) < config.gap_tol)
-    return w @ support, w, jnp.sum(mask), z[-1] * scale, converged
-
-
 @functools.partial(jax.jit, static_argnames=("config",))
-def _solve_chunk(support, dtheta, displacement, contact, used, region_g, region_h, config):
-    return jax.vmap(_solve_one, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
+def _problems(support, dtheta, displacement, contact, used, region_g, region_h, config):
+    return jax.vmap(qp_problem, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
         support, dtheta, displacement, contact, used, region_g, region_h, config
     )
-
-
-# Problems solved per call: batches of 1024 and more froze the XLA CPU solve now and then (as the
-# probe saw for MJX at batch 2048); fixed-size chunks, the last padded, also compile only once.
-SOLVE_CHUNK = 256
 
 
 def solve_batch(support, dtheta, displacement, contact, used, region_g, region_h, config):
-    """P problems (vmapped qpax, in chunks of SOLVE_CHUNK): support (P, S, 2), dtheta (P, K),
+    """P problems: the matrices are built in one jitted, vmapped call, then each is solved on
+    the host by Clarabel (through qpsolvers) in float64. support (P, S, 2), dtheta (P, K),
     displacement and contact (P, K, 2), used (P, K), region_g (P, R, 2), region_h (P, R).
-    Returns estimate (P, 2) m, weights (P, S), n_used (P,), slack (P,) m, converged (P,)."""
-    args = (support, dtheta, displacement, contact, used, region_g, region_h)
-    total = support.shape[0]
-    if total <= SOLVE_CHUNK:
-        return _solve_chunk(*args, config)
-    pad = (-total) % SOLVE_CHUNK
-    padded = [jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a for a in args]
-    parts = [
-        _solve_chunk(*(a[i : i + SOLVE_CHUNK] for a in padded), config)
-        for i in range(0, total + pad, SOLVE_CHUNK)
-    ]
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:total], *parts)
+    Returns estimate (P, 2) m, weights (P, S), n_used (P,), slack (P,) m, converged (P,).
+
+    Why the host: qpax (the same interior point in JAX, vmapped) agreed with Clarabel within
+    0.012 mm, but its batched XLA solve froze now and then on this CPU (about one study run in
+    three, with or without multi-threaded Eigen); Clarabel takes under 1 ms a problem here.
+    """
+    import qpsolvers
+    from scipy import sparse
+
+    problems, mask, scale = _problems(
+        support, dtheta, displacement, contact, used, region_g, region_h, config
+    )
+    big_q, q, a, b, g, h = (np.asarray(x, dtype=np.float64) for x in problems)
+    support = np.asarray(support, dtype=np.float64)
+    total, n_s = support.shape[:2]
+    z = np.full((total, n_s + 1), np.nan)
+    for i in range(total):
+        solution = qpsolvers.solve_qp(
+            sparse.csc_matrix(big_q[i]),
+            q[i],
+            sparse.csc_matrix(g[i]),
+            h[i],
+            sparse.csc_matrix(a[i]),
+            b[i],
+            solver="clarabel",
+        )
+        if solution is not None:
+            z[i] = solution
+    converged = np.all(np.isfinite(z), axis=1)
+    z = np.where(converged[:, None], z, np.concatenate([np.ones(n_s), [0.0]])[None])
+    w = np.clip(z[:, :-1], 0.0, None)
+    w = w / w.sum(axis=1, keepdims=True)
+    estimate = np.einsum("ps,psd->pd", w, support)
+    return estimate, w, np.asarray(mask).sum(axis=1), z[:, -1] * np.asarray(scale), converged
 
 
 # ---------------------------------------------------------------------------------------------

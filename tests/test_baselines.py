@@ -15,7 +15,7 @@ from evtjax.estimate import EstimateConfig, outline_contacts, physics_push_fn
 from evtjax.objects import get_object
 
 SYNTHETIC_TOL = 0.2e-3  # m, estimate vs the closed-form CoM (the Tikhonov term biases slightly)
-REFERENCE_TOL = 0.05e-3  # m, qpax (float32) vs the exact active-set solution (float64)
+REFERENCE_TOL = 0.05e-3  # m, Clarabel vs the exact active-set solution (float64)
 HULL_TOL = 1e-6  # m, region rows vs shapely's hull of the set cells
 RECOVER_TOL = 5e-3  # m, issue 4: QP baselines on pads pushes
 CONFIG = baselines.QPConfig()
@@ -134,7 +134,7 @@ def exact_qp(q_mat, region_g=None, region_h=None):
 
 
 @pytest.mark.parametrize("constrained", [False, True])
-def test_qpax_matches_exact_active_set_solution(constrained):
+def test_solver_matches_exact_active_set_solution(constrained):
     rng = np.random.default_rng(6)
     support = rng.uniform(-0.04, 0.04, (6, 2))
     k = 3
