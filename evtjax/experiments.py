@@ -196,15 +196,7 @@ def _single_push_fields() -> dict[str, Field]:
 
 
 def _validate_single_push(study: Study, library) -> None:
-    if study.values["true.com"] == "blocks":
-        for i, name in enumerate(study.objects):
-            if not library[name].configs:
-                raise input_error(
-                    study.path,
-                    f"objects[{i}]",
-                    "objects with lead-block configurations when true.com = 'blocks'",
-                    name,
-                )
+    _validate_block_objects(study, library)
     if study.values["contacts.edges"] != "any":
         want = study.values["contacts.edges"] == "straight"
         for i, name in enumerate(study.objects):
@@ -417,7 +409,7 @@ def _com_estimation_fields() -> dict[str, Field]:
     }
 
 
-def _validate_com_estimation(study: Study, library) -> None:
+def _validate_block_objects(study: Study, library) -> None:
     if study.values["true.com"] == "blocks":
         for i, name in enumerate(study.objects):
             if not library[name].configs:
@@ -887,7 +879,7 @@ def _friction_condition_fields() -> dict[str, Field]:
 
 
 def _validate_zmtep(study: Study, library) -> None:
-    _validate_com_estimation(study, library)
+    _validate_block_objects(study, library)
 
 
 def _build() -> dict[str, Experiment]:
@@ -906,7 +898,7 @@ def _build() -> dict[str, Experiment]:
             description="Algorithm 1 per trial: error after each push and containment of the true CoM",
             fields=_com_estimation_fields(),
             run_chunk=_run_com_estimation,
-            validate=_validate_com_estimation,
+            validate=_validate_block_objects,
             conditions=("object", "category", "true_mu_p"),
         ),
         "translation": Experiment(
