@@ -194,7 +194,9 @@ class ObjectSpec:
         turn = np.arctan2(cross, np.sum(before * after, axis=1))
         return self.arc_starts[np.abs(turn) > min_turn]
 
-    def admissible_arc(self, corner_margin: float, edges: str = "any", step: float = 1e-4) -> np.ndarray:
+    def admissible_arc(
+        self, corner_margin: float, edges: str = "any", step: float = 1e-4
+    ) -> np.ndarray:
         """Arc lengths (K,) m on a `step` grid of the perimeter that lie on the chosen edges
         ('any', 'straight', 'curved') at least `corner_margin` m from every corner."""
         grid = np.arange(0.0, self.perimeter, step) + step / 2

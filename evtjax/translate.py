@@ -490,7 +490,9 @@ def plan_translation(
         )
     total = np.where(feasible, di + dj, np.inf)
     w = int(np.argmin(total))
-    return Plan(target, (configuration_push(stable, a[w], di[w]), configuration_push(stable, b[w], dj[w])))
+    return Plan(
+        target, (configuration_push(stable, a[w], di[w]), configuration_push(stable, b[w], dj[w]))
+    )
 
 
 # ---------------------------------------------------------------------------------------------

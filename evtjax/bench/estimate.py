@@ -55,7 +55,6 @@ def _raster_round(spec, batch: int, m: int, repeats: int):
 
 def _shapely_round(spec, batch: int, m: int, repeats: int):
     """The same round on shapely polygons: one vectorised call per stage for all B x M cuts."""
-    import jax.numpy as jnp
     import numpy as np
     import shapely
 
@@ -107,13 +106,13 @@ def _shapely_round(spec, batch: int, m: int, repeats: int):
         start = time.perf_counter()
         out = one_round(regions)
         times.append(time.perf_counter() - start)
-    del jnp
     return batch / min(times), out
 
 
 def run(args) -> None:
     import json
 
+    import jax
     import numpy as np
 
     from evtjax import region
@@ -126,8 +125,6 @@ def run(args) -> None:
     )
     # Same round, same answer: the raster areas cover the exact ones.
     grid = region.make_grid([spec.hull])[0]
-    import jax
-
     raster_area = np.asarray(jax.vmap(region.area, in_axes=(None, 0))(grid, raster_out))
     exact_area = np.array([g.area for g in shapely_out])
     result = {
