@@ -394,7 +394,7 @@ class SingleEstimate:
                 | {
                     "sense": int(r.sense[0, t]),
                     "area_mm2": round(float(r.area[0, t]) * 1e6, 3),
-                    "estimate_mm": _mm(r.estimate[0, t]),
+                    "estimate_mm": json_mm(r.estimate[0, t]),
                     "error_mm": round(float(r.error[0, t]) * 1e3, 3),
                     "contained": bool(r.contained[0, t]),
                 }
@@ -404,19 +404,19 @@ class SingleEstimate:
         centre = np.asarray(region.centroid(self.grid, final))
         if self.qp is not None:  # qp-evt: the QP's weighted point, constrained to the region
             for t, rec in zip(np.flatnonzero(r.pushed[0]), pushes, strict=True):
-                rec["estimate_mm"] = _mm(self.qp.estimate[0, t])
+                rec["estimate_mm"] = json_mm(self.qp.estimate[0, t])
                 rec["error_mm"] = round(float(self.qp.error[0, t]) * 1e3, 3)
             centre = self.qp.estimate[0, np.flatnonzero(r.pushed[0])[-1]] if pushes else centre
         error = float(np.linalg.norm(np.asarray(centre) - self.com)) * 1e3
         return {
             "object": self.spec.name,
             "method": self.method,
-            "true_com_mm": _mm(self.com),
+            "true_com_mm": json_mm(self.com),
             "pushes": pushes,
             "n_pushes": len(pushes),
             "region_mm": region_outline_mm(self.grid, final),
             "area_mm2": last["area_mm2"] if last else round(float(r.initial_area[0]) * 1e6, 3),
-            "estimate_mm": _mm(centre),
+            "estimate_mm": json_mm(centre),
             "error_mm": round(error, 3),
             "contained": bool(
                 region.contains(self.grid, final, jnp.asarray(self.com, jnp.float32))
@@ -431,7 +431,7 @@ class SingleEstimate:
                 _push_json(q, t)
                 | {
                     "area_mm2": None,
-                    "estimate_mm": _mm(q.estimate[0, t]),
+                    "estimate_mm": json_mm(q.estimate[0, t]),
                     "error_mm": round(float(q.error[0, t]) * 1e3, 3),
                     "contained": None,
                 }
@@ -439,7 +439,7 @@ class SingleEstimate:
         return {
             "object": self.spec.name,
             "method": self.method,
-            "true_com_mm": _mm(self.com),
+            "true_com_mm": json_mm(self.com),
             "pushes": pushes,
             "n_pushes": len(pushes),
             "region_mm": [],
@@ -454,20 +454,22 @@ def _push_json(record, t: int) -> dict:
     """The commanded and actual push t of trial 0 of a record (EstimateRecord or QPRecord)."""
     dtheta = record.dtheta[0, t]
     return {
-        "contact_mm": _mm(record.contact[0, t]),
-        "direction_deg": _deg_of(record.direction[0, t]),
-        "actual_contact_mm": _mm(record.actual_contact[0, t]),
-        "actual_direction_deg": _deg_of(record.actual_direction[0, t]),
+        "contact_mm": json_mm(record.contact[0, t]),
+        "direction_deg": json_deg(record.direction[0, t]),
+        "actual_contact_mm": json_mm(record.actual_contact[0, t]),
+        "actual_direction_deg": json_deg(record.actual_direction[0, t]),
         "dtheta_deg": None if not np.isfinite(dtheta) else round(math.degrees(dtheta), 4),
         "broken": bool(record.broken[0, t]),
     }
 
 
-def _mm(point) -> list[float]:
-    return [round(float(v) * 1e3, 3) for v in np.asarray(point)]
+def json_mm(value) -> list:
+    """m (a point (2,) or points (N, 2)) as nested lists in mm, rounded to 1 um, for JSON."""
+    return np.round(np.asarray(value, dtype=float) * 1e3, 3).tolist()
 
 
-def _deg_of(direction) -> float:
+def json_deg(direction) -> float:
+    """A direction (2,) as degrees from +x, counter-clockwise, for JSON."""
     return round(math.degrees(math.atan2(float(direction[1]), float(direction[0]))), 3)
 
 

@@ -25,6 +25,19 @@ from shapely.geometry import Polygon
 from evtjax.errors import EvtjaxError, input_error
 
 CATEGORIES = ("convex_polygonal", "convex_curved", "concave_polygonal", "concave_curved")
+# The ten test objects of the paper's four categories (the library also holds the MIT objects).
+PAPER_OBJECTS = (
+    "rectangle",
+    "triangle",
+    "hexagon",
+    "ellipse",
+    "stadium",
+    "l-shape",
+    "t-shape",
+    "u-shape",
+    "crescent",
+    "c-ring",
+)
 EDGE_KINDS = ("line", "arc", "ellipse", "polyline")
 
 # Curved edges are sampled so that the chord error stays below about 0.03 mm for the radii in the

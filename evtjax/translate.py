@@ -26,6 +26,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from evtjax.errors import EvtjaxError, input_error
+from evtjax.estimate import json_deg, json_mm
 from evtjax.objects import ObjectSpec
 from evtjax.types import Configurations, Contacts, PushParams
 from evtjax.voting import cross, left_normal, rotate
@@ -657,14 +658,6 @@ def _true_com(args, spec: ObjectSpec) -> tuple[np.ndarray, str | None]:
     return spec.mass_properties(name).com_xy, name
 
 
-def _mm(v) -> list:
-    return np.round(np.asarray(v, dtype=float) * 1e3, 3).tolist()
-
-
-def _deg_of(d) -> float:
-    return round(math.degrees(math.atan2(float(d[1]), float(d[0]))), 3)
-
-
 def run_cli(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     """`evtjax translate`: a CoM region (estimated first, or --region-from), plan, execute.
     Returns the JSON summary (keys are an interface: keep them) and what --plot draws."""
@@ -726,17 +719,17 @@ def run_cli(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     n = len(plan.pushes)
     summary = {
         "object": spec.name,
-        "target_mm": _mm(target),
-        "true_com_mm": _mm(com),
+        "target_mm": json_mm(target),
+        "true_com_mm": json_mm(com),
         "region_source": source,
-        "region_centroid_mm": _mm(region.centroid),
+        "region_centroid_mm": json_mm(region.centroid),
         "n_configurations": len(stable),
         "n_directions": len(stable.directions(config.direction_bin)),
         "spans_plane": stable.spans_plane,
         "plan": [
             {
-                "contacts_mm": _mm(p.contacts),
-                "direction_deg": _deg_of(p.direction),
+                "contacts_mm": json_mm(p.contacts),
+                "direction_deg": json_deg(p.direction),
                 "distance_mm": round(p.distance * 1e3, 3),
                 "width_mm": round(p.width * 1e3, 3),
                 "margin_mm": round(p.margin * 1e3, 3),
@@ -750,12 +743,12 @@ def run_cli(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "speed_mm_s": args.speed_mm_s,
         "asynchrony_mm": args.asynchrony_mm,
         "final_pose_mm_deg": [
-            *_mm(result.pose_end[0, :2]),
+            *json_mm(result.pose_end[0, :2]),
             round(math.degrees(result.pose_end[0, 2]), 3),
         ],
         "translation_error_mm": round(float(result.translation_error[0]) * 1e3, 3),
         "rotation_error_deg": round(math.degrees(float(result.rotation_error[0])), 3),
-        "relative_translation_mm": _mm(result.relative_translation[0, :n]),
+        "relative_translation_mm": json_mm(result.relative_translation[0, :n]),
         "relative_rotation_deg": np.round(np.degrees(result.relative_rotation[0, :n]), 3).tolist(),
         "touch_asynchrony_mm": [
             None if not np.isfinite(a) else round(float(a) * 1e3, 3)

@@ -15,24 +15,13 @@ from shapely.geometry import Point, Polygon
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.objects import (
+    PAPER_OBJECTS,
     combine_rigid_bodies,
     load_library,
     load_object,
     polygon_area_moments,
 )
 
-PAPER_OBJECTS = (
-    "rectangle",
-    "triangle",
-    "hexagon",
-    "ellipse",
-    "stadium",
-    "l-shape",
-    "t-shape",
-    "u-shape",
-    "crescent",
-    "c-ring",
-)
 MIT_SHAPES = Path(__file__).resolve().parents[2] / "shared" / "data" / "mit_push" / "shapes.json"
 
 

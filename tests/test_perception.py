@@ -13,6 +13,7 @@ import shapely
 
 from evtjax import perception as P
 from evtjax.errors import EvtjaxError
+from evtjax.objects import PAPER_OBJECTS as OBJECTS
 from evtjax.objects import load_library
 
 # Noise levels of the synthetic segmentation, weakest first (px).
@@ -21,19 +22,6 @@ NOISE_LEVELS = {
     "mild": P.SegmentationNoise(jitter_px=0.1, blur_px=0.7),
     "moderate": P.SegmentationNoise(jitter_px=0.2, blur_px=1.0),
 }
-# The ten test objects of the paper's four categories (the library may hold more, e.g. MIT's).
-OBJECTS = (
-    "rectangle",
-    "triangle",
-    "hexagon",
-    "ellipse",
-    "stadium",
-    "l-shape",
-    "t-shape",
-    "u-shape",
-    "crescent",
-    "c-ring",
-)
 CONTAINMENT_MIN = 0.99  # the bar for the true normal inside [n_r, n_l]
 ANGLE_TOL_RAD = 1e-5  # float32 round-off of unit vectors
 BRUTE_TOL_RAD = 1e-4  # the solver may not fall short of the best feasible box corner by more
