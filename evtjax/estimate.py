@@ -4,8 +4,12 @@ Each round, for every trial: score a fixed set of candidate contacts on that tri
 (Eq. 2 or 3 with Eq. 4, maximised), pick the best, push along its estimated normal with execution
 errors drawn within the assumed bounds, observe the sense of rotation, and update the region by
 the rule of evtjax.voting. All pushes of a round run in one physics call. A trial stops when even
-its best candidate cannot shrink the region below `stop_fraction` of its area whatever the sense,
-or after `pushes` rounds. Scoring and updates are jit-compiled once per grid size and batch.
+its best candidate cannot shrink the region below `stop_fraction` of its area whatever the sense
+of rotation, or after `pushes` rounds. An observed translation is undecided (evtjax.voting): it
+cuts nothing, and that trial does not push at that candidate again. An update that would empty
+the region means the observations contradict the assumptions: the trial is marked
+`inconsistent`, keeps its last region and stops. Scoring and updates are jit-compiled once per
+grid size and batch.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import shapely
 
 from evtjax import region, voting
 from evtjax.errors import EvtjaxError
-from evtjax.objects import ObjectSpec
+from evtjax.objects import ObjectSpec, reaches_second_contact
 from evtjax.types import Band, Contacts, Region, RegionGrid
 
 VARIANTS = ("band", "evt1")
@@ -57,13 +61,22 @@ class EstimateConfig:
             )
         if self.pushes < 1:
             raise EvtjaxError(f"pushes: expected at least 1, got {self.pushes}")
+        # The bands' directions are angles from the estimated normal and must span less than
+        # 180 deg (evtjax.voting.band).
+        if not 0 <= self.theta_e < math.pi / 2:
+            raise EvtjaxError(
+                f"theta_e: expected 0 to 90 deg, got {math.degrees(self.theta_e):g} deg"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
 class PushResult:
     """What one round of pushes returned, (B, ...) numpy: the actual contact (B, 2) and
     direction (B, 2), dtheta (B,) rad and the displacement (B, 2) m of the object-frame origin
-    (NaN where no simulation ran), the observed sense (B,) and broken (B,) bool."""
+    (NaN where no simulation ran), the observed sense (B,) and broken (B,) bool. For the
+    reports only (the algorithm never sees them): predicted (B,), the MVT's vote on the true
+    CoM, friction and normal at the actual contact, and finger_contacts (B,), the most separate
+    finger contacts at one instant."""
 
     contact: np.ndarray
     direction: np.ndarray
@@ -71,6 +84,8 @@ class PushResult:
     sense: np.ndarray
     broken: np.ndarray
     displacement: np.ndarray
+    predicted: np.ndarray
+    finger_contacts: np.ndarray
 
 
 # Pushes a round: (commanded contact (B, 2), direction (B, 2), contact offset (B,) m,
@@ -82,18 +97,23 @@ PushFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], PushResult]
 class EstimateRecord:
     """Per trial and round (B, T, ...) numpy arrays, then the final state.
 
-    pushed: whether the trial pushed in that round (False once it stopped). contact, direction:
-    commanded; actual_contact, actual_direction: applied. area (m^2), estimate (m, the region's
+    pushed: whether the trial pushed in that round (False once it stopped). candidate: the
+    index of the chosen candidate. contact, direction: commanded; actual_contact, actual_direction: applied. area (m^2), estimate (m, the region's
     centroid), error (m, to the true CoM) and contained are taken after the round's update.
+    inconsistent: (B,) bool, an update would have emptied the region (the trial stopped there,
+    with the region before it); inconsistent_at: (B,) int, the round (-1 if never).
     """
 
     pushed: np.ndarray
+    candidate: np.ndarray
     contact: np.ndarray
     direction: np.ndarray
     actual_contact: np.ndarray
     actual_direction: np.ndarray
     dtheta: np.ndarray
     sense: np.ndarray
+    predicted: np.ndarray
+    finger_contacts: np.ndarray
     broken: np.ndarray
     displacement: np.ndarray
     score: np.ndarray
@@ -103,6 +123,8 @@ class EstimateRecord:
     contained: np.ndarray
     initial_area: np.ndarray
     initial_error: np.ndarray
+    inconsistent: np.ndarray
+    inconsistent_at: np.ndarray
     regions: Region  # final, (B, N, N // 32)
 
     @property
@@ -156,13 +178,15 @@ def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights):
 
 @functools.partial(jax.jit, static_argnames=("variant",))
 def apply_updates(grid, regions, contacts, best, sense, active, variant, d_e, theta_e):
-    """Every trial's region after its push; trials not `active` keep theirs."""
+    """Every trial's region after its push, and (B,) whether the update would have emptied it
+    (then, and for trials not `active`, the region stays as it was)."""
 
     def one(a_com, cands, index, s, act):
         bands = candidate_bands(cands, variant, d_e, theta_e)
         b = jax.tree.map(lambda x: x[index], bands)
-        updated = voting.update_region(grid, a_com, b, s)
-        return Region(jnp.where(act, updated.bits, a_com.bits))
+        updated = voting.update_from_observation(grid, a_com, b, s)
+        emptied = act & ~jnp.any(updated.bits != 0)
+        return Region(jnp.where(act & ~emptied, updated.bits, a_com.bits)), emptied
 
     return jax.vmap(one)(regions, contacts, best, sense, active)
 
@@ -180,6 +204,18 @@ def initial_regions(grid: RegionGrid, spec: ObjectSpec, batch: int) -> Region:
     """(B,) copies of A_CoM's initial value, the object's convex hull."""
     hull = region.from_convex_polygon(grid, jnp.asarray(spec.hull, jnp.float32))
     return Region(jnp.broadcast_to(hull.bits, (batch, *hull.bits.shape)))
+
+
+def single_contact_candidates(spec: ObjectSpec, contacts: Contacts, d_e: float) -> Contacts:
+    """The candidates (..., M) without those from which the finger, within d_e of its commanded
+    contact, can reach a second wall of the outline (concave corners): the MVT assumes one
+    contact. The test uses the library outline; a perceived contour lies within a pixel of it."""
+    p = np.asarray(contacts.p, float)
+    n = np.asarray(contacts.n, float)
+    second = reaches_second_contact(
+        p.reshape(-1, 2), n.reshape(-1, 2), spec.outline_samples(), d_e=d_e
+    ).reshape(p.shape[:-1])
+    return dataclasses.replace(contacts, valid=jnp.asarray(np.asarray(contacts.valid) & ~second))
 
 
 def run_algorithm1(
@@ -202,6 +238,7 @@ def run_algorithm1(
     com = np.asarray(com, dtype=np.float32)
     batch = com.shape[0]
     t_max = config.pushes
+    contacts = single_contact_candidates(spec, contacts, config.d_e)
     regions = initial_regions(grid, spec, batch)
     args = (config.variant, config.d_e, config.theta_e)
     weights = jnp.asarray(config.weights, jnp.float32)
@@ -211,12 +248,15 @@ def run_algorithm1(
         name: np.zeros((batch, t_max, *shape), dtype)
         for name, shape, dtype in [
             ("pushed", (), bool),
+            ("candidate", (), np.int32),
             ("contact", (2,), float),
             ("direction", (2,), float),
             ("actual_contact", (2,), float),
             ("actual_direction", (2,), float),
             ("dtheta", (), float),
             ("sense", (), np.int32),
+            ("predicted", (), np.int32),
+            ("finger_contacts", (), np.int32),
             ("broken", (), bool),
             ("displacement", (2,), float),
             ("score", (), float),
@@ -227,14 +267,17 @@ def run_algorithm1(
         ]
     }
     stopped = np.zeros(batch, bool)
+    inconsistent_at = np.full(batch, -1)
     rows = np.arange(batch)
     p_all, n_all = np.asarray(contacts.p), np.asarray(contacts.n)
+    valid = np.asarray(contacts.valid, bool).copy()
     for t in range(t_max):
+        contacts = dataclasses.replace(contacts, valid=jnp.asarray(valid))
         best, score, worst_keep = choose_pushes(
             grid, regions, contacts, config.variant, config.d_e, config.theta_e, weights
         )
         best = np.asarray(best)
-        stopped |= np.asarray(worst_keep) >= config.stop_fraction
+        stopped |= (np.asarray(worst_keep) >= config.stop_fraction) | ~valid.any(axis=1)
         active = ~stopped
         key_offset, key_direction = jax.random.split(jax.random.fold_in(key, t))
         scale = config.applied_scale
@@ -251,7 +294,7 @@ def run_algorithm1(
         contact, direction = p_all[rows, best], n_all[rows, best]
         result = push_fn(contact, direction, offset, turn)
         apply = active & ~np.asarray(result.broken, bool)
-        regions = apply_updates(
+        regions, emptied = apply_updates(
             grid,
             regions,
             contacts,
@@ -260,15 +303,24 @@ def run_algorithm1(
             jnp.asarray(apply),
             *args,
         )
+        emptied = np.asarray(emptied)
+        inconsistent_at[emptied] = t
+        stopped |= emptied
+        # An undecided push cut nothing: the same candidate would be chosen again.
+        undecided = apply & (np.asarray(result.sense) == voting.TRANSLATION)
+        valid[rows[undecided], best[undecided]] = False
         area, centre, error, inside = (np.asarray(x) for x in region_stats(grid, regions, com))
         for name, value in [
             ("pushed", active),
+            ("candidate", best),
             ("contact", contact),
             ("direction", direction),
             ("actual_contact", result.contact),
             ("actual_direction", result.direction),
             ("dtheta", result.dtheta),
             ("sense", result.sense),
+            ("predicted", result.predicted),
+            ("finger_contacts", result.finger_contacts),
             ("broken", result.broken),
             ("displacement", result.displacement),
             ("score", np.asarray(score)),
@@ -285,7 +337,12 @@ def run_algorithm1(
                 rec[name][:, t + 1 :] = rec[name][:, t : t + 1]
             break
     return EstimateRecord(
-        **rec, initial_area=np.asarray(area0), initial_error=np.asarray(error0), regions=regions
+        **rec,
+        initial_area=np.asarray(area0),
+        initial_error=np.asarray(error0),
+        inconsistent=inconsistent_at >= 0,
+        inconsistent_at=inconsistent_at,
+        regions=regions,
     )
 
 
@@ -308,7 +365,14 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
         sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
         nan = np.full(len(s), np.nan)
         return PushResult(
-            actual, actual_dir, nan, sense, np.zeros(len(s), bool), np.full((len(s), 2), np.nan)
+            actual,
+            actual_dir,
+            nan,
+            sense,
+            np.zeros(len(s), bool),
+            np.full((len(s), 2), np.nan),
+            predicted=sense,
+            finger_contacts=np.ones(len(s), np.int32),
         )
 
     return push
@@ -316,7 +380,11 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
 
 def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str | None) -> PushFn:
     """Pushes simulated on `scene` with per-trial true parameters `params` ((B,) PushParams)."""
-    from evtjax.physics import finger_pushes, push
+    from evtjax.physics import Boundary, finger_pushes, push
+
+    boundary = Boundary(scene.outline)
+    alpha = np.arctan(np.asarray(params.mu_p, dtype=float))
+    com = np.asarray(params.com, dtype=float)
 
     def run(contact, direction, offset, turn) -> PushResult:
         pushes = finger_pushes(
@@ -325,24 +393,36 @@ def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str
         out = push(scene, params, pushes, engine=engine)
         dtheta = np.asarray(out.dtheta, dtype=float)
         sense = np.asarray(voting.observed_sense(jnp.asarray(dtheta), theta_pt))
+        actual = np.asarray(out.contact, dtype=float)
+        actual_dir = np.asarray(out.direction, dtype=float)
+        _, normal = boundary.point(boundary.project(actual)[0])
+        predicted = jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com)
         return PushResult(
-            np.asarray(out.contact, dtype=float),
-            np.asarray(out.direction, dtype=float),
+            actual,
+            actual_dir,
             dtheta,
             sense,
             np.asarray(out.broken, bool),
             np.asarray(out.displacement, dtype=float),
+            predicted=np.asarray(predicted),
+            finger_contacts=np.asarray(out.finger_contacts, np.int32),
         )
 
     return run
 
 
 def outline_contacts(
-    spec: ObjectSpec, m: int = 64, delta: float = 0.0, corner_margin: float = 10e-3
+    spec: ObjectSpec,
+    m: int = 64,
+    delta: float = 0.0,
+    corner_margin: float = 10e-3,
+    d_e: float = 0.0,
 ) -> Contacts:
     """m candidates evenly spaced by arc length along the true outline, clear of corners, with
     the true normal as the estimate and a synthetic bound delta (rad): the "exact normals"
-    source of tests, and of studies that set the normal error directly instead of perceiving."""
+    source of tests, and of studies that set the normal error directly instead of perceiving.
+    On a curve the normal turns within the d_e (m) an executed contact may be off, so each
+    bound is at least that turn: the true normal at the actual contact stays inside it."""
     arc = spec.admissible_arc(corner_margin)
     if arc.size == 0:
         raise EvtjaxError(
@@ -350,7 +430,16 @@ def outline_contacts(
         )
     pick = arc[np.linspace(0, arc.size, m, endpoint=False).astype(int)]
     p, n, segment = spec.boundary_at(pick)
-    delta = np.full(m, float(delta))
+    window = np.linspace(-d_e, d_e, 41)
+    _, n_near, _ = spec.boundary_at((pick[:, None] + window[None]).ravel())
+    n_near = n_near.reshape(m, len(window), 2)
+    turn = np.abs(
+        np.arctan2(
+            n[:, None, 0] * n_near[..., 1] - n[:, None, 1] * n_near[..., 0],
+            np.sum(n[:, None] * n_near, axis=-1),
+        )
+    ).max(axis=1)
+    delta = np.maximum(float(delta), turn)
     return Contacts(
         p=jnp.asarray(p, jnp.float32),
         n=jnp.asarray(n, jnp.float32),
@@ -397,6 +486,7 @@ class SingleEstimate:
                     "estimate_mm": json_mm(r.estimate[0, t]),
                     "error_mm": round(float(r.error[0, t]) * 1e3, 3),
                     "contained": bool(r.contained[0, t]),
+                    "finger_contacts": int(r.finger_contacts[0, t]),
                 }
             )
         final = jax.tree.map(lambda x: x[0], r.regions)
@@ -421,6 +511,10 @@ class SingleEstimate:
             "contained": bool(
                 region.contains(self.grid, final, jnp.asarray(self.com, jnp.float32))
             ),
+            # The observations contradicted the assumptions at this push (1-based; the region
+            # is the one before it, and the trial stopped there).
+            "inconsistent": bool(r.inconsistent[0]),
+            "inconsistent_at_push": int(r.inconsistent_at[0]) + 1 if r.inconsistent[0] else None,
         }
 
     def _qp_uniform_summary(self) -> dict:
@@ -447,6 +541,8 @@ class SingleEstimate:
             "estimate_mm": pushes[-1]["estimate_mm"],
             "error_mm": pushes[-1]["error_mm"],
             "contained": None,
+            "inconsistent": None,
+            "inconsistent_at_push": None,
         }
 
 
@@ -511,7 +607,7 @@ def run_single_estimate(args) -> SingleEstimate:
     key = jax.random.key(args.seed)
     key_perception, key_pushes = jax.random.split(key)
     if args.exact_normals:
-        contacts = outline_contacts(spec)
+        contacts = outline_contacts(spec, d_e=args.d_e_mm * 1e-3)
     else:
         camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
         contacts = perceive(spec, camera, key_perception, m=64)

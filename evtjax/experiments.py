@@ -103,11 +103,18 @@ def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **opti
     return _SCENES[key]
 
 
-def sample_contacts(spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float):
+def sample_contacts(
+    spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float, d_e: float = 0.0
+):
     """(n, 2) m contact points uniform in arc length over the chosen edges ('any', 'straight',
-    'curved'), at least `corner_margin` m along the boundary from any corner, with the inward
-    normal (n, 2) of their segment and their edge id (n,)."""
+    'curved'), at least `corner_margin` m along the boundary from any corner and not where the
+    finger, within d_e, can reach a second wall (objects.reaches_second_contact), with the
+    inward normal (n, 2) of their segment and their edge id (n,)."""
+    from evtjax.objects import reaches_second_contact
+
     arc = spec.admissible_arc(corner_margin, edges)
+    point, normal, _ = spec.boundary_at(arc)
+    arc = arc[~reaches_second_contact(point, normal, spec.outline_samples(), d_e=d_e)]
     if arc.size == 0:
         raise input_error(
             spec.source,
@@ -234,8 +241,8 @@ def _votes_and_rules(
     band_p = jax.vmap(voting.push_band, in_axes=(0, 0, None, None))(
         contact_cmd, commanded, d_e, theta_e
     )
-    kept_band = jax.vmap(voting.keeps_point)(band_n, sense, com)
-    kept_evt1 = jax.vmap(voting.keeps_point)(band_p, sense, com)
+    kept_band = jax.vmap(voting.observation_keeps_point)(band_n, sense, com)
+    kept_evt1 = jax.vmap(voting.observation_keeps_point)(band_p, sense, com)
     return predicted, kept_band, kept_evt1
 
 
@@ -250,6 +257,7 @@ def _run_single_push(
         n,
         v["contacts.edges"],
         v["contacts.corner_margin_mm"] * 1e-3,
+        v["assumed.d_e_mm"] * 1e-3,
     )
     com, config = sample_coms(
         spec, param_key(key, "com"), n, v["true.com"], trials, v["true.com_margin_mm"] * 1e-3
@@ -293,6 +301,7 @@ def _run_single_push(
             broken=np.zeros(n, bool),
             contact_lost=np.zeros(n, bool),
             slid_mm=np.zeros(n),
+            finger_contacts=np.ones(n, np.int32),
         )
     else:
         from evtjax.physics import finger_pushes, push
@@ -317,6 +326,7 @@ def _run_single_push(
             broken=np.asarray(outcome.broken),
             contact_lost=np.asarray(outcome.contact_lost),
             slid_mm=np.asarray(outcome.slid) * 1e3,
+            finger_contacts=np.asarray(outcome.finger_contacts, np.int32),
         )
 
     predicted, kept_band, kept_evt1 = _votes_and_rules(
@@ -359,6 +369,8 @@ def _run_single_push(
         kept_band=np.asarray(kept_band),
         kept_evt1=np.asarray(kept_evt1),
         evt1_provable=alpha > delta + theta_e,
+        # C_p stays sound down to alpha >= delta - theta_e (DESIGN.md "The CoM region").
+        evt1_sound=alpha >= delta - theta_e,
     )
     return out
 
@@ -428,7 +440,9 @@ def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
     v = study.values
     m = v["algorithm.candidates"]
     if v["normals.source"] == "exact":
-        return outline_contacts(spec, m, math.radians(v["normals.delta_deg"]))
+        return outline_contacts(
+            spec, m, math.radians(v["normals.delta_deg"]), d_e=v["assumed.d_e_mm"] * 1e-3
+        )
     from evtjax.perception import Camera, perceive
 
     key_pose, key_perceive = jax.random.split(key)
@@ -571,6 +585,13 @@ def _run_com_estimation(
         out[f"{method}_ever_lost"] = ~rec.contained.all(axis=1)
         out[f"{method}_n_pushes"] = rec.n_pushes
         out[f"{method}_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
+        out[f"{method}_inconsistent"] = rec.inconsistent
+        out[f"{method}_inconsistent_at"] = rec.inconsistent_at + 1  # push number, 0: never
+        out[f"{method}_undecided_pushes"] = (rec.pushed & (rec.sense == 0)).sum(axis=1)
+        out[f"{method}_multi_contact_pushes"] = (rec.pushed & (rec.finger_contacts > 1)).sum(1)
+        lost_at, cause = loss_causes(spec, rec, batched, cfg, np.arctan(params["true_mu_p"]))
+        out[f"{method}_lost_at"] = lost_at
+        out[f"{method}_lost_cause"] = cause
         out[f"{method}_region_mm"] = np.array(
             [
                 json.dumps(region_outline_mm(grid, jax.tree.map(lambda x, i=i: x[i], rec.regions)))
@@ -592,6 +613,42 @@ def _run_com_estimation(
     for method in methods:
         out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
+
+
+def loss_causes(
+    spec: ObjectSpec, rec, contacts, config, alpha: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per trial (B,): the push (1-based, 0 if never) whose update first cut the true CoM away,
+    and why, in the order checked: more than one finger contact at once (the MVT assumes one),
+    an observed sense other than the MVT's vote on the true quantities (the simulator or the
+    theta_PT threshold), the true normal at the actual contact outside the candidate's bound
+    [n_r, n_l] (perception), alpha below delta - theta_e for the EVT 1 variant (outside its
+    provable range), or none of these ('unexplained': a failure of the rule itself)."""
+    from evtjax.physics import Boundary
+
+    batch = rec.contained.shape[0]
+    lost = rec.pushed & ~rec.contained
+    first = np.where(lost.any(axis=1), np.argmax(lost, axis=1), -1)
+    cause = np.array([""] * batch, dtype=object)
+    boundary = Boundary(spec.outline)
+    for i in np.flatnonzero(first >= 0):
+        t = first[i]
+        k = rec.candidate[i, t]
+        _, normal = boundary.point(boundary.project(rec.actual_contact[i, t][None])[0])
+        estimate = np.asarray(contacts.n)[i, k]
+        off = abs(math.atan2(cross2(estimate, normal[0]), float(np.dot(estimate, normal[0]))))
+        delta = float(np.asarray(contacts.delta)[i, k])
+        if rec.finger_contacts[i, t] > 1:
+            cause[i] = "multi_contact"
+        elif rec.sense[i, t] != rec.predicted[i, t]:
+            cause[i] = "sense_against_mvt"
+        elif off > delta + 1e-6:
+            cause[i] = "normal_outside_bound"
+        elif config.variant == "evt1" and alpha[i] < delta - config.theta_e:
+            cause[i] = "evt1_alpha"
+        else:
+            cause[i] = "unexplained"
+    return first + 1, cause.astype(str)
 
 
 def _qp_columns(out: dict, prefix: str, qp, initial_error: np.ndarray) -> None:

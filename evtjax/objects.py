@@ -46,6 +46,12 @@ CURVE_MAX_STEP_RAD = math.radians(3.0)
 CURVE_MAX_CHORD_M = 2e-3
 # Two outline points closer than this are the same point (the end of one edge, the start of the next).
 SAME_POINT_M = 1e-6
+# The single finger of the simulated pusher (scene.SceneConfig's default), for the geometry of
+# contact candidates.
+FINGER_RADIUS_M = 5e-3
+# Outline samples when looking for a second finger contact: finer than a finger's touching
+# stretch on a straight edge (about 2.8 mm for 5 mm and 0.2 mm).
+SECOND_CONTACT_SPACING_M = 0.5e-3
 
 
 def assets_dir() -> Path:
@@ -222,6 +228,11 @@ class ObjectSpec:
             ok &= np.minimum(gap, self.perimeter - gap).min(axis=1) >= corner_margin
         return grid[ok]
 
+    def outline_samples(self, spacing: float = SECOND_CONTACT_SPACING_M) -> np.ndarray:
+        """(K, 2) m points along the outline, `spacing` apart in arc length."""
+        point, _, _ = self.boundary_at(np.arange(0.0, self.perimeter, spacing))
+        return point
+
     def sample_com_in_hull(self, key: jax.Array, n: int) -> jax.Array:
         """(n, 2) m, CoM positions drawn uniformly inside the convex hull."""
         return sample_in_convex_polygon(key, jnp.asarray(self.hull), n)
@@ -266,6 +277,25 @@ def combine_rigid_bodies(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> M
         r = c - com
         inertia += i + m * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
     return MassProperties(float(mass), com, inertia)
+
+
+def reaches_second_contact(
+    points: np.ndarray,
+    normals: np.ndarray,
+    outline: np.ndarray,
+    finger_radius: float = FINGER_RADIUS_M,
+    d_e: float = 0.0,
+) -> np.ndarray:
+    """(M,) bool: a finger touching at each point (M, 2) m from outside (inward normals (M, 2))
+    comes within d_e of a second, separate stretch of the outline (samples (K, 2) m, in order
+    around it): at a concave corner it would push on two walls, and the MVT assumes one contact.
+    Stretches are separate when an untouched one lies between them, so a convex corner or a
+    curve near the contact counts once."""
+    centre = np.asarray(points, float) - finger_radius * np.asarray(normals, float)
+    gap = np.linalg.norm(outline[None] - centre[:, None], axis=-1) - finger_radius
+    near = gap <= d_e + 1e-9
+    stretches = np.sum(near & ~np.roll(near, 1, axis=1), axis=1)
+    return np.where(near.all(axis=1), 1, stretches) > 1
 
 
 def sample_in_convex_polygon(key: jax.Array, vertices: jax.Array, n: int) -> jax.Array:

@@ -610,7 +610,7 @@ def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["vertices", "starts", "support"],
+    data_fields=["vertices", "starts", "support", "samples"],
     meta_fields=["perimeter", "support_radius"],
 )
 @dataclasses.dataclass(frozen=True)
@@ -622,6 +622,12 @@ class _Geometry:
     perimeter: float
     support: jax.Array  # (S, 3) m points in the slider frame whose height is the ground gap
     support_radius: float
+    samples: jax.Array  # (K, 2) m points along the outline, CONTACT_SAMPLE_SPACING apart
+
+
+# Outline samples for counting separate finger contacts: a 5 mm finger within touch_tol of a
+# straight edge covers about 2.8 mm of it, several samples, so a touching stretch is never missed.
+CONTACT_SAMPLE_SPACING = 0.5e-3
 
 
 def _geometry(scene: Scene) -> _Geometry:
@@ -632,12 +638,14 @@ def _geometry(scene: Scene) -> _Geometry:
     else:
         r = 0.0
         support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
+    samples, _ = b.point(np.arange(0.0, b.perimeter, CONTACT_SAMPLE_SPACING))
     return _Geometry(
         jnp.asarray(scene.outline, jnp.float32),
         jnp.asarray(b.starts, jnp.float32),
         b.perimeter,
         jnp.asarray(support, jnp.float32),
         r,
+        jnp.asarray(samples, jnp.float32),
     )
 
 
@@ -700,6 +708,16 @@ def _ground_penetration(geom: _Geometry, pos: jax.Array, rot: jax.Array) -> jax.
     return jnp.max(geom.support_radius - z, axis=1)
 
 
+def _separate_contacts(geom: _Geometry, finger: jax.Array, radius: float, tol: float) -> jax.Array:
+    """(T,) int32: how many separate stretches of the outline the finger (centres (T, 2) in O)
+    touches at each step. Two contacts are separate when an untouched stretch lies between them
+    (a finger in a concave corner touches both walls, not the corner)."""
+    gap = jnp.linalg.norm(geom.samples[None] - finger[:, None], axis=-1) - radius
+    touching = gap <= tol
+    starts = jnp.sum(touching & ~jnp.roll(touching, 1, axis=1), axis=1)
+    return jnp.where(jnp.all(touching, axis=1), 1, starts).astype(jnp.int32)
+
+
 def _rest(pos, yaw_u, dt, th) -> jax.Array:
     speed = jnp.linalg.norm(pos[-1, :2] - pos[-2, :2]) / dt
     spin = jnp.abs(yaw_u[-1] - yaw_u[-2]) / dt
@@ -721,7 +739,8 @@ def _reduce_finger(
         travel = (finger - p0) @ d
         off_line = jnp.abs((finger - p0) @ jnp.array([-d[1], d[0]]))
         lag = jnp.where(mov, s_cmd - travel, 0.0)
-        dist, s = _boundary_distance(geom, _to_object(finger, pos, yaw))
+        finger_o = _to_object(finger, pos, yaw)
+        dist, s = _boundary_distance(geom, finger_o)
         gap = dist - radius
         contact = gap <= th.touch_tol
         touched = jnp.any(contact)
@@ -750,6 +769,7 @@ def _reduce_finger(
             at_rest=_rest(pos, yaw_u, dt, th),
             finger_lag=jnp.max(lag),
             finger_off_line=jnp.max(jnp.where(mov, off_line, 0.0)),
+            finger_contacts=jnp.max(_separate_contacts(geom, finger_o, radius, th.touch_tol)),
         )
 
     return jax.lax.map(one, (qpos, start, direction, cmd_travel, moving), batch_size=16)

@@ -15,7 +15,8 @@ uint32 words are then built from the run's two ends, with no per-cell arithmetic
 before it is rasterised, so float32 rounding can only add cells, never drop a touching one.
 
 Areas, centroids and second moments come from per-word popcounts summed per row; the fused
-`area_in_half_plane` and `area_in_band` score a cut without writing a region.
+`area_in_half_plane`, `area_in_band` and `area_in_either_half_plane` score a cut without writing a
+region.
 
 All device functions are jit-compiled and take the grid as an argument (its n is static), so they
 vmap over a batch of regions, of cuts, or of grids with the same n.
@@ -451,40 +452,29 @@ def area_in_band(
 
 
 @jax.jit
-def band_split_areas(
+def area_in_either_half_plane(
     grid: RegionGrid,
     region: Region,
     prefix: jax.Array,
-    p_left: jax.Array,
-    d_left: jax.Array,
-    p_right: jax.Array,
-    d_right: jax.Array,
+    p1: jax.Array,
+    d1: jax.Array,
+    p2: jax.Array,
+    d2: jax.Array,
+    side,
 ) -> jax.Array:
-    """(3,) m^2: what a push with this band removes from a region or keeps (the push scores of
-    Eq. 2/3, for many candidates against one region). prefix: the region's `word_prefix`.
-
-    [0]: the cells wholly left of the left ray's line (they touch none of its right side: what
-    a clockwise sense cuts away, A_l); [1]: the cells of the band, right of the left line and
-    left of the right one (all a pure translation keeps); [2]: the cells wholly right of the
-    right line (what a counter-clockwise sense cuts away, A_r). Counting from row runs: the
-    band's runs are the intersection of its two half-planes' runs, its own conservative raster
-    except in the rows next to the lines' crossing (a cell or two more there).
-    """
+    """() m^2, area(intersect(region, union(half_plane(grid, p1, d1, side), half_plane(grid,
+    p2, d2, side)))), fused: the cells of the same two runs per row that `half_plane` sets,
+    counted by inclusion and exclusion (each half-plane is one run per row, so is their
+    intersection). prefix: the region's `word_prefix`, shared by all candidates of a round.
+    This is what the update rules of evtjax.voting keep, so a push is scored on what it cuts."""
 
     def count(first, end):
         inside = _cells_before(region.bits, prefix, end) - _cells_before(region.bits, prefix, first)
         return jnp.sum(jnp.where(end > first, inside, 0))
 
-    total = prefix[:, -1].sum()
-    f_lr, e_lr = _half_plane_runs(grid, p_left, d_left, -1.0)
-    f_rl, e_rl = _half_plane_runs(grid, p_right, d_right, 1.0)
-    cells = jnp.stack(
-        [
-            total - count(f_lr, e_lr),
-            count(jnp.maximum(f_lr, f_rl), jnp.minimum(e_lr, e_rl)),
-            total - count(f_rl, e_rl),
-        ]
-    )
+    f1, e1 = _half_plane_runs(grid, p1, d1, side)
+    f2, e2 = _half_plane_runs(grid, p2, d2, side)
+    cells = count(f1, e1) + count(f2, e2) - count(jnp.maximum(f1, f2), jnp.minimum(e1, e2))
     return cells.astype(jnp.float32) * grid.h**2
 
 

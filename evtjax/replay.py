@@ -34,10 +34,10 @@ from evtjax.stats import clopper_pearson
 from evtjax.types import RealPushes
 from evtjax.voting import (
     deciding_direction,
-    keeps_point,
     moment,
     mvt_vote,
     normal_band,
+    observation_keeps_point,
     observed_sense,
     push_band,
 )
@@ -502,7 +502,7 @@ def update_keeps(
         sense = observed_sense(p.dtheta, theta_pt)
         c_p = push_band(p.contact, p.direction, d_e, theta_e)
         c_n = normal_band(p.contact, p.normal, delta, d_e, theta_e)
-        return keeps_point(c_p, sense, com), keeps_point(c_n, sense, com)
+        return observation_keeps_point(c_p, sense, com), observation_keeps_point(c_n, sense, com)
 
     return jax.vmap(one)(pushes)
 

@@ -182,38 +182,46 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     alpha, dma = r["alpha_deg"], r["delta_minus_alpha_deg"]
     delta = dma + alpha
     provable = r["evt1_provable"].astype(bool)
+    # Older results have no evt1_sound column: alpha > delta is the old middle bin's lower end.
+    sound = r["evt1_sound"].astype(bool) if "evt1_sound" in r else alpha > delta
     lines = ["## CoM cut away by one update (failure of the guarantee)", ""]
+    lines += [
+        "An observed translation (|dtheta| <= theta_PT) is undecided and cuts nothing, so it "
+        "never counts as a cut. C_p is sound for alpha >= delta − theta_e; EVT 1 as the paper "
+        "states it needs alpha > delta + theta_e.",
+        "",
+    ]
     rows = []
-    for category in sorted(set(r["category"])):
-        m = r["category"] == category
+    for category in [*sorted(set(r["category"])), None]:
+        m = np.ones(len(alpha), bool) if category is None else r["category"] == category
         rows.append(
             [
-                category.replace("_", " "),
+                "**all**" if category is None else category.replace("_", " "),
                 rate_cell(cut_band[m]),
                 rate_cell(cut_evt1[m & provable]),
-                rate_cell(cut_evt1[m & ~provable & (alpha > delta)]),
-                rate_cell(cut_evt1[m & (alpha <= delta)]),
+                rate_cell(cut_evt1[m & sound & ~provable]),
+                rate_cell(cut_evt1[m & ~sound]),
             ]
         )
-    rows.append(
-        [
-            "**all**",
-            rate_cell(cut_band),
-            rate_cell(cut_evt1[provable]),
-            rate_cell(cut_evt1[~provable & (alpha > delta)]),
-            rate_cell(cut_evt1[alpha <= delta]),
-        ]
-    )
     lines += markdown_table(
         [
             "category",
             "band (+C_n), any alpha",
             "EVT 1 (C_p), alpha > delta + theta_e",
-            "EVT 1, delta < alpha <= delta + theta_e",
-            "EVT 1, alpha <= delta",
+            "EVT 1, delta − theta_e <= alpha <= delta + theta_e",
+            "EVT 1, alpha < delta − theta_e",
         ],
         rows,
     )
+    if "finger_contacts" in r:
+        multi = r["finger_contacts"] > 1
+        lines += [
+            "",
+            f"Pushes with more than one finger contact at once (the MVT assumes one): "
+            f"{rate_cell(multi)}; CoM cut among them: band {rate_cell(cut_band[multi])}, "
+            f"EVT 1 {rate_cell(cut_evt1[multi])}.",
+        ]
+    lines += [""]
 
     width = 2.0
     bins = _bins(dma, width)
@@ -326,6 +334,58 @@ def _methods(results: dict) -> list[str]:
     return [k[: -len("_n_pushes")] for k in results if k.endswith("_n_pushes")]
 
 
+def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
+    """Why the true CoM was first cut away (experiments.loss_causes), per method and category,
+    with the pushes that touched two walls at once and the undecided (translation) pushes."""
+    methods = [m for m in methods if f"{m}_lost_cause" in r]
+    if not methods:
+        return []
+    causes = [
+        "multi_contact",
+        "sense_against_mvt",
+        "normal_outside_bound",
+        "evt1_alpha",
+        "unexplained",
+    ]
+    rows = []
+    for method in methods:
+        for category in sorted(set(r["category"])):
+            m = r["category"] == category
+            cause = r[f"{method}_lost_cause"][m]
+            pushes = r[f"{method}_n_pushes"][m].sum()
+            rows.append(
+                [
+                    method,
+                    category.replace("_", " "),
+                    int(np.sum(cause != "")),
+                    *[int(np.sum(cause == c)) for c in causes],
+                    f"{int(r[f'{method}_multi_contact_pushes'][m].sum())}/{int(pushes)}",
+                    f"{int(r[f'{method}_undecided_pushes'][m].sum())}/{int(pushes)}",
+                ]
+            )
+    return [
+        "## Why the CoM was lost (first push that cut it away)",
+        "",
+        "multi contact: the finger touched two walls at once; sense against MVT: the observed "
+        "sense differs from the MVT's vote on the true CoM, friction and normal (the simulator, "
+        "or theta_PT); normal outside bound: the true normal at the actual contact was outside "
+        "[n_r, n_l] (perception); EVT 1 alpha: C_p used below its sound range; unexplained: "
+        "none of these (a failure of the rule).",
+        "",
+        *markdown_table(
+            [
+                "method",
+                "category",
+                "trials lost",
+                *[c.replace("_", " ") for c in causes],
+                "multi-contact pushes",
+                "undecided pushes",
+            ],
+            rows,
+        ),
+    ]
+
+
 def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Fig. 12 (error against pushes), Fig. 13 (final error per category and friction), Fig. 14
     (region overlays), and containment of the true CoM."""
@@ -346,6 +406,10 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
                 if not m.any():
                     continue
                 mean, std, n = mean_std(r[f"{method}_error_mm"][m])
+                # Inconsistent trials (an update would have emptied the region) are counted
+                # apart: their containment says nothing about the rules.
+                bad = f"{method}_inconsistent"
+                consistent = m & ~r[bad].astype(bool) if bad in r else m
                 rows.append(
                     [
                         method,
@@ -353,8 +417,9 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
                         level,
                         n,
                         f"{mean:.2f} ± {std:.2f}",
-                        _rate_or_dash(r, f"{method}_contained", m),
-                        _rate_or_dash(r, f"{method}_ever_lost", m),
+                        _rate_or_dash(r, f"{method}_contained", consistent),
+                        _rate_or_dash(r, f"{method}_ever_lost", consistent),
+                        _rate_or_dash(r, bad, m),
                         f"{np.mean(r[f'{method}_n_pushes'][m]):.1f}",
                     ]
                 )
@@ -367,10 +432,12 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
             "error mm (mean ± std)",
             "CoM in final region",
             "CoM lost at some push",
+            "inconsistent",
             "pushes",
         ],
         rows,
     )
+    lines += _loss_cause_lines(r, methods)
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for method in methods:

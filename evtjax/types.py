@@ -180,6 +180,8 @@ class PushOutcome:
     contact: (2,) m, the actual contact point in O. direction: (2,) unit, the actual direction.
     finger_lag: () m, the finger's largest lag behind its commanded position along the line.
     finger_off_line: () m, its largest perpendicular distance from the commanded line.
+    finger_contacts: () int32, the largest number of separate finger contacts at any one step
+        (the MVT assumes one; a finger in a concave corner touches two walls).
     """
 
     dtheta: jax.Array
@@ -195,6 +197,7 @@ class PushOutcome:
     direction: jax.Array
     finger_lag: jax.Array
     finger_off_line: jax.Array
+    finger_contacts: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -240,11 +243,18 @@ class Line:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Band:
-    """The set of rays that may decide a push's vote (C_p or +C_n of DESIGN.md), bounded by its
-    left edge (the most counter-clockwise ray, shifted left) and its right edge."""
+    """The family of lines that may decide a push's vote (C_p or +C_n of DESIGN.md "The CoM
+    region"): a base point within d_e of `contact` and a direction swept counter-clockwise from
+    d_right to d_left (less than 180 deg apart). The four lines of its update rules are the two
+    edge directions through `contact`, each shifted d_e to either side (voting.rule_lines).
 
-    left: Line
-    right: Line
+    contact: (2,) m, the commanded contact. d_left, d_right: (2,) unit. d_e: () m.
+    """
+
+    contact: jax.Array
+    d_left: jax.Array
+    d_right: jax.Array
+    d_e: jax.Array
 
 
 # --- translate -------------------------------------------------------------------------------

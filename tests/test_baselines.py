@@ -126,7 +126,12 @@ def exact_qp(q_mat, region_g=None, region_h=None):
                         continue
                     w = np.zeros(n)
                     w[list(free)] = sol[:size]
-                    feasible = w.min() >= -1e-12 and (rows_g @ w <= rows_h + 1e-12).all()
+                    # A singular KKT system (more binding rows than free weights) can come back
+                    # from LAPACK without an error and miss its own equations: check them.
+                    solved = np.allclose(
+                        kkt @ sol, np.concatenate([np.zeros(size), rhs]), atol=1e-10
+                    )
+                    feasible = solved and w.min() >= -1e-12 and (rows_g @ w <= rows_h + 1e-12).all()
                     obj = 0.5 * w @ q_mat @ w
                     if feasible and obj < best_obj - 1e-15:
                         best, best_obj = w, obj

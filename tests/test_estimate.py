@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +21,7 @@ from evtjax.estimate import (
     physics_push_fn,
     run_algorithm1,
 )
-from evtjax.objects import get_object
+from evtjax.objects import PAPER_OBJECTS, get_object
 
 N_IDEAL = 48  # trials per object with the ideal-MVT engine
 
@@ -49,6 +50,81 @@ def test_exact_normals_no_execution_error_contain_and_shrink(name, variant):
     assert (shrink[rec.pushed] < 0).all()  # each push that ran made the region smaller
     assert (shrink[~rec.pushed] == 0).all()  # a stopped trial keeps its region
     assert np.mean(rec.area[:, -1] / rec.initial_area) < 0.5  # at least halved on average
+
+
+def ideal_run(spec, com, mu, variant, seed, n_grid=128, pushes=8):
+    """Algorithm 1 on the ideal engine (the MVT decides), exact normals, execution errors drawn
+    within d_e 2 mm and theta_e 3 deg: (B,) contained after every push, inconsistent."""
+    grid = region.make_grid([spec.hull], n=n_grid)[0]
+    config = EstimateConfig(variant=variant, pushes=pushes)
+    contacts = batch_contacts(outline_contacts(spec, 64, d_e=config.d_e), len(com))
+    rec = run_algorithm1(
+        spec, grid, contacts, com, mvt_push_fn(spec, com, mu), jax.random.key(seed), config
+    )
+    return rec.contained.all(axis=1), rec.inconsistent, rec
+
+
+@pytest.mark.parametrize("variant", ["band", "evt1"])
+def test_ideal_engine_never_loses_the_com_on_any_object(variant):
+    """The MVT deciding, so only the update rules can lose the CoM: d_e 2 mm and theta_e 3 deg
+    applied within their bounds, exact normals, on all ten objects; 24 CoMs in the hull and 24
+    from the lead blocks per object, mu_p uniform in [0.12, 0.85] (EVT 1 is provable there:
+    alpha >= 6.8 deg > delta - theta_e for the curvature bounds of exact normals). Before the exact
+    rules the concave objects lost it in 7 of 360 such trials."""
+    for k, name in enumerate(PAPER_OBJECTS):
+        spec = get_object(name)
+        key_com, key_mu = jax.random.split(jax.random.key(100 + k))
+        hull = np.asarray(spec.sample_com_in_hull(key_com, 24))
+        names = sorted(spec.configs)
+        blocks = np.stack([spec.mass_properties(names[i % len(names)]).com_xy for i in range(24)])
+        com = np.concatenate([hull, blocks])
+        mu = np.asarray(jax.random.uniform(key_mu, (48,), minval=0.12, maxval=0.85))
+        contained, inconsistent, rec = ideal_run(spec, com, mu, variant, seed=k)
+        assert contained.all(), (name, np.flatnonzero(~contained))
+        assert not inconsistent.any(), name
+        assert (rec.finger_contacts[rec.pushed] == 1).all()
+
+
+def hull_grid(spec, step: float) -> np.ndarray:
+    """(K, 2) m, the points of a `step` grid that lie inside the object's convex hull."""
+    import shapely
+
+    lo, hi = spec.hull.min(axis=0), spec.hull.max(axis=0)
+    xs, ys = np.arange(lo[0], hi[0], step), np.arange(lo[1], hi[1], step)
+    points = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    inside = shapely.contains_xy(
+        shapely.Polygon(spec.hull).buffer(-1e-4), points[:, 0], points[:, 1]
+    )
+    return points[inside]
+
+
+# The full check of issue 10 (5 mm grid, seeds 0-4) takes about ten minutes on the 2-core
+# machine; the suite runs a 10 mm grid with seed 0. EVTJAX_FULL_GRID=1 runs the full one.
+FULL_GRID = os.environ.get("EVTJAX_FULL_GRID") == "1"
+
+
+@pytest.mark.parametrize("name", ["l-shape", "t-shape", "u-shape", "crescent", "c-ring"])
+def test_ideal_engine_keeps_every_com_on_a_grid_over_concave_objects(name, capsys):
+    """Every CoM on a grid over the hull of a concave object (the U's notch and the c-ring's
+    hole included, where the CoM lies behind contacts), mu_p 0.12 and 0.85, both variants:
+    contained after every push and never inconsistent. Ideal engine, exact normals, execution
+    errors within d_e 2 mm and theta_e 3 deg."""
+    spec = get_object(name)
+    step, seeds = (5e-3, range(5)) if FULL_GRID else (10e-3, range(1))
+    com = hull_grid(spec, step)
+    lost = inconsistent = 0
+    for seed in seeds:
+        for mu_p in (0.12, 0.85):
+            for variant in ("band", "evt1"):
+                contained, bad, _ = ideal_run(spec, com, np.full(len(com), mu_p), variant, seed)
+                lost += int(np.sum(~contained))
+                inconsistent += int(np.sum(bad))
+    with capsys.disabled():
+        print(
+            f"\n{name}: {len(com)} CoMs on a {step * 1e3:g} mm grid x {len(seeds)} seeds x 2 "
+            f"frictions x 2 variants: lost {lost}, inconsistent {inconsistent}"
+        )
+    assert lost == 0 and inconsistent == 0
 
 
 def test_no_recompile_across_rounds():

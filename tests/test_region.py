@@ -531,28 +531,19 @@ def test_fused_areas_equal_area_of_intersection(grid_small, cases_small):
         assert float(fused) == float(plain)
 
 
-def test_band_split_areas_match_the_fused_areas(grid_small, cases_small):
-    """The push-score split counts the cells wholly left of L and wholly right of R (all but
-    those touching the other side), and a band of at least area_in_band, at most a few cells
-    more (only near the lines' crossing)."""
+def test_area_in_either_half_plane_is_the_area_of_the_union(grid_small, cases_small):
+    """The push score's fused count equals the area of the raster the update rule writes (the
+    union of two half-planes, intersected with the region), cell for cell."""
     rng = np.random.default_rng(23)
-    h2 = float(grid_small.h) ** 2
     for raster, _, _, _ in cases_small[:60]:
-        rays = [jnp.asarray(v) for v in _band_rays(rng, grid_small, _square_hull(0.05))]
         prefix = R.word_prefix(raster)
-        left, inside, right = (
-            float(a) for a in R.band_split_areas(grid_small, raster, prefix, *rays)
+        p1, d1, p2, d2 = [jnp.asarray(v) for v in _band_rays(rng, grid_small, _square_hull(0.05))]
+        side = float(rng.choice([-1.0, 1.0]))
+        fused = R.area_in_either_half_plane(grid_small, raster, prefix, p1, d1, p2, d2, side)
+        union = R.union(
+            R.half_plane(grid_small, p1, d1, side), R.half_plane(grid_small, p2, d2, side)
         )
-        total = float(R.area(grid_small, raster))
-        touching_right_of_l = float(
-            R.area_in_half_plane(grid_small, raster, rays[0], rays[1], -1.0)
-        )
-        touching_left_of_r = float(R.area_in_half_plane(grid_small, raster, rays[2], rays[3], 1.0))
-        assert left == pytest.approx(total - touching_right_of_l, rel=1e-5, abs=1e-3 * h2)
-        assert right == pytest.approx(total - touching_left_of_r, rel=1e-5, abs=1e-3 * h2)
-        exact_band = float(R.area_in_band(grid_small, raster, *rays))
-        assert exact_band <= inside + 1e-12
-        assert inside <= exact_band + 6 * h2
+        assert float(fused) == float(R.area(grid_small, R.intersect(raster, union)))
 
 
 def test_mask_round_trip_outline_and_cell_centres(grid_small, cases_small):

@@ -250,7 +250,8 @@ def test_vote_tally_closed_form():
 
 def test_update_keeps_closed_form():
     """Along the normal at x = +20 mm: CCW keeps the centroid (left of the band), CW does not;
-    through the centroid with no rotation, the translation rule keeps it (it is in the band)."""
+    with no rotation (|dtheta| <= theta_PT) the push is undecided and cuts nothing, through the
+    centroid or 20 mm beside it (evtjax.voting.observation_keeps_point)."""
     spec = get_object("mit-rect1")
     y = float(spec.outline[:, 1].min())
     contacts = np.array([[0.02, y], [0.02, y], [0.0, y], [0.02, y]])
@@ -259,7 +260,7 @@ def test_update_keeps_closed_form():
     pushes = _synthetic_pushes(spec, contacts, directions, dtheta)
     u = replay.update_file(pushes, 2e-3, math.radians(3.0), math.radians(1.0))
     for variant in ("C_p", "C_n"):
-        np.testing.assert_array_equal(u[variant], [True, False, True, False])
+        np.testing.assert_array_equal(u[variant], [True, False, True, True])
     assert u["along_normal"].all() and u["translation"].tolist() == [False, False, True, True]
 
 

@@ -40,7 +40,7 @@ def _raster_round(spec, batch: int, m: int, repeats: int):
 
     def one_round(regions):
         best, _, _ = choose_pushes(grid, regions, contacts, "band", d_e, theta_e, weights)
-        return apply_updates(grid, regions, contacts, best, sense, active, "band", d_e, theta_e)
+        return apply_updates(grid, regions, contacts, best, sense, active, "band", d_e, theta_e)[0]
 
     start = time.perf_counter()
     jax.block_until_ready(one_round(regions))
@@ -55,6 +55,7 @@ def _raster_round(spec, batch: int, m: int, repeats: int):
 
 def _shapely_round(spec, batch: int, m: int, repeats: int):
     """The same round on shapely polygons: one vectorised call per stage for all B x M cuts."""
+    import jax
     import numpy as np
     import shapely
 
@@ -63,10 +64,15 @@ def _shapely_round(spec, batch: int, m: int, repeats: int):
     from evtjax.objects import polygon_area_moments
 
     contacts = outline_contacts(spec, m, delta=math.radians(2.0))
-    bands = voting.normal_band(contacts.p, contacts.n, contacts.delta, 2e-3, math.radians(3.0))
+    bands = jax.vmap(voting.normal_band, in_axes=(0, 0, 0, None, None))(
+        contacts.p, contacts.n, contacts.delta, 2e-3, math.radians(3.0)
+    )
     far = 1.0
-    lp, ld = np.asarray(bands.left.point), np.asarray(bands.left.direction)
-    rp, rd = np.asarray(bands.right.point), np.asarray(bands.right.direction)
+    lines = {
+        sense: [(np.asarray(line.point), np.asarray(line.direction)) for line in pair]
+        for sense in (1.0, -1.0)
+        for pair in [jax.vmap(voting.rule_lines, in_axes=(0, None))(bands, sense)]
+    }
 
     def half_plane(p, d, side):
         normal = side * np.stack([-d[:, 1], d[:, 0]], axis=1)  # towards the kept side
@@ -81,14 +87,21 @@ def _shapely_round(spec, batch: int, m: int, repeats: int):
     sense = np.where(np.arange(batch) % 2 == 0, 1, -1)
 
     def one_round(regions):
-        # The cuts are rebuilt each round, as the raster side rebuilds its bands.
-        left = half_plane(lp, ld, 1.0)
-        right = half_plane(rp, rd, -1.0)
-        inside = shapely.intersection(half_plane(lp, ld, -1.0), half_plane(rp, rd, 1.0))
+        # The cuts are rebuilt each round, as the raster side rebuilds its bands: what each
+        # sense keeps is the union of its two half-planes (voting.rule_lines).
+        ccw, cw = (
+            shapely.union(*(half_plane(p, d, sense) for p, d in lines[sense]))
+            for sense in (1.0, -1.0)
+        )
         tiled = np.repeat(regions, m)
-        a_l = shapely.area(shapely.intersection(tiled, np.tile(left, batch))).reshape(batch, m)
-        a_b = shapely.area(shapely.intersection(tiled, np.tile(inside, batch))).reshape(batch, m)
-        a_r = shapely.area(shapely.intersection(tiled, np.tile(right, batch))).reshape(batch, m)
+        total = shapely.area(tiled).reshape(batch, m)
+        a_l = total - shapely.area(shapely.intersection(tiled, np.tile(cw, batch))).reshape(
+            batch, m
+        )
+        a_r = total - shapely.area(shapely.intersection(tiled, np.tile(ccw, batch))).reshape(
+            batch, m
+        )
+        a_b = total - a_l - a_r
         split = 2 * a_l * a_r / np.maximum(a_l**2 + a_r**2 + a_b**2, 1e-30)
         minor = np.empty((batch, 2))
         for i, poly in enumerate(regions):  # second moments: shapely has none; shoelace per region
@@ -97,9 +110,7 @@ def _shapely_round(spec, batch: int, m: int, repeats: int):
             minor[i] = np.linalg.eigh(cov)[1][:, 0]
         s_dir = np.abs(minor @ directions.T)
         best = np.argmax(0.5 * split + 0.5 * s_dir, axis=1)
-        ccw = shapely.union(left[best], inside[best])  # what a counter-clockwise sense keeps
-        cw = shapely.union(right[best], inside[best])
-        return shapely.intersection(regions, np.where(sense == 1, ccw, cw))
+        return shapely.intersection(regions, np.where(sense == 1, ccw[best], cw[best]))
 
     times = []
     for _ in range(repeats):
