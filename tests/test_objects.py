@@ -20,6 +20,7 @@ from evtjax.objects import (
     load_library,
     load_object,
     polygon_area_moments,
+    reaches_second_contact,
 )
 
 MIT_SHAPES = Path(__file__).resolve().parents[2] / "shared" / "data" / "mit_push" / "shapes.json"
@@ -307,3 +308,27 @@ def test_samples_cover_a_concave_hull_outside_the_outline(library):
     samples = np.asarray(spec.sample_com_in_hull(jax.random.key(1), 4000))
     inside_outline = np.array([spec.polygon.contains(Point(p)) for p in samples[:400]])
     assert 0 < np.sum(~inside_outline) < 400
+
+
+def test_candidates_that_reach_a_second_wall_are_flagged():
+    """A 5 mm finger on the L's inner horizontal wall x mm from the inner corner: its centre is
+    x - 5 mm from the vertical wall, so with d_e = 2 mm it can reach it for x <= 7 mm. A convex
+    corner and a plain edge are one contact."""
+    library = load_library()
+    spec = library["l-shape"]
+    before = spec.outline - np.roll(spec.outline, 1, axis=0)
+    after = np.roll(spec.outline, -1, axis=0) - spec.outline
+    turn = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    corner = spec.outline[np.flatnonzero(turn < 0)[0]]
+    x = np.array([5.5, 6.9, 7.2, 10.0, 40.0]) * 1e-3
+    points = corner + np.stack([x, np.zeros_like(x)], 1)
+    normals = np.tile([0.0, -1.0], (len(x), 1))
+    flagged = reaches_second_contact(points, normals, spec.outline_samples(), d_e=2e-3)
+    np.testing.assert_array_equal(flagged, [True, True, False, False, False])
+    # Convex corner of the rectangle: 1 mm from it on the bottom edge.
+    rect = library["rectangle"]
+    lo = rect.outline.min(axis=0)
+    near_convex = np.array([[lo[0] + 1e-3, lo[1]]])
+    assert not reaches_second_contact(near_convex, [[0.0, 1.0]], rect.outline_samples(), d_e=2e-3)[
+        0
+    ]

@@ -331,3 +331,36 @@ def test_cli_push_bad_input(capsys, argv, message):
     assert main(["push", *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def _concave_corner(spec) -> np.ndarray:
+    """The outline vertex where the L turns clockwise (its inner corner), m in O."""
+    before = spec.outline - np.roll(spec.outline, 1, axis=0)
+    after = np.roll(spec.outline, -1, axis=0) - spec.outline
+    turn = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    (index,) = np.flatnonzero(turn < 0)
+    return spec.outline[index]
+
+
+def test_finger_contacts_counts_two_walls_in_a_concave_corner():
+    """A 5 mm finger on the L's inner horizontal wall 5.05 mm from the inner corner also touches
+    the vertical wall (0.05 mm gap, inside touch_tol): two separate contacts. 30 mm from the
+    corner, and on the rectangle, one."""
+    spec = get_object("l-shape")
+    corner = _concave_corner(spec)
+    scene = build_scene(spec)
+    params = physics.make_params(spec, 3, speed=0.05)
+    # The inner horizontal wall runs from the corner towards +x; its inward normal is -y.
+    contacts = corner + np.array([[5.05e-3, 0.0], [30e-3, 0.0], [30e-3, 0.0]])
+    pushes = physics.finger_pushes(contacts, [0.0, -1.0], distance=0.01)
+    out = physics.push(scene, params, pushes, engine="mujoco")
+    assert int(out.finger_contacts[0]) >= 2
+    assert int(out.finger_contacts[1]) == 1
+    rect = get_object("rectangle")
+    single = physics.push(
+        build_scene(rect),
+        physics.make_params(rect, 1, speed=0.05),
+        physics.finger_pushes([[0.0, -0.04]], [0.0, 1.0], distance=0.01),
+        engine="mujoco",
+    )
+    assert int(single.finger_contacts[0]) == 1
