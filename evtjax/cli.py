@@ -2,26 +2,192 @@
 
 Each subcommand has an `_add_<name>` function that declares its flags and a `_run_<name>`
 function that does the work; heavy imports happen inside `_run_*` so `evtjax --help` is quick.
-A user's mistake (EvtjaxError) prints one line and exits with status 2.
+Every number is checked where it is parsed (finite, in the range the README documents, the flag's
+own name and unit in the message) and every path before any work starts, so a user's mistake
+prints one line and exits with status 2, before anything is simulated or compiled.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import sys
 from pathlib import Path
 
 from evtjax.errors import EvtjaxError
 
+# Ranges of the command line's numbers (README, "Commands"); the studies' fields use the same.
+FRICTION_RANGE = (0.0, 5.0)  # (lo, hi]: a friction coefficient
+SPEED_RANGE_MM_S = (1.0, 1000.0)
+DISTANCE_RANGE_MM = (0.0, 1000.0)  # (lo, hi]: push lengths up to 1 m
+POINT_LIMIT_MM = 1000.0  # |x|, |y| of a point in O
+TARGET_LIMIT_MM = 2000.0  # length of a translation target
+ANGLE_LIMIT_DEG = 360.0
+SEED_RANGE = (0, 2**32 - 1)
 
-def parse_point_mm(text: str) -> tuple[float, float]:
-    """'X,Y' in mm → (x, y) in metres."""
+
+class CommandLineError(Exception):
+    """A flag argparse refused; the message is the whole line to print."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (the usage is one `--help` away) raised, not exited, so
+    `main` returns 2 for them like for every other mistake."""
+
+    def error(self, message):
+        raise CommandLineError(f"{self.prog}: error: {message} (see {self.prog} --help)")
+
+
+def _fail(expected: str, text: str):
+    return argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+
+
+def _interval(lo: float, hi: float, lo_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+
+def number(what: str, lo: float, hi: float, unit: str = "", lo_open: bool = False):
+    """A converter for a finite number in [lo, hi] ((lo, hi] with lo_open); `what` and `unit`
+    make the message, e.g. 'expected a push distance in (0, 1000] mm, got '1e7''."""
+    expected = f"{what} in {_interval(lo, hi, lo_open)}{' ' + unit if unit else ''}"
+
+    def convert(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise _fail(expected, text) from None
+        if not (math.isfinite(value) and (lo < value if lo_open else lo <= value) and value <= hi):
+            raise _fail(expected, text)
+        return value
+
+    convert.__name__ = what  # argparse names the type in some messages
+    return convert
+
+
+def count(what: str, lo: int, hi: int):
+    """A converter for a whole number in [lo, hi]."""
+    expected = f"at least {lo} and at most {hi:,} ({what}, a whole number)"
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise _fail(expected, text) from None
+        if not lo <= value <= hi:
+            raise _fail(expected, text)
+        return value
+
+    convert.__name__ = what
+    return convert
+
+
+def count_list(what: str, lo: int, hi: int):
+    """A converter for 'N,N,...' of whole numbers in [lo, hi] (e.g. `--mjx-batches`)."""
+    one = count(what, lo, hi)
+    expected = f"a comma-separated list of whole numbers from {lo} to {hi:,} ({what})"
+
+    def convert(text: str) -> list[int]:
+        items = [t.strip() for t in text.split(",")]
+        if not items or not all(items):
+            raise _fail(expected, text)
+        try:
+            return [one(t) for t in items]
+        except argparse.ArgumentTypeError:
+            raise _fail(expected, text) from None
+
+    convert.__name__ = what
+    return convert
+
+
+def point_mm(limit_mm: float = POINT_LIMIT_MM, length: bool = False):
+    """A converter for 'X,Y' in mm → (x, y) in metres; finite, each coordinate (or, with
+    `length`, the vector's length) at most limit_mm."""
+    bound = f"of length at most {limit_mm:g} mm" if length else f"with |X|, |Y| <= {limit_mm:g}"
+    expected = f"X,Y in mm (e.g. 10,-5) {bound}"
+
+    def convert(text: str) -> tuple[float, float]:
+        try:
+            x, y = (float(v) for v in text.split(","))
+        except ValueError:
+            raise _fail(expected, text) from None
+        ok = math.isfinite(x) and math.isfinite(y)
+        ok = ok and (math.hypot(x, y) <= limit_mm if length else max(abs(x), abs(y)) <= limit_mm)
+        if not ok:
+            raise _fail(expected, text)
+        return x * 1e-3, y * 1e-3
+
+    convert.__name__ = "X,Y"
+    return convert
+
+
+parse_point_mm = point_mm()  # 'X,Y' in mm → (x, y) in metres
+
+friction = number("a friction coefficient", *FRICTION_RANGE, lo_open=True)
+speed_mm_s = number("a speed", *SPEED_RANGE_MM_S, unit="mm/s")
+distance_mm = number("a push distance", *DISTANCE_RANGE_MM, unit="mm", lo_open=True)
+angle_deg = number("an angle", -ANGLE_LIMIT_DEG, ANGLE_LIMIT_DEG, unit="deg")
+seed = count("a seed", *SEED_RANGE)
+d_e_mm = number("a contact error bound", 0.0, 50.0, unit="mm")
+theta_e_deg = number("a direction error bound", 0.0, 45.0, unit="deg")
+delta_deg = number("a normal error bound", 0.0, 45.0, unit="deg")
+px_per_mm = number("a camera scale", 0.25, 20.0, unit="px/mm")
+
+
+# A negative first coordinate ("-60,0") or a number argparse does not take for one ("-1e3") reads
+# as an option to argparse; joined to its flag ("--contact-mm=-60,0") it is a value.
+_NEGATIVE_VALUE = re.compile(r"-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """`--flag -60,0` → `--flag=-60,0` for every `--flag` (values only: never after `--`)."""
+    out: list[str] = []
+    for i, token in enumerate(argv):
+        if token == "--":
+            return out + argv[i:]
+        previous = out[-1] if out else ""
+        if _NEGATIVE_VALUE.match(token) and previous.startswith("--") and "=" not in previous:
+            out[-1] = f"{previous}={token}"
+        else:
+            out.append(token)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths: checked before any work, each problem one line naming the path
+
+
+def readable_file(path: Path, what: str = "file") -> Path:
+    """An existing, readable regular file; EvtjaxError naming it otherwise."""
     try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y in mm (e.g. 10,-5), got {text!r}") from None
-    return x * 1e-3, y * 1e-3
+        with open(path, "rb") as f:
+            f.read(1)
+    except FileNotFoundError:
+        raise EvtjaxError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise EvtjaxError(f"{path}: is a directory, expected a {what}") from None
+    except OSError as err:
+        raise EvtjaxError(f"{path}: cannot read the {what} ({err.strerror or err})") from None
+    if not path.is_file():
+        raise EvtjaxError(f"{path}: not a regular file, expected a {what}")
+    return path
+
+
+def png_path(path: Path, flag: str) -> Path:
+    """Where a --plot PNG goes: FILE.png as given, FILE without a suffix gets .png; its folder is
+    created and must be writable. The caller prints the returned path, the one written."""
+    from evtjax.study import check_writable, ensure_dir
+
+    if path.suffix == "":
+        path = path.with_name(path.name + ".png")
+    elif path.suffix.lower() != ".png":
+        raise EvtjaxError(f"{flag}: expected a .png file name, got {str(path)!r}")
+    if path.is_dir():
+        raise EvtjaxError(f"{path}: is a directory, expected a PNG file name ({flag})")
+    folder = ensure_dir(path.parent if str(path.parent) else Path("."), "directory")
+    check_writable(folder)
+    return path
 
 
 def print_json(payload: dict) -> None:
@@ -34,6 +200,7 @@ def print_json(payload: dict) -> None:
 
 def _add_objects(sub) -> None:
     p = sub.add_parser("objects", help="list the object library; --plot DIR draws it")
+
     p.add_argument("--plot", type=Path, metavar="DIR", help="write one PNG per object into DIR")
     p.add_argument("--json", action="store_true", help="print the list as JSON")
     p.set_defaults(run=_run_objects)
@@ -42,6 +209,10 @@ def _add_objects(sub) -> None:
 def _run_objects(args) -> None:
     from evtjax.objects import load_library
 
+    if args.plot is not None:
+        from evtjax.study import check_writable, ensure_dir
+
+        check_writable(ensure_dir(args.plot, "directory for the plots (--plot)"))
     library = load_library()
     rows = []
     for spec in library.values():
@@ -75,7 +246,6 @@ def _run_objects(args) -> None:
     if args.plot is not None:
         from evtjax.report import plot_object
 
-        args.plot.mkdir(parents=True, exist_ok=True)
         for spec in library.values():
             out = args.plot / f"{spec.name}.png"
             plot_object(spec, out)
@@ -87,17 +257,12 @@ def _run_objects(args) -> None:
 
 
 def positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+    """A finite number > 0 (kept for flags without a documented range of their own)."""
+    return number("a positive number", 0.0, math.inf, lo_open=True)(text)
 
 
 def non_negative_float(text: str) -> float:
-    value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
+    return number("a number >= 0", 0.0, math.inf)(text)
 
 
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
@@ -107,7 +272,7 @@ def add_estimate_flags(p) -> None:
     """The flags of `evtjax estimate` (also taken by `evtjax translate` for its estimation)."""
     p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
     com = p.add_mutually_exclusive_group(required=False)
-    com.add_argument("--com-mm", type=parse_point_mm, metavar="X,Y", help="true CoM in O, mm")
+    com.add_argument("--com-mm", type=point_mm(), metavar="X,Y", help="true CoM in O, mm")
     com.add_argument(
         "--blocks", choices=("A", "B", "C"), help="lead-block configuration (true CoM, mass)"
     )
@@ -117,20 +282,21 @@ def add_estimate_flags(p) -> None:
         default="evt",
         help="evt: Algorithm 1 with +C_n; evt1: with C_p",
     )
+    p.add_argument("--mu-p", type=friction, default=0.8, help="true pusher-object friction, (0, 5]")
+    p.add_argument("--mu-g", type=friction, default=0.4, help="true object-ground friction, (0, 5]")
     p.add_argument(
-        "--mu-p", type=non_negative_float, default=0.8, help="true pusher-object friction"
+        "--d-e-mm", type=d_e_mm, default=2.0, help="assumed contact error bound, [0, 50] mm"
     )
     p.add_argument(
-        "--mu-g", type=non_negative_float, default=0.4, help="true object-ground friction"
+        "--theta-e-deg",
+        type=theta_e_deg,
+        default=3.0,
+        help="assumed direction error bound, [0, 45] deg",
     )
     p.add_argument(
-        "--d-e-mm", type=non_negative_float, default=2.0, help="assumed contact error bound"
+        "--pushes", type=count("pushes", 1, 64), default=8, help="most pushes (T of Alg. 1), 1-64"
     )
-    p.add_argument(
-        "--theta-e-deg", type=non_negative_float, default=3.0, help="assumed direction error bound"
-    )
-    p.add_argument("--pushes", type=int, default=8, help="most pushes (T of Alg. 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
     p.add_argument(
         "--engine",
         choices=("mujoco", "mjx", "mvt"),
@@ -141,9 +307,9 @@ def add_estimate_flags(p) -> None:
     p.add_argument(
         "--pressure", choices=("pads", "corners"), default="pads", help="ground pressure model"
     )
-    p.add_argument("--speed-mm-s", type=positive_float, default=50.0)
+    p.add_argument("--speed-mm-s", type=speed_mm_s, default=50.0, help="push speed, [1, 1000] mm/s")
     p.add_argument(
-        "--px-per-mm", type=positive_float, default=2.0, help="camera scale for perception"
+        "--px-per-mm", type=px_per_mm, default=2.0, help="camera scale for perception, [0.25, 20]"
     )
     p.add_argument(
         "--exact-normals",
@@ -163,12 +329,13 @@ def _add_estimate(sub) -> None:
 def _run_estimate(args) -> None:
     from evtjax.estimate import run_single_estimate
 
+    plot = None if args.plot is None else png_path(args.plot, "--plot")
     result = run_single_estimate(args)
-    if args.plot is not None:
+    if plot is not None:
         from evtjax.report import plot_estimate
 
-        plot_estimate(result, args.plot)
-        print(f"wrote {args.plot}", file=sys.stderr)
+        plot_estimate(result, plot)
+        print(f"wrote {plot}", file=sys.stderr)
     summary = result.summary()
     if args.json:
         print_json(summary)
@@ -219,7 +386,7 @@ def _add_run(sub) -> None:
 
 def _run_run(args) -> None:
     from evtjax.report import write_report
-    from evtjax.study import is_complete, load_studies, parse_chunks, run_study
+    from evtjax.study import is_complete, load_studies, locked, parse_chunks, run_study
 
     studies = load_studies(args.study)  # the whole file is validated before anything is written
     suite = studies[0].part
@@ -227,29 +394,44 @@ def _run_run(args) -> None:
         raise EvtjaxError(
             f"{args.study}: --chunks applies to single studies, not to a file of parts"
         )
+    ranges = [parse_chunks(args.chunks, study.n_chunks) for study in studies]
     complete = True
-    if suite:
-        from evtjax.study import write_suite_index
+    fresh = []
+    # The lock also proves --out writable before the first chunk is computed.
+    with locked(args.out):
+        if suite:
+            from evtjax.study import write_suite_index
 
-        write_suite_index(args.out, studies)
-    for study in studies:
-        out = args.out / study.name if suite else args.out
-        chunks = parse_chunks(args.chunks, study.n_chunks)
-        print(
-            f"study {study.name}: {study.experiment}, {len(study.objects)} objects x {study.trials} "
-            f"trials, {study.n_chunks} chunks of {study.chunk_size}",
-            file=sys.stderr,
-        )
-        manifest = run_study(study, out, chunks=chunks, progress=not args.quiet)
-        done = len(manifest["chunks_done"])
-        complete &= is_complete(manifest)
-        print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
-        if not args.no_report and done:
-            write_report(out)
-    if not args.no_report:
-        path = write_report(args.out)
-        note = "" if complete else " (partial: not every chunk is done)"
-        print(f"wrote {path}{note}", file=sys.stderr)
+            write_suite_index(args.out, studies)
+        for study, chunks in zip(studies, ranges, strict=True):
+            out = args.out / study.name if suite else args.out
+            clipped = (
+                f" (chunk_size {study.chunk_size_requested} clipped to the trials)"
+                if study.chunk_size_requested not in (None, study.chunk_size)
+                else ""
+            )
+            print(
+                f"study {study.name}: {study.experiment}, {len(study.objects)} objects x "
+                f"{study.trials} trials, {study.n_chunks} chunks of {study.chunk_size}{clipped}",
+                file=sys.stderr,
+            )
+            manifest = run_study(
+                study,
+                out,
+                chunks=chunks,
+                progress=not args.quiet,
+                on_repair=lambda line: print(line, file=sys.stderr),
+            )
+            done = len(manifest["chunks_done"])
+            complete &= is_complete(manifest)
+            print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
+            if suite and not args.no_report and done:
+                write_report(out)
+                fresh.append(out)
+        if not args.no_report:
+            path = write_report(args.out, fresh_parts=tuple(fresh))
+            note = "" if complete else " (partial: not every chunk is done)"
+            print(f"wrote {path}{note}", file=sys.stderr)
 
 
 def _add_report(sub) -> None:
@@ -278,7 +460,11 @@ def _run_merge(args) -> None:
 
     out = args.out or args.dirs[0]
     manifest = merge_runs(args.dirs, out)
-    print(f"{out}: {len(manifest['chunks_done'])}/{manifest['n_chunks']} chunks", file=sys.stderr)
+    rows = sum(manifest["chunks"][str(c)]["rows"] for c in manifest["chunks_done"])
+    print(
+        f"{out}: {len(manifest['chunks_done'])}/{manifest['n_chunks']} chunks, {rows} trials",
+        file=sys.stderr,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -298,23 +484,28 @@ def _add_replay(sub) -> None:
     )
     p.add_argument(
         "--mu-p",
-        type=float,
+        type=number("an assumed friction coefficient mu_p", *FRICTION_RANGE, lo_open=True),
         default=0.25,
-        help="assumed pusher-object friction for the vote (default 0.25)",
+        help="assumed pusher-object friction for the vote, (0, 5] (default 0.25)",
     )
-    p.add_argument("--d-e-mm", type=float, default=2.0, help="contact bound d_e (default 2 mm)")
+    p.add_argument(
+        "--d-e-mm", type=d_e_mm, default=2.0, help="contact bound d_e, [0, 50] mm (default 2)"
+    )
     p.add_argument(
         "--theta-e-deg",
-        type=float,
+        type=theta_e_deg,
         default=3.0,
-        help="push-direction bound theta_e (default 3 deg)",
+        help="push-direction bound theta_e, [0, 45] deg (default 3)",
     )
     p.add_argument(
-        "--delta-deg", type=float, default=1.0, help="assumed normal error delta (default 1 deg)"
+        "--delta-deg",
+        type=delta_deg,
+        default=1.0,
+        help="assumed normal error delta, [0, 45] deg (default 1)",
     )
     p.add_argument(
         "--sim-sample",
-        type=int,
+        type=count("pushes per file", 0, 100_000),
         default=100,
         metavar="N",
         help="simulate up to N non-corner pushes per file on a grid of pressure models "
@@ -327,21 +518,28 @@ def _add_replay(sub) -> None:
 def _run_replay(args) -> None:
     import math
 
-    from evtjax.replay import format_report, replay_report
+    from evtjax.replay import format_report, replay_report, unique_paths
 
+    for path in args.paths:
+        readable_file(path, "replay file")
+    paths, duplicates = unique_paths(args.paths)
+    if duplicates:
+        print(
+            f"evtjax replay: {len(duplicates)} duplicate path(s) read once: "
+            + ", ".join(str(d) for d in duplicates),
+            file=sys.stderr,
+        )
     report = replay_report(
-        args.paths,
+        paths,
         mu_p=args.mu_p,
         d_e=args.d_e_mm * 1e-3,
         theta_e=math.radians(args.theta_e_deg),
         delta=math.radians(args.delta_deg),
     )
-    if args.sim_sample < 0:
-        raise EvtjaxError(f"replay: --sim-sample: expected a count >= 0, got {args.sim_sample}")
     if args.sim_sample:
         from evtjax.replay import sim_to_real_report
 
-        report["sim_to_real"] = sim_to_real_report(args.paths, n_per_file=args.sim_sample)
+        report["sim_to_real"] = sim_to_real_report(paths, n_per_file=args.sim_sample)
     if args.json:
         print_json(report)
     else:
@@ -361,29 +559,37 @@ def _add_push(sub) -> None:
     p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
     p.add_argument(
         "--contact-mm",
-        type=parse_point_mm,
+        type=point_mm(),
         required=True,
         metavar="X,Y",
         help="contact point; projected onto the outline (at most 5 mm away)",
     )
     p.add_argument(
         "--direction-deg",
-        type=float,
-        help="push direction from +x, counter-clockwise (default: inward normal)",
+        type=angle_deg,
+        help="push direction from +x, counter-clockwise, [-360, 360] (default: inward normal)",
     )
     p.add_argument(
         "--com-mm",
-        type=parse_point_mm,
+        type=point_mm(),
         metavar="X,Y",
         help="true CoM (default: the outline centroid)",
     )
     p.add_argument(
         "--config", help="lead-block configuration for mass and inertia (default: the shell alone)"
     )
-    p.add_argument("--mu-p", type=float, default=0.4, help="pusher-object friction (0.4)")
-    p.add_argument("--mu-g", type=float, default=0.4, help="object-ground friction (0.4)")
-    p.add_argument("--speed-mm-s", type=float, default=50.0, help="finger speed (50)")
-    p.add_argument("--distance-mm", type=float, default=50.0, help="push distance (50)")
+    p.add_argument(
+        "--mu-p", type=friction, default=0.4, help="pusher-object friction, (0, 5] (0.4)"
+    )
+    p.add_argument(
+        "--mu-g", type=friction, default=0.4, help="object-ground friction, (0, 5] (0.4)"
+    )
+    p.add_argument(
+        "--speed-mm-s", type=speed_mm_s, default=50.0, help="finger speed, [1, 1000] mm/s (50)"
+    )
+    p.add_argument(
+        "--distance-mm", type=distance_mm, default=50.0, help="push distance, (0, 1000] mm (50)"
+    )
     p.add_argument(
         "--pressure",
         choices=("corners", "pads"),
@@ -400,8 +606,6 @@ def _add_push(sub) -> None:
 
 
 def _run_push(args) -> None:
-    import math
-
     import numpy as np
     from shapely.geometry import Point
 
@@ -410,13 +614,14 @@ def _run_push(args) -> None:
     from evtjax.objects import get_object
     from evtjax.scene import SceneConfig, build_scene
 
-    for flag, value in (("--mu-p", args.mu_p), ("--mu-g", args.mu_g)):
-        if not (math.isfinite(value) and value >= 0):
-            raise input_error("command line", flag, "a friction coefficient >= 0", value)
-    for flag, value in (("--speed-mm-s", args.speed_mm_s), ("--distance-mm", args.distance_mm)):
-        if not (math.isfinite(value) and value > 0):
-            raise input_error("command line", flag, "a positive number", value)
     spec = get_object(args.object)
+    if args.config is not None and args.config not in spec.configs:
+        raise input_error(
+            "command line",
+            "--config",
+            f"a lead-block configuration of {spec.name} ({', '.join(sorted(spec.configs)) or 'none'})",
+            args.config,
+        )
     scene = build_scene(spec, SceneConfig(pressure=args.pressure))
     contact, normal = physics.project_to_outline(scene, args.contact_mm)
     if args.direction_deg is None:
@@ -497,7 +702,7 @@ def _add_translate(sub) -> None:
     add_estimate_flags(p)
     p.add_argument(
         "--target-mm",
-        type=parse_point_mm,
+        type=point_mm(TARGET_LIMIT_MM, length=True),
         required=True,
         metavar="DX,DY",
         help="target displacement of the object, in O at its canonical pose",
@@ -511,20 +716,28 @@ def _add_translate(sub) -> None:
     )
     p.add_argument(
         "--asynchrony-mm",
-        type=float,
+        type=number("a finger asynchrony", -20.0, 20.0, unit="mm"),
         default=0.0,
-        help="finger 1 touches this much finger travel after finger 0 (default 0)",
+        help="finger 1 touches this much finger travel after finger 0, [-20, 20] (default 0)",
     )
     p.add_argument(
-        "--max-stroke-mm", type=float, default=85.0, help="widest jaw opening (default 85)"
+        "--max-stroke-mm",
+        type=number("a jaw opening", 10.0, 500.0, unit="mm"),
+        default=85.0,
+        help="widest jaw opening, [10, 500] mm (default 85)",
     )
     p.add_argument(
         "--cosine-threshold",
-        type=non_negative_float,
+        type=number("a cosine threshold (1 - cos)", 0.0, 1.0),
         default=0.005,
-        help="one push when a stable direction is this close to the target (1 - cos)",
+        help="one push when a stable direction is this close to the target (1 - cos), [0, 1]",
     )
-    p.add_argument("--pairs", type=int, default=4096, help="contact pairs to evaluate")
+    p.add_argument(
+        "--pairs",
+        type=count("contact pairs", 1, 1 << 16),
+        default=4096,
+        help="contact pairs to evaluate, 1-65536",
+    )
     p.add_argument(
         "--limits",
         choices=("normal", "friction"),
@@ -539,10 +752,13 @@ def _add_translate(sub) -> None:
 def _run_translate(args) -> None:
     from evtjax.translate import plot_translation, run_cli
 
+    if args.region_from is not None:
+        readable_file(args.region_from, "region file (--region-from)")
+    plot = None if args.plot is None else png_path(args.plot, "--plot")
     summary, spec, stable, plan = run_cli(args)
-    if args.plot is not None:
-        plot_translation(spec, stable, plan, args.plot)
-        print(f"wrote {args.plot}", file=sys.stderr)
+    if plot is not None:
+        plot_translation(spec, stable, plan, plot)
+        print(f"wrote {plot}", file=sys.stderr)
     if args.json:
         print_json(summary)
         return
@@ -587,7 +803,7 @@ def _add_bench(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="evtjax",
         description="How often do the Extended Voting Theorems and the modified ZMTEP hold?",
     )
@@ -604,13 +820,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_error_line(err: OSError) -> str:
+    """An OSError no check caught (a disk filling up, a file vanishing): still one line that
+    names the path."""
+    where = err.filename if err.filename is not None else "file system"
+    return f"{where}: {err.strerror or err}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = parser.parse_args(join_negative_values(argv))
+    except CommandLineError as err:
+        print(err, file=sys.stderr)
+        return 2
     try:
         args.run(args)
     except EvtjaxError as err:
         print(f"evtjax {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"evtjax {args.command}: error: {_os_error_line(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"evtjax {args.command}: interrupted", file=sys.stderr)

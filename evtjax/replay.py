@@ -644,6 +644,17 @@ def _push_row(replay: ReplayFile, i: int) -> dict:
     }
 
 
+def unique_paths(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
+    """The paths with repeats of one file (by resolved path) left out, in their order, and the
+    repeats: a file given twice must not count its pushes twice."""
+    seen, unique, repeats = set(), [], []
+    for path in map(Path, paths):
+        key = path.resolve()
+        (repeats if key in seen else unique).append(path)
+        seen.add(key)
+    return unique, repeats
+
+
 def replay_report(
     paths: list[str | Path],
     mu_p: float = 0.25,
@@ -656,9 +667,15 @@ def replay_report(
     mu_p: the assumed pusher-object friction (alpha = atan mu_p). d_e (m), theta_e (rad), delta
     (rad): the bands' bounds. Returns the JSON-ready report (mm and degrees, names say so).
     """
-    for name, value in (("mu_p", mu_p), ("d_e", d_e), ("theta_e", theta_e), ("delta", delta)):
+    for name, value in (
+        ("mu_p", mu_p),
+        ("d_e (m)", d_e),
+        ("theta_e (rad)", theta_e),
+        ("delta (rad)", delta),
+    ):
         if not (math.isfinite(value) and value >= 0):
             raise input_error("replay", name, "a finite number >= 0", value)
+    paths, repeats = unique_paths(paths)
     files, votes, disagreements, recordings = {}, [], [], {}
     keeps = {v: {s: [] for s in ("along_normal", "all")} for v in ("C_p", "C_n")}
     update_failures = []
@@ -727,6 +744,7 @@ def replay_report(
         "update_failures_along_normal": update_failures,
         "recording": recordings,
         "files": files,
+        "duplicate_paths_ignored": [str(p) for p in repeats],
     }
 
 
@@ -891,7 +909,7 @@ def sim_to_real_report(
     if n_per_file < 1:
         raise input_error("replay", "sim_sample", "a count >= 1", n_per_file)
     key = np.random.default_rng(seed)
-    every = [read_file(path) for path in paths]
+    every = [read_file(path) for path in unique_paths(paths)[0]]
     drawn = [sim_sample(f, n_per_file, key) for f in every]
     # A file without non-corner pushes (the sample recording is a corner push) adds nothing.
     files = [f for f, i in zip(every, drawn, strict=True) if len(i)]

@@ -98,22 +98,32 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + [""]
 
 
-def write_report(out_dir: Path) -> Path:
+def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
     """DIR/report.md with PNG figures beside it, from DIR/results.parquet and the manifest; for
-    a suite (DIR/<part>/ study directories) the parts' reports one after the other."""
-    import json
+    a suite (DIR/<part>/ study directories) the parts' reports one after the other.
 
-    from evtjax.study import MANIFEST, SUITE, read_manifest, read_results
+    Holds the directory's lock, and reads only what the manifest lists after checking it (a
+    damaged chunk is refused, naming the file), so the trial count is never wrong. For a suite,
+    each part's report is rewritten unless it is in `fresh_parts` (just written by the caller).
+    """
+    from evtjax.study import MANIFEST, SUITE, check_existing_dir, locked
 
-    out_dir = Path(out_dir)
-    if not (out_dir / MANIFEST).exists() and (out_dir / SUITE).exists():
-        names = json.loads((out_dir / SUITE).read_text())["parts"]
-        return _write_suite_report(
-            out_dir, [out_dir / n for n in names if (out_dir / n / MANIFEST).exists()]
-        )
-    manifest = read_manifest(out_dir)
+    out_dir = check_existing_dir(Path(out_dir), "study directory")
+    with locked(out_dir, create=False):
+        if not (out_dir / MANIFEST).exists() and (out_dir / SUITE).exists():
+            return _write_suite_report(out_dir, fresh_parts)
+        return _write_study_report(out_dir)
+
+
+def _write_study_report(out_dir: Path) -> Path:
+    from evtjax.study import read_results, verify_store
+
+    manifest = verify_store(out_dir)
     results = read_results(out_dir)
     n = len(results["trial"])
+    recorded = sum(manifest["chunks"][str(c)]["rows"] for c in manifest["chunks_done"])
+    if n != recorded:  # verify_store makes this impossible; a wrong count must never be printed
+        raise AssertionError(f"{out_dir}: results.parquet has {n} rows, the manifest {recorded}")
     done, total = len(manifest["chunks_done"]), manifest["n_chunks"]
     lines = [
         f"# Study `{manifest['study_name']}`: {manifest['experiment']}",
@@ -139,21 +149,44 @@ def write_report(out_dir: Path) -> Path:
     section = REPORT_SECTIONS.get(manifest["experiment"])
     if section is not None:
         lines += section(results, ~broken, out_dir)
-    path = out_dir / "report.md"
-    tmp = out_dir / ".report.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    return _write_text(out_dir / "report.md", "\n".join(lines) + "\n")
+
+
+def _write_text(path: Path, text: str) -> Path:
+    from evtjax.study import _atomic_write_bytes
+
+    _atomic_write_bytes(path, text.encode())
     return path
 
 
-def _write_suite_report(out_dir: Path, parts: list[Path]) -> Path:
+def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
+    """The parts in the order of DIR/suite.json; a part not started yet, or without a finished
+    chunk, gets a line saying so instead of refusing the whole report."""
     import re
 
+    from evtjax.study import MANIFEST, read_manifest, read_suite_index
+
+    names = read_suite_index(out_dir)
+    parts = [out_dir / n for n in names]
     lines = [f"# Suite `{out_dir.name}`: {len(parts)} studies", ""]
     lines += [f"- [{p.name}](#{p.name}) (`{p.name}/report.md`)" for p in parts] + [""]
+    fresh = {Path(p).resolve() for p in fresh_parts}
     for part in parts:
+        if not (part / MANIFEST).exists():
+            lines += [f'<a id="{part.name}"></a>', f"## Study `{part.name}`: not started", ""]
+            continue
+        manifest = read_manifest(part)
+        if not manifest["chunks_done"]:
+            lines += [
+                f'<a id="{part.name}"></a>',
+                f"## Study `{part.name}`: {manifest['experiment']}",
+                "",
+                f"- trials: 0; chunks done: 0 of {manifest['n_chunks']} (**not started**)",
+                "",
+            ]
+            continue
         report = part / "report.md"
-        if not report.exists():
+        if part.resolve() not in fresh or not report.exists():
             write_report(part)
         text = report.read_text()
         text = re.sub(
@@ -163,11 +196,7 @@ def _write_suite_report(out_dir: Path, parts: list[Path]) -> Path:
             "# Study", f'<a id="{part.name}"></a>\n## Study', 1
         )
         lines += [text, ""]
-    path = out_dir / "report.md"
-    tmp = out_dir / ".report.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return _write_text(out_dir / "report.md", "\n".join(lines) + "\n")
 
 
 def _bins(values: np.ndarray, width: float) -> np.ndarray:

@@ -15,10 +15,22 @@ import time
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--trials", type=int, default=1024, help="trials per round (batch)")
-    parser.add_argument("--candidates", type=int, default=64)
+    from evtjax.cli import count
+
+    # Bounds keep B x M cuts (and shapely's polygons for them) within a few GB.
+    parser.add_argument(
+        "--trials",
+        type=count("trials", 1, 8192),
+        default=1024,
+        help="trials per round (batch), 1-8192",
+    )
+    parser.add_argument(
+        "--candidates", type=count("candidates", 1, 512), default=64, help="1-512 (default 64)"
+    )
     parser.add_argument("--object", default="rectangle")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--repeats", type=count("repeats", 1, 1000), default=5, help="1-1000 (default 5)"
+    )
 
 
 def _raster_round(spec, batch: int, m: int, repeats: int):

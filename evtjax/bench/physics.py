@@ -15,14 +15,28 @@ import time
 
 
 def add_arguments(parser) -> None:
+    from evtjax.cli import count, count_list, distance_mm, speed_mm_s
+
     parser.add_argument("--object", default="rectangle", help="object name (default rectangle)")
     parser.add_argument("--pressure", choices=("pads", "corners"), default="pads")
-    parser.add_argument("--speed-mm-s", type=float, default=50.0, help="push speed (default 50)")
-    parser.add_argument("--distance-mm", type=float, default=20.0, help="push distance (20)")
     parser.add_argument(
-        "--mjx-batches", default="1,64,512,1024", help="MJX batch sizes (default 1,64,512,1024)"
+        "--speed-mm-s", type=speed_mm_s, default=50.0, help="push speed, [1, 1000] (default 50)"
     )
-    parser.add_argument("--native-batch", type=int, default=256, help="native batch (256)")
+    parser.add_argument(
+        "--distance-mm", type=distance_mm, default=20.0, help="push distance, (0, 1000] (20)"
+    )
+    parser.add_argument(
+        "--mjx-batches",
+        type=count_list("MJX batch sizes", 1, 8192),
+        default=[1, 64, 512, 1024],
+        help="MJX batch sizes, each 1-8192 (default 1,64,512,1024)",
+    )
+    parser.add_argument(
+        "--native-batch",
+        type=count("native batch size", 1, 8192),
+        default=256,
+        help="native batch, 1-8192 (256)",
+    )
     parser.add_argument(
         "--study", action="store_true", help="print the timestep/iteration study table instead"
     )
@@ -99,7 +113,7 @@ def run(args) -> None:
     compile_s: dict = {"mjx": {}, "mujoco": {}}
     broken = 0
     runs = [("mujoco", args.native_batch)]
-    runs += [("mjx", int(b)) for b in args.mjx_batches.split(",") if b]
+    runs += [("mjx", b) for b in args.mjx_batches]
     for engine, n in runs:
         run_s, compiled, out = timed(engine, n)
         pushes_per_s[engine][str(n)] = n / run_s

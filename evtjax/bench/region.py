@@ -18,12 +18,22 @@ BATCHES = (1, 64, 1024)
 
 
 def add_arguments(parser) -> None:
+    from evtjax.cli import count, number, seed
+
     parser.add_argument("--object", default="rectangle", help="object whose hull is the region")
-    parser.add_argument("--n", type=int, default=256, help="cells per side (default 256)")
-    parser.add_argument("--repeats", type=int, default=15, help="timed repeats (default 15)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random cuts (default 0)")
+    # 1024 regions of 1024 x 1024 bits are 128 MB per copy; larger grids would not fit.
     parser.add_argument(
-        "--min-repeat-s", type=float, default=0.2, help="least time per repeat (default 0.2 s)"
+        "--n", type=count("cells per side", 8, 1024), default=256, help="8-1024 (default 256)"
+    )
+    parser.add_argument(
+        "--repeats", type=count("repeats", 1, 1000), default=15, help="1-1000 (default 15)"
+    )
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the random cuts (default 0)")
+    parser.add_argument(
+        "--min-repeat-s",
+        type=number("a time per repeat", 0.0, 60.0, unit="s", lo_open=True),
+        default=0.2,
+        help="least time per repeat, (0, 60] (default 0.2 s)",
     )
 
 
