@@ -328,7 +328,9 @@ def _add_estimate(sub) -> None:
 
 def _run_estimate(args) -> None:
     from evtjax.estimate import run_single_estimate
+    from evtjax.objects import get_object
 
+    get_object(args.object)  # a typo in the name is refused before perception starts
     plot = None if args.plot is None else png_path(args.plot, "--plot")
     result = run_single_estimate(args)
     if plot is not None:
@@ -386,7 +388,14 @@ def _add_run(sub) -> None:
 
 def _run_run(args) -> None:
     from evtjax.report import write_report
-    from evtjax.study import is_complete, load_studies, locked, parse_chunks, run_study
+    from evtjax.study import (
+        check_run_dir,
+        is_complete,
+        load_studies,
+        locked,
+        parse_chunks,
+        run_study,
+    )
 
     studies = load_studies(args.study)  # the whole file is validated before anything is written
     suite = studies[0].part
@@ -399,6 +408,8 @@ def _run_run(args) -> None:
     fresh = []
     # The lock also proves --out writable before the first chunk is computed.
     with locked(args.out):
+        for study in studies:
+            check_run_dir(study, args.out / study.name if suite else args.out)
         if suite:
             from evtjax.study import write_suite_index
 
@@ -750,8 +761,10 @@ def _add_translate(sub) -> None:
 
 
 def _run_translate(args) -> None:
+    from evtjax.objects import get_object
     from evtjax.translate import plot_translation, run_cli
 
+    get_object(args.object)
     if args.region_from is not None:
         readable_file(args.region_from, "region file (--region-from)")
     plot = None if args.plot is None else png_path(args.plot, "--plot")

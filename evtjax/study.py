@@ -13,6 +13,7 @@ holds an advisory lock on the directory while it writes (see "Files" below).
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import fcntl
 import hashlib
@@ -528,7 +529,9 @@ def locked(out_dir: str | Path, create: bool = True):
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as err:
-        raise EvtjaxError(f"{path}: cannot open the lock file ({_os_problem(err)})") from None
+        raise EvtjaxError(
+            f"{out_dir}: not writable (cannot create its lock file {LOCK}: {_os_problem(err)})"
+        ) from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -786,10 +789,11 @@ def _foreign_text(owner: tuple, study_hash: str, chunk: int) -> str:
     return f"chunk {owner[1]} of this study under the name of chunk {chunk}"
 
 
-def _check_chunks(out_dir: Path, manifest: dict, repair: bool) -> list[str]:
-    """Checks every chunk the manifest lists. repair (run): damaged chunks are dropped from the
-    manifest, to be recomputed; else (report, merge) any problem is refused. A foreign chunk is
-    always refused: it is someone else's data, not ours to overwrite. Returns what was dropped."""
+def _check_chunks(out_dir: Path, manifest: dict, repair: bool, delete: bool = True) -> list[str]:
+    """Checks every chunk the manifest lists. repair (run): a damaged chunk's file is removed and
+    the chunk dropped from the manifest, to be recomputed; else (report, merge) any problem is
+    refused. A foreign chunk is always refused: it is someone else's data, not ours to
+    overwrite. Returns what was dropped."""
     dropped = []
     records = manifest.get("chunks", {})
     for chunk in list(manifest["chunks_done"]):
@@ -807,6 +811,13 @@ def _check_chunks(out_dir: Path, manifest: dict, repair: bool) -> list[str]:
             raise EvtjaxError(
                 f"{path}: {text}; `evtjax run` on the study with --out {out_dir} recomputes it"
             )
+        # Ours (the manifest lists it) and worthless: removed, so that whenever this run ends,
+        # the next one finds a chunk that is missing, never one it cannot tell from a stranger's.
+        if delete and (path.is_file() or path.is_symlink()):
+            try:
+                path.unlink()
+            except OSError as err:
+                raise EvtjaxError(f"{path}: cannot remove ({_os_problem(err)})") from None
         manifest["chunks_done"].remove(chunk)
         records.pop(str(chunk), None)
         dropped.append(f"{path.name} ({text})")
@@ -872,6 +883,10 @@ def verify_store(out_dir: str | Path) -> dict:
     is rebuilt, under the directory's lock). For `report` and `merge`."""
     out_dir = Path(out_dir)
     manifest = read_manifest(out_dir)
+    chunk_dir = out_dir / CHUNK_DIR
+    if manifest["chunks_done"] and not chunk_dir.is_dir():
+        what = "is a file" if chunk_dir.exists() else "is missing"
+        raise EvtjaxError(f"{chunk_dir}: {what}, expected the directory of the chunk files")
     if "chunks" not in manifest and manifest["chunks_done"]:
         raise EvtjaxError(
             f"{out_dir / MANIFEST}: has no chunk checksums (written by an older evtjax); "
@@ -910,11 +925,14 @@ def parse_chunks(text: str | None, n_chunks: int, source: str = "--chunks") -> r
         stop = int(stop_text) if stop_text else n_chunks
     except ValueError:
         raise input_error(
-            source, "chunks", "A:B, a half-open range of chunk indices", text
+            "command line", source, "A:B, a half-open range of chunk indices", text
         ) from None
     if not 0 <= start <= stop <= n_chunks:
         raise input_error(
-            source, "chunks", f"0 <= A <= B <= {n_chunks} (the study has {n_chunks} chunks)", text
+            "command line",
+            source,
+            f"0 <= A <= B <= {n_chunks} (the study has {n_chunks} chunks)",
+            text,
         )
     return range(start, stop)
 
@@ -947,6 +965,18 @@ class Progress:
     def close(self) -> None:
         if self.enabled:
             print(file=sys.stderr)
+
+
+def check_run_dir(study: Study, out_dir: str | Path) -> None:
+    """Refuses, before any work or output, a directory `run_study` would refuse: not writable,
+    a manifest of the wrong content or of another study, chunk files that are not this study's."""
+    with locked(out_dir) as out_dir:
+        manifest = _open_run(study, out_dir)
+        _check_chunks(out_dir, copy.deepcopy(manifest), repair=True, delete=False)
+        _check_unlisted(out_dir, manifest)
+        results = out_dir / RESULTS
+        if results.exists() and not results.is_file():
+            raise EvtjaxError(f"{results}: not a regular file, expected the results table")
 
 
 def run_study(

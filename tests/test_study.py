@@ -259,3 +259,302 @@ def test_every_experiment_runs_with_physics_and_reports(experiment, tmp_path):
         f"Broken rollouts** (NaN/inf or penetration over 2 mm; counted, excluded from the rates below): {broken}/2"
         in (out / "report.md").read_text()
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Fault injection: a run killed at every write point, files damaged between runs. After each,
+# the next run repairs the directory and results.parquet equals a clean run's, byte for byte.
+
+FAULT = TINY.replace("trials = 30", "trials = 4").replace("chunk_size = 12", "chunk_size = 2")
+
+
+class Killed(BaseException):
+    """A simulated SIGKILL: a BaseException, so no `except Exception` handler runs, as none
+    would after a real kill (the lock goes with the process; here the context manager's exit)."""
+
+
+@pytest.fixture(scope="module")
+def fault_study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fault")
+    path = root / "fault.toml"
+    path.write_text(FAULT)
+    study = load_study(path)
+    clean = root / "clean"
+    run_study(study, clean, progress=False)
+    return study, clean
+
+
+def _write_events(study, tmp_path, monkeypatch) -> list[tuple[str, str]]:
+    """(function, file name) of every write a clean run makes, in order."""
+    import evtjax.study as st
+
+    events = []
+    for name in ("_write_table", "_atomic_write_bytes"):
+        original = getattr(st, name)
+
+        def spy(path, data, original=original, name=name):
+            events.append((name, Path(path).name))
+            return original(path, data)
+
+        monkeypatch.setattr(st, name, spy)
+    run_study(study, tmp_path / "count", progress=False)
+    monkeypatch.undo()
+    return events
+
+
+def _kill_at(monkeypatch, index: int, mode: str) -> None:
+    """Kills the run at its index-th write: before it, during it (a partial temporary file, no
+    rename), or after it."""
+    import pyarrow.parquet as pq
+
+    import evtjax.study as st
+
+    calls = [0]
+    for name in ("_write_table", "_atomic_write_bytes"):
+        original = getattr(st, name)
+
+        def faulty(path, data, original=original, name=name):
+            calls[0] += 1
+            if calls[0] - 1 != index:
+                return original(path, data)
+            if mode == "before":
+                raise Killed
+            if mode == "during":
+                tmp = st._tmp_name(Path(path))
+                if name == "_write_table":
+                    pq.write_table(data, tmp)
+                    tmp.write_bytes(tmp.read_bytes()[: tmp.stat().st_size // 2])
+                else:
+                    tmp.write_bytes(data[: len(data) // 2])
+                raise Killed
+            original(path, data)
+            raise Killed
+
+        monkeypatch.setattr(st, name, faulty)
+
+
+def _report_count_is_right(out: Path) -> bool:
+    """`report` either refuses (one line) or states the trial count of the chunks it lists."""
+    import io
+    from contextlib import redirect_stderr
+
+    err = io.StringIO()
+    with redirect_stderr(err):
+        status = main(["report", str(out)])
+    if status != 0:
+        return status == 2 and len(err.getvalue().strip().splitlines()) == 1
+    manifest = json.loads((out / MANIFEST).read_text())
+    rows = sum(manifest["chunks"][str(c)]["rows"] for c in manifest["chunks_done"])
+    text = (out / "report.md").read_text()
+    return f"- trials: {rows} over" in text and len(read_results(out)["trial"]) == rows
+
+
+def test_kill_at_every_write_point_then_resume_equals_clean_run(fault_study, tmp_path, monkeypatch):
+    study, clean = fault_study
+    events = _write_events(study, tmp_path, monkeypatch)
+    # 4 chunks, their 4 manifest updates, the first manifest, results.parquet and its record.
+    assert len(events) == 11 and ("_write_table", RESULTS) in events
+    scenarios = 0
+    for index, (_, name) in enumerate(events):
+        for mode in ("before", "during", "after"):
+            out = tmp_path / f"kill-{index}-{mode}"
+            _kill_at(monkeypatch, index, mode)
+            with pytest.raises(Killed):
+                run_study(study, out, progress=False)
+            monkeypatch.undo()
+            if (out / MANIFEST).exists():
+                assert _report_count_is_right(out), (index, name, mode)
+            run_study(study, out, progress=False)
+            assert results_bytes(out) == results_bytes(clean), (index, name, mode)
+            assert not list((out / "chunks").glob(".*tmp-*")), "stale temporary files left"
+            scenarios += 1
+    assert scenarios == 33
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 3])
+
+
+def _flip_byte(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+DAMAGE = {
+    "truncate-first-chunk": lambda out: _truncate(out / "chunks" / "chunk-000000.parquet"),
+    "truncate-last-chunk": lambda out: _truncate(out / "chunks" / "chunk-000003.parquet"),
+    "flip-byte-in-chunk": lambda out: _flip_byte(out / "chunks" / "chunk-000001.parquet"),
+    "empty-chunk": lambda out: (out / "chunks" / "chunk-000002.parquet").write_bytes(b""),
+    "delete-chunk": lambda out: (out / "chunks" / "chunk-000001.parquet").unlink(),
+    "delete-two-chunks": lambda out: [
+        (out / "chunks" / f"chunk-00000{i}.parquet").unlink() for i in (0, 3)
+    ],
+    "delete-chunk-dir": lambda out: shutil.rmtree(out / "chunks"),
+    "truncate-results": lambda out: _truncate(out / RESULTS),
+    "junk-results": lambda out: (out / RESULTS).write_bytes(b"not parquet"),
+    "flip-byte-in-results": lambda out: _flip_byte(out / RESULTS),
+    "delete-results": lambda out: (out / RESULTS).unlink(),
+    "stale-results-record": lambda out: _edit_manifest(out, lambda m: m["results"].update(rows=3)),
+    "no-results-record": lambda out: _edit_manifest(out, lambda m: m.pop("results")),
+    "chunk-forgotten-by-manifest": lambda out: _edit_manifest(out, _forget_chunk),
+    "stale-temporary-files": lambda out: [
+        (out / "chunks" / ".chunk-000001.parquet.tmp-1").write_bytes(b"x"),
+        (out / f".{RESULTS}.tmp-1").write_bytes(b"x"),
+    ],
+}
+
+
+def _edit_manifest(out: Path, change) -> None:
+    manifest = json.loads((out / MANIFEST).read_text())
+    change(manifest)
+    (out / MANIFEST).write_text(json.dumps(manifest))
+
+
+def _forget_chunk(manifest: dict) -> None:
+    """As after a kill between a chunk's file and the manifest: the file is there, unlisted."""
+    manifest["chunks_done"].remove(2)
+    del manifest["chunks"]["2"]
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
+def test_damaged_files_are_repaired_by_the_next_run(fault_study, tmp_path, damage):
+    study, clean = fault_study
+    out = tmp_path / "run"
+    shutil.copytree(clean, out)
+    DAMAGE[damage](out)
+    assert _report_count_is_right(out)
+    run_study(study, out, progress=False)
+    assert results_bytes(out) == results_bytes(clean)
+    assert _report_count_is_right(out)
+    assert "- trials: 8 over" in (out / "report.md").read_text()
+
+
+def _other_study(tmp_path) -> Path:
+    """A finished run of another study (another seed) with the same chunk layout."""
+    path = tmp_path / "other.toml"
+    path.write_text(FAULT.replace("seed = 7", "seed = 8"))
+    other = tmp_path / "other"
+    run_study(load_study(path), other, progress=False)
+    return other
+
+
+def test_chunk_swapped_in_from_another_study_is_refused(fault_study, tmp_path, capsys):
+    study, clean = fault_study
+    out = tmp_path / "run"
+    shutil.copytree(clean, out)
+    shutil.copyfile(
+        _other_study(tmp_path) / "chunks" / "chunk-000001.parquet",
+        out / "chunks" / "chunk-000001.parquet",
+    )
+    before = results_bytes(out)
+    for argv in (
+        ["run", str(study.path), "--out", str(out), "--quiet"],
+        ["report", str(out)],
+        ["merge", str(out), "--out", str(tmp_path / "merged")],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "chunk-000001.parquet" in err, err
+        assert "another study" in err
+    assert results_bytes(out) == before  # nothing was mixed in
+    assert not (tmp_path / "merged" / MANIFEST).exists()
+
+
+def test_old_chunks_after_deleting_the_manifest_are_refused(fault_study, tmp_path, capsys):
+    """The plausible reaction to "was started from a different version": delete manifest.json
+    and run again. The old study's chunks must not be mixed into the new one."""
+    study, _ = fault_study
+    out = tmp_path / "run"
+    shutil.copytree(_other_study(tmp_path), out)
+    (out / MANIFEST).unlink()
+    assert main(["run", str(study.path), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "chunk-000000.parquet" in err and "not listed" in err
+    assert not (out / MANIFEST).exists()
+
+
+def test_same_study_chunks_after_deleting_the_manifest_are_recomputed(fault_study, tmp_path):
+    study, clean = fault_study
+    out = tmp_path / "run"
+    shutil.copytree(clean, out)
+    (out / MANIFEST).unlink()
+    run_study(study, out, progress=False)
+    assert results_bytes(out) == results_bytes(clean)
+
+
+def test_unknown_file_with_a_chunk_name_is_refused(fault_study, tmp_path, capsys):
+    study, clean = fault_study
+    out = tmp_path / "run"
+    shutil.copytree(clean, out)
+    _edit_manifest(out, _forget_chunk)
+    (out / "chunks" / "chunk-000002.parquet").write_bytes(b"someone else's bytes")
+    assert main(["run", str(study.path), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "chunk-000002.parquet" in err
+
+
+def test_suite_report_with_an_unstarted_part(tmp_path):
+    """A suite whose first part is complete and whose second never finished a chunk reports the
+    first and says the second has not started, instead of refusing."""
+    path = tmp_path / "suite.toml"
+    path.write_text(SUITE)
+    out = tmp_path / "run"
+    studies = load_studies(path)
+    from evtjax.study import write_suite_index
+
+    write_suite_index(out, studies)
+    run_study(studies[0], out / studies[0].name, progress=False)
+    run_study(studies[1], out / studies[1].name, progress=False, stop_after=0)
+    assert main(["report", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    assert "- trials: 4 over 1 objects; chunks done: 1 of 1" in report
+    assert "chunks done: 0 of 1 (**not started**)" in report
+
+
+# ---------------------------------------------------------------------------------------------
+# The lock: two runs into one directory
+
+
+def test_second_run_into_a_locked_directory_is_refused(fault_study, tmp_path, capsys):
+    import fcntl
+    import os
+    import subprocess
+    import sys
+    import time
+
+    study, clean = fault_study
+    out = tmp_path / "run"
+    script = (
+        "import sys, time\n"
+        "from evtjax.study import load_study, run_study\n"
+        "run_study(load_study(sys.argv[1]), sys.argv[2], progress=False,\n"
+        "          on_chunk=lambda chunk: time.sleep(1.0))\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    first = subprocess.Popen([sys.executable, "-c", script, str(study.path), str(out)], env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # until the first run holds the lock
+            assert first.poll() is None and time.monotonic() < deadline, "first run never locked"
+            lock = out / ".lock"
+            if lock.exists() and lock.read_text().strip() == str(first.pid):
+                break
+            time.sleep(0.05)
+        with open(lock) as f:  # it is a real lock, held by another process
+            with pytest.raises(BlockingIOError):
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        for argv in (
+            ["run", str(study.path), "--out", str(out), "--quiet"],
+            ["report", str(out)],
+            ["merge", str(clean), "--out", str(out)],
+        ):
+            assert main(argv) == 2
+            err = capsys.readouterr().err.strip()
+            assert len(err.splitlines()) == 1 and f"in use by process {first.pid}" in err, err
+        assert first.wait(timeout=300) == 0
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert results_bytes(out) == results_bytes(clean)
+    assert main(["report", str(out)]) == 0  # the lock went with the process
