@@ -533,7 +533,8 @@ def _run_replay(args) -> None:
 
     for path in args.paths:
         readable_file(path, "replay file")
-    paths, duplicates = unique_paths(args.paths)
+    # replay_report leaves repeats out too, and lists them in its JSON.
+    _, duplicates = unique_paths(args.paths)
     if duplicates:
         print(
             f"evtjax replay: {len(duplicates)} duplicate path(s) read once: "
@@ -541,7 +542,7 @@ def _run_replay(args) -> None:
             file=sys.stderr,
         )
     report = replay_report(
-        paths,
+        args.paths,
         mu_p=args.mu_p,
         d_e=args.d_e_mm * 1e-3,
         theta_e=math.radians(args.theta_e_deg),
@@ -550,7 +551,7 @@ def _run_replay(args) -> None:
     if args.sim_sample:
         from evtjax.replay import sim_to_real_report
 
-        report["sim_to_real"] = sim_to_real_report(paths, n_per_file=args.sim_sample)
+        report["sim_to_real"] = sim_to_real_report(args.paths, n_per_file=args.sim_sample)
     if args.json:
         print_json(report)
     else:

@@ -877,10 +877,11 @@ def _finish_results(out_dir: Path, manifest: dict) -> None:
     _write_json(out_dir / MANIFEST, manifest)
 
 
-def verify_store(out_dir: str | Path) -> dict:
+def verify_store(out_dir: str | Path, results: bool = True) -> dict:
     """The manifest of a results directory, after checking every chunk it lists (any problem is
     refused, naming the file) and that results.parquet is the one built from them (a stale one
-    is rebuilt, under the directory's lock). For `report` and `merge`."""
+    is rebuilt, under the directory's lock). For `report` and `merge` (whose sources are
+    only read: `results=False` leaves their results.parquet alone)."""
     out_dir = Path(out_dir)
     manifest = read_manifest(out_dir)
     chunk_dir = out_dir / CHUNK_DIR
@@ -894,7 +895,7 @@ def verify_store(out_dir: str | Path) -> dict:
         )
     manifest.setdefault("chunks", {})
     _check_chunks(out_dir, manifest, repair=False)
-    if not _results_current(out_dir, manifest):
+    if results and not _results_current(out_dir, manifest):
         with locked(out_dir, create=False):
             manifest = read_manifest(out_dir)  # as it is now that no one else writes
             manifest.setdefault("chunks", {})
@@ -1073,7 +1074,7 @@ def merge_runs(dirs: list[Path], out_dir: Path) -> dict:
     is checked against its checksum again before it is recorded. Holds out_dir's lock."""
     import shutil
 
-    manifests = [(Path(d), verify_store(Path(d))) for d in dirs]
+    manifests = [(Path(d), verify_store(Path(d), results=False)) for d in dirs]
     first_dir, first = manifests[0]
     for d, m in manifests[1:]:
         for key in ("study_sha256", "seed", "n_chunks", "chunk_size"):

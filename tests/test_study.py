@@ -558,3 +558,39 @@ def test_second_run_into_a_locked_directory_is_refused(fault_study, tmp_path, ca
             first.kill()
     assert results_bytes(out) == results_bytes(clean)
     assert main(["report", str(out)]) == 0  # the lock went with the process
+
+
+def test_sigkill_mid_run_releases_the_lock_and_the_next_run_repairs(fault_study, tmp_path):
+    """A real SIGKILL after the first chunk is recorded: the kernel drops the lock with the
+    process, and the next run finishes the study with the clean run's bytes."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    study, clean = fault_study
+    out = tmp_path / "run"
+    script = (
+        "import sys, time\n"
+        "from evtjax.study import load_study, run_study\n"
+        "run_study(load_study(sys.argv[1]), sys.argv[2], progress=False,\n"
+        "          on_chunk=lambda chunk: time.sleep(30))\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    victim = subprocess.Popen([sys.executable, "-c", script, str(study.path), str(out)], env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not (
+            (out / MANIFEST).exists() and json.loads((out / MANIFEST).read_text())["chunks_done"]
+        ):
+            assert victim.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        victim.send_signal(signal.SIGKILL)
+        victim.wait(timeout=30)
+    finally:
+        if victim.poll() is None:
+            victim.kill()
+    assert not (out / RESULTS).exists()  # written only when a run ends
+    assert main(["run", str(study.path), "--out", str(out), "--quiet", "--no-report"]) == 0
+    assert results_bytes(out) == results_bytes(clean)
