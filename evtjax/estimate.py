@@ -159,17 +159,19 @@ def score_candidates(
 
 
 @functools.partial(jax.jit, static_argnames=("variant",))
-def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights):
+def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights, stop_fraction=1.0):
     """Per trial (B,): the best candidate, its score, and the largest fraction of the region any
-    sense of rotation would keep (the stop test)."""
+    sense of rotation would keep after it (the stop test). Only candidates that shrink the
+    region below `stop_fraction` whatever the sense compete: a push that may cut nothing is
+    never spent while another can cut; when none can, the trial stops."""
 
     def one(a_com, cands):
         score, areas = score_candidates(grid, a_com, cands, variant, d_e, theta_e, weights)
-        best = jnp.argmax(score)
-        total = region.area(grid, a_com)
-        left, _, right = areas[best]
-        worst_keep = jnp.maximum(total - left, total - right) / jnp.maximum(total, 1e-30)
-        return best, score[best], worst_keep
+        total = jnp.maximum(region.area(grid, a_com), 1e-30)
+        worst_keep = jnp.maximum(total - areas[:, 0], total - areas[:, 2]) / total
+        competing = jnp.isfinite(score) & (worst_keep < stop_fraction)  # valid and cutting
+        best = jnp.argmax(jnp.where(competing, score, -jnp.inf))
+        return best, score[best], jnp.where(jnp.any(competing), worst_keep[best], 1.0)
 
     # Trials in small vmapped groups, one group after another: each group's regions and
     # candidates stay in cache while all its candidates are scored.
@@ -274,7 +276,14 @@ def run_algorithm1(
     for t in range(t_max):
         contacts = dataclasses.replace(contacts, valid=jnp.asarray(valid))
         best, score, worst_keep = choose_pushes(
-            grid, regions, contacts, config.variant, config.d_e, config.theta_e, weights
+            grid,
+            regions,
+            contacts,
+            config.variant,
+            config.d_e,
+            config.theta_e,
+            weights,
+            config.stop_fraction,
         )
         best = np.asarray(best)
         stopped |= (np.asarray(worst_keep) >= config.stop_fraction) | ~valid.any(axis=1)

@@ -245,7 +245,6 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     if "finger_contacts" in r:
         multi = r["finger_contacts"] > 1
         lines += [
-            "",
             f"Pushes with more than one finger contact at once (the MVT assumes one): "
             f"{rate_cell(multi)}; CoM cut among them: band {rate_cell(cut_band[multi])}, "
             f"EVT 1 {rate_cell(cut_evt1[multi])}.",
