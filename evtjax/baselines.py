@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import region
+from evtjax import geometry, region
 from evtjax.errors import EvtjaxError
 from evtjax.estimate import EstimateConfig, EstimateRecord, PushFn, run_algorithm1
 from evtjax.objects import ObjectSpec
@@ -114,21 +114,11 @@ class QPRecord:
 # Hypothesis support points
 
 
-def _inside_polygon(points: jax.Array, vertices: jax.Array) -> jax.Array:
-    """(P,) bool: crossing-number test of (P, 2) points against a closed polygon (V, 2)."""
-    a, b = vertices, jnp.roll(vertices, -1, axis=0)
-    px, py = points[:, None, 0], points[:, None, 1]
-    straddles = (a[None, :, 1] > py) != (b[None, :, 1] > py)
-    dy = jnp.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
-    x_cross = a[None, :, 0] + (py - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / dy[None]
-    return (jnp.sum(straddles & (px < x_cross), axis=1) % 2) == 1
-
-
 @functools.partial(jax.jit, static_argnames=("n", "oversample"))
 def _draw_support(key, vertices, n: int, oversample: int):
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     candidates = lo + jax.random.uniform(key, (oversample * n, 2)) * (hi - lo)
-    inside = _inside_polygon(candidates, vertices)
+    inside = geometry.point_in_polygon(candidates, vertices)
     # Stable order of the inside candidates first: the first n of them are n uniform draws.
     order = jnp.argsort(~inside, stable=True)[:n]
     return candidates[order], jnp.sum(inside)
@@ -139,7 +129,7 @@ def support_points(key: jax.Array, outline: np.ndarray, n: int = 32) -> jax.Arra
     rejection from its bounding box. vmap-free: call per trial key, or see `support_batch`."""
     vertices = jnp.asarray(outline, jnp.float32)
     lo, hi = np.min(outline, axis=0), np.max(outline, axis=0)
-    fill = _polygon_area(np.asarray(outline)) / float(np.prod(hi - lo))
+    fill = abs(geometry.signed_area(outline)) / float(np.prod(hi - lo))
     # Enough candidates that fewer than n inside has a probability far below 1e-9.
     oversample = int(math.ceil(4.0 / fill)) + 2
     points, count = _draw_support(key, vertices, n, oversample)
@@ -152,11 +142,6 @@ def support_batch(key: jax.Array, outline: np.ndarray, batch: int, n: int = 32) 
     """(B, n, 2) m, independent support points per trial (keys split from `key`)."""
     keys = jax.random.split(key, batch)
     return jnp.stack([support_points(k, outline, n) for k in keys])
-
-
-def _polygon_area(vertices: np.ndarray) -> float:
-    x, y = vertices[:, 0], vertices[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -635,7 +635,7 @@ def _run_push(args) -> None:
             args.config,
         )
     scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-    contact, normal = physics.project_to_outline(scene, args.contact_mm)
+    contact, normal = physics.snap_to_outline(scene, args.contact_mm)
     if args.direction_deg is None:
         direction = normal
     else:

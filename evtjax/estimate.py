@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import shapely
 
-from evtjax import region, voting
+from evtjax import geometry, region, voting
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec, reaches_second_contact
 from evtjax.types import Band, Contacts, Region, RegionGrid
@@ -353,15 +353,13 @@ def run_algorithm1(
 def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
     """Pushes decided by the MVT itself (ideal quasi-static pushing, no simulation): the sense is
     the vote of the true friction cone at the actual contact of the true outline."""
-    from evtjax.physics import Boundary
-
-    boundary = Boundary(spec.outline)
+    boundary = spec.boundary
     alpha = np.arctan(np.asarray(mu_p, dtype=float))
 
     def push(contact, direction, offset, turn) -> PushResult:
         s, _ = boundary.project(np.asarray(contact, dtype=float))
-        actual, normal = boundary.point(s + offset)
-        actual_dir = np.asarray(voting.rotate(jnp.asarray(direction), jnp.asarray(turn)))
+        actual, normal, _ = boundary.at(s + offset)
+        actual_dir = np.asarray(geometry.rotate(jnp.asarray(direction), jnp.asarray(turn)))
         sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
         nan = np.full(len(s), np.nan)
         return PushResult(
@@ -380,9 +378,9 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
 
 def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str | None) -> PushFn:
     """Pushes simulated on `scene` with per-trial true parameters `params` ((B,) PushParams)."""
-    from evtjax.physics import Boundary, finger_pushes, push
+    from evtjax.physics import finger_pushes, push
 
-    boundary = Boundary(scene.outline)
+    boundary = geometry.Outline(scene.outline)
     alpha = np.arctan(np.asarray(params.mu_p, dtype=float))
     com = np.asarray(params.com, dtype=float)
 
@@ -395,7 +393,7 @@ def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str
         sense = np.asarray(voting.observed_sense(jnp.asarray(dtheta), theta_pt))
         actual = np.asarray(out.contact, dtype=float)
         actual_dir = np.asarray(out.direction, dtype=float)
-        _, normal = boundary.point(boundary.project(actual)[0])
+        _, normal, _ = boundary.at(boundary.project(actual)[0])
         predicted = jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com)
         return PushResult(
             actual,
@@ -429,22 +427,19 @@ def outline_contacts(
             f"{spec.name}: no contact {corner_margin * 1e3:g} mm clear of its corners"
         )
     pick = arc[np.linspace(0, arc.size, m, endpoint=False).astype(int)]
-    p, n, segment = spec.boundary_at(pick)
+    p, n, segment = spec.boundary.at(pick)
     window = np.linspace(-d_e, d_e, 41)
-    _, n_near, _ = spec.boundary_at((pick[:, None] + window[None]).ravel())
+    _, n_near, _ = spec.boundary.at((pick[:, None] + window[None]).ravel())
     n_near = n_near.reshape(m, len(window), 2)
     turn = np.abs(
-        np.arctan2(
-            n[:, None, 0] * n_near[..., 1] - n[:, None, 1] * n_near[..., 0],
-            np.sum(n[:, None] * n_near, axis=-1),
-        )
+        np.arctan2(geometry.cross(n[:, None], n_near), np.sum(n[:, None] * n_near, axis=-1))
     ).max(axis=1)
     delta = np.maximum(float(delta), turn)
     return Contacts(
         p=jnp.asarray(p, jnp.float32),
         n=jnp.asarray(n, jnp.float32),
-        n_l=jnp.asarray(voting.rotate(jnp.asarray(n), jnp.asarray(delta)), jnp.float32),
-        n_r=jnp.asarray(voting.rotate(jnp.asarray(n), -jnp.asarray(delta)), jnp.float32),
+        n_l=jnp.asarray(geometry.rotate(jnp.asarray(n), jnp.asarray(delta)), jnp.float32),
+        n_r=jnp.asarray(geometry.rotate(jnp.asarray(n), -jnp.asarray(delta)), jnp.float32),
         delta=jnp.asarray(delta, jnp.float32),
         edge_id=jnp.asarray(spec.segment_edge[segment], jnp.int32),
         valid=jnp.ones(m, bool),

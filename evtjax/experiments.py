@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import voting
+from evtjax import geometry, voting
 from evtjax.errors import input_error
 from evtjax.objects import ObjectSpec
 from evtjax.study import Field, Study, param_key
@@ -113,7 +113,7 @@ def sample_contacts(
     from evtjax.objects import reaches_second_contact
 
     arc = spec.admissible_arc(corner_margin, edges)
-    point, normal, _ = spec.boundary_at(arc)
+    point, normal, _ = spec.boundary.at(arc)
     arc = arc[~reaches_second_contact(point, normal, spec.outline_samples(), d_e=d_e)]
     if arc.size == 0:
         raise input_error(
@@ -122,7 +122,7 @@ def sample_contacts(
             f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
             "clear of corners; the object has none",
         )
-    point, normal, segment = spec.boundary_at(
+    point, normal, segment = spec.boundary.at(
         arc[np.asarray(jax.random.choice(key, arc.size, (n,)))]
     )
     return point, normal, spec.segment_edge[segment]
@@ -147,17 +147,8 @@ def sample_coms(
     return np.stack([coms[c] for c in config]), config
 
 
-def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """z of the cross product of (..., 2) vectors."""
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
 def deg(angle_rad) -> np.ndarray:
     return np.degrees(np.asarray(angle_rad, dtype=float))
-
-
-def angle_of(v: np.ndarray) -> np.ndarray:
-    return np.arctan2(v[:, 1], v[:, 0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -272,7 +263,9 @@ def _run_single_push(
     # The estimate is the true normal turned within the (scaled) bound: the truth then lies in
     # [n_r, n_l] of the estimate, as perception promises.
     est = np.asarray(
-        voting.rotate(normal_true, -v["true.normal_error_scale"] * delta * unit("normal_error"))
+        geometry.rotate(
+            jnp.asarray(normal_true), -v["true.normal_error_scale"] * delta * unit("normal_error")
+        )
     )
     d_e = v["assumed.d_e_mm"] * 1e-3
     theta_e = math.radians(v["assumed.theta_e_deg"])
@@ -281,17 +274,15 @@ def _run_single_push(
     direction_error = scale * theta_e * unit("direction_error")
     alpha = np.arctan(params["true_mu_p"])
     push_angle = np.radians(params["physics_push_angle_deg"])
-    commanded = np.asarray(voting.rotate(est, push_angle))
+    commanded = np.asarray(geometry.rotate(jnp.asarray(est), push_angle))
 
     engine = v["physics.engine"]
     out: dict[str, np.ndarray] = {}
     if engine == "mvt":
-        from evtjax.physics import Boundary
-
-        boundary = Boundary(spec.outline)
+        boundary = spec.boundary
         s, _ = boundary.project(contact)
-        actual_contact, _ = boundary.point(s + offset)
-        actual_direction = np.asarray(voting.rotate(commanded, direction_error))
+        actual_contact, _, _ = boundary.at(s + offset)
+        actual_direction = np.asarray(geometry.rotate(jnp.asarray(commanded), direction_error))
         sense = np.asarray(
             jax.vmap(voting.mvt_vote)(alpha, normal_true, actual_contact, actual_direction, com)
         )
@@ -345,7 +336,7 @@ def _run_single_push(
         push_angle,
     )
     push_offset = np.arctan2(
-        cross2(normal_true, actual_direction), np.sum(normal_true * actual_direction, 1)
+        geometry.cross(normal_true, actual_direction), np.sum(normal_true * actual_direction, 1)
     )
     out.update(
         edge=edge,
@@ -354,11 +345,11 @@ def _run_single_push(
         com_y_mm=com[:, 1] * 1e3,
         contact_x_mm=contact[:, 0] * 1e3,
         contact_y_mm=contact[:, 1] * 1e3,
-        normal_true_deg=deg(angle_of(normal_true)),
-        normal_est_deg=deg(angle_of(est)),
+        normal_true_deg=deg(geometry.angle_of(normal_true)),
+        normal_est_deg=deg(geometry.angle_of(est)),
         actual_contact_x_mm=actual_contact[:, 0] * 1e3,
         actual_contact_y_mm=actual_contact[:, 1] * 1e3,
-        actual_direction_deg=deg(angle_of(actual_direction)),
+        actual_direction_deg=deg(geometry.angle_of(actual_direction)),
         contact_offset_mm=offset * 1e3,
         direction_error_deg=deg(direction_error),
         alpha_deg=deg(alpha),
@@ -624,19 +615,19 @@ def loss_causes(
     theta_PT threshold), the true normal at the actual contact outside the candidate's bound
     [n_r, n_l] (perception), alpha below delta - theta_e for the EVT 1 variant (outside its
     provable range), or none of these ('unexplained': a failure of the rule itself)."""
-    from evtjax.physics import Boundary
-
     batch = rec.contained.shape[0]
     lost = rec.pushed & ~rec.contained
     first = np.where(lost.any(axis=1), np.argmax(lost, axis=1), -1)
     cause = np.array([""] * batch, dtype=object)
-    boundary = Boundary(spec.outline)
+    boundary = spec.boundary
     for i in np.flatnonzero(first >= 0):
         t = first[i]
         k = rec.candidate[i, t]
-        _, normal = boundary.point(boundary.project(rec.actual_contact[i, t][None])[0])
+        _, normal, _ = boundary.at(boundary.project(rec.actual_contact[i, t][None])[0])
         estimate = np.asarray(contacts.n)[i, k]
-        off = abs(math.atan2(cross2(estimate, normal[0]), float(np.dot(estimate, normal[0]))))
+        off = abs(
+            math.atan2(geometry.cross(estimate, normal[0]), float(np.dot(estimate, normal[0])))
+        )
         delta = float(np.asarray(contacts.delta)[i, k])
         if rec.finger_contacts[i, t] > 1:
             cause[i] = "multi_contact"
@@ -729,9 +720,9 @@ def synthetic_contacts(spec: ObjectSpec, key: jax.Array, m: int, delta: float):
 
     exact = outline_contacts(spec, m, delta)
     turn = jax.random.uniform(key, (m,), minval=-delta, maxval=delta)
-    n = voting.rotate(exact.n, turn)
+    n = geometry.rotate(exact.n, turn)
     return dataclasses.replace(
-        exact, n=n, n_l=voting.rotate(n, delta), n_r=voting.rotate(n, -delta)
+        exact, n=n, n_l=geometry.rotate(n, delta), n_r=geometry.rotate(n, -delta)
     )
 
 

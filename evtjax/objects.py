@@ -22,6 +22,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from evtjax import geometry
 from evtjax.errors import EvtjaxError, input_error
 
 CATEGORIES = ("convex_polygonal", "convex_curved", "concave_polygonal", "concave_curved")
@@ -52,6 +53,11 @@ FINGER_RADIUS_M = 5e-3
 # Outline samples when looking for a second finger contact: finer than a finger's touching
 # stretch on a straight edge (about 2.8 mm for 5 mm and 0.2 mm).
 SECOND_CONTACT_SPACING_M = 0.5e-3
+
+# A vertex where the outline turns by more than this is a corner: contacts keep clear of it
+# (ObjectSpec.corners, admissible_arc) and a round tip there pushes along its own line (replay).
+# A sampled curve turns by at most CURVE_MAX_STEP_RAD per vertex, so it has no corners.
+CORNER_TURN_RAD = math.radians(15.0)
 
 
 def assets_dir() -> Path:
@@ -131,7 +137,7 @@ class ObjectSpec:
     def hull(self) -> np.ndarray:
         """(H, 2) m, convex hull vertices, counter-clockwise, not repeated at the end."""
         ring = np.asarray(self.polygon.convex_hull.exterior.coords)[:-1]
-        return _counter_clockwise(ring)
+        return geometry.counter_clockwise(ring)
 
     @property
     def convex(self) -> bool:
@@ -185,33 +191,17 @@ class ObjectSpec:
         return combine_rigid_bodies(parts)
 
     @cached_property
-    def arc_starts(self) -> np.ndarray:
-        """(V,) m, arc length along the outline at each vertex (vertex 0 at 0)."""
-        lengths = np.linalg.norm(np.roll(self.outline, -1, axis=0) - self.outline, axis=1)
-        return np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+    def boundary(self) -> geometry.Outline:
+        """The outline's arc-length parametrisation (points, inward normals, projection)."""
+        return geometry.Outline(self.outline)
 
     @property
     def perimeter(self) -> float:
-        return float(np.linalg.norm(np.roll(self.outline, -1, axis=0) - self.outline, axis=1).sum())
+        return self.boundary.perimeter
 
-    def boundary_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Points (N, 2) m, inward unit normals (N, 2) and segment indices (N,) at arc lengths
-        s (N,) m along the outline (wrapped). The normal is its segment's."""
-        s = np.mod(np.asarray(s, dtype=float), self.perimeter)
-        k = np.clip(np.searchsorted(self.arc_starts, s, side="right") - 1, 0, len(self.outline) - 1)
-        a, b = self.outline[k], np.roll(self.outline, -1, axis=0)[k]
-        length = np.linalg.norm(b - a, axis=1)
-        tangent = (b - a) / length[:, None]
-        point = a + ((s - self.arc_starts[k]) / length)[:, None] * (b - a)
-        return point, np.stack([-tangent[:, 1], tangent[:, 0]], axis=1), k
-
-    def corners(self, min_turn: float = math.radians(15.0)) -> np.ndarray:
+    def corners(self, min_turn: float = CORNER_TURN_RAD) -> np.ndarray:
         """(C,) m, arc lengths of the vertices where the outline turns by more than min_turn."""
-        before = self.outline - np.roll(self.outline, 1, axis=0)
-        after = np.roll(self.outline, -1, axis=0) - self.outline
-        cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
-        turn = np.arctan2(cross, np.sum(before * after, axis=1))
-        return self.arc_starts[np.abs(turn) > min_turn]
+        return self.boundary.starts[geometry.corners(self.outline, min_turn)]
 
     def admissible_arc(
         self, corner_margin: float, edges: str = "any", step: float = 1e-4
@@ -219,7 +209,7 @@ class ObjectSpec:
         """Arc lengths (K,) m on a `step` grid of the perimeter that lie on the chosen edges
         ('any', 'straight', 'curved') at least `corner_margin` m from every corner."""
         grid = np.arange(0.0, self.perimeter, step) + step / 2
-        _, _, segment = self.boundary_at(grid)
+        _, _, segment = self.boundary.at(grid)
         straight = self.segment_straight[segment]
         ok = {"any": np.ones_like(straight), "straight": straight, "curved": ~straight}[edges]
         corners = self.corners()
@@ -230,7 +220,7 @@ class ObjectSpec:
 
     def outline_samples(self, spacing: float = SECOND_CONTACT_SPACING_M) -> np.ndarray:
         """(K, 2) m points along the outline, `spacing` apart in arc length."""
-        point, _, _ = self.boundary_at(np.arange(0.0, self.perimeter, spacing))
+        point, _, _ = self.boundary.at(np.arange(0.0, self.perimeter, spacing))
         return point
 
     def sample_com_in_hull(self, key: jax.Array, n: int) -> jax.Array:
@@ -395,7 +385,7 @@ def _parse_object(raw: dict, path: Path) -> ObjectSpec:
     if not polygon.is_valid:
         reason = shapely.is_valid_reason(polygon)
         raise input_error(path, "edges", "a simple outline (no self-intersection)", reason)
-    signed_area = _signed_area(outline_mm)
+    signed_area = geometry.signed_area(outline_mm)
     if signed_area <= 0:
         got = "zero area" if signed_area == 0 else "clockwise order"
         raise input_error(path, "edges", "a counter-clockwise outline with positive area", got)
@@ -570,15 +560,6 @@ def _edge_table(segment_edge: list, kinds: list) -> tuple[Edge, ...]:
             Edge(i, kind == "line", kind, int(members[0]), int(members[-1] + 1) % len(segment_edge))
         )
     return tuple(edges)
-
-
-def _signed_area(vertices: np.ndarray) -> float:
-    x, y = vertices.T
-    return float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) / 2)
-
-
-def _counter_clockwise(vertices: np.ndarray) -> np.ndarray:
-    return vertices if _signed_area(vertices) > 0 else vertices[::-1].copy()
 
 
 def _check_keys(table: dict, allowed: set, path: Path, prefix: str) -> None:

@@ -34,6 +34,7 @@ import numpy as np
 import optax
 import shapely
 
+from evtjax import geometry
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec
 from evtjax.types import Contacts, NormalBounds
@@ -258,22 +259,9 @@ def extract_contour(mask: np.ndarray) -> np.ndarray:
         raise EvtjaxError("perception: the mask is empty; expected the object in the image")
     largest = max(contours, key=cv2.contourArea)
     q = Camera.image_to_q(largest[:, 0, :].astype(float))
-    if _signed_area(q) < 0:
+    if geometry.signed_area(q) < 0:
         q = q[::-1].copy()
     return q
-
-
-def _signed_area(q: np.ndarray) -> float:
-    x, y = q.T
-    return float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) / 2)
-
-
-def turning_angles(q: np.ndarray, chord: int) -> np.ndarray:
-    """(N,) rad, signed angle between the chords q[i-chord]→q[i] and q[i]→q[i+chord] of a
-    closed contour; positive turns left (counter-clockwise), which is convex for q CCW."""
-    a = q - np.roll(q, chord, axis=0)
-    b = np.roll(q, -chord, axis=0) - q
-    return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
 
 
 def _cyclic_dilate(flags: np.ndarray, width: int) -> np.ndarray:
@@ -341,12 +329,12 @@ def analyse_contour(
             f"perception: the contour has {len(q)} pixels; expected at least "
             f"{2 * (params.sharp_neighbours + k)} (raise px_per_m)"
         )
-    turning = turning_angles(q, h)
+    turning = geometry.turning_angles(q, h)
     sharp = np.abs(turning) > params.sharp_angle
     near_sharp = _cyclic_dilate(sharp, params.sharp_neighbours)
 
     chord = min(params.sense_chord, len(q) // 4)
-    wide = turning_angles(q, chord)
+    wide = geometry.turning_angles(q, chord)
     floor = 2 * math.atan(1 / (2 * chord))  # a digital straight edge's turning noise
     sense = np.where(wide < -floor, -1, 1)
     start, end = np.roll(wide, h), np.roll(wide, -h)
@@ -418,12 +406,8 @@ def _stabbing_line(w, t, n, direction, box):
     convexity constraint either way, so this is a feasible start, and its covariance axis is the
     line itself. The line's angle is found on a grid, then on a finer one around the best."""
 
-    def rotate(x, angle):
-        c, s = jnp.cos(angle), jnp.sin(angle)
-        return jnp.array([c * x[0] - s * x[1], s * x[0] + c * x[1]])
-
     def stabs(angle):
-        m = rotate(n, angle)
+        m = geometry.rotate(n, angle)
         proj = w @ m
         return jnp.max(proj) - jnp.min(proj) <= 2 * box * jnp.sum(jnp.abs(m))
 
@@ -433,7 +417,7 @@ def _stabbing_line(w, t, n, direction, box):
 
     coarse = furthest(jnp.linspace(-math.pi / 4, math.pi / 4, 181))
     angle = direction * furthest(direction * (coarse + jnp.linspace(0.0, math.pi / 360, 26)))
-    m, d = rotate(n, angle), rotate(t, angle)
+    m, d = geometry.rotate(n, angle), geometry.rotate(t, angle)
     proj = w @ m
     offset = (jnp.max(proj) + jnp.min(proj)) / 2  # the middle of the lines of this direction
     # Each pixel goes to the point of the line nearest to it that is still inside its box.
@@ -563,26 +547,15 @@ def normal_bounds(
     return jax.tree.map(lambda *xs: np.concatenate(xs)[:count], *chunks)
 
 
-def _rotate(d: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1)
-
-
 # ---------------------------------------------------------------------------------------------
 # Contacts
 
 
 def nearest_edge(spec: ObjectSpec, p: np.ndarray) -> np.ndarray:
     """(M,) int32, the ObjectSpec edge whose outline segment is nearest each point p (M, 2) m."""
-    a = spec.outline
-    b = np.roll(spec.outline, -1, axis=0)
-    ab = b - a
     best = np.empty(len(p), np.int64)
     for i in range(0, len(p), 2048):  # bounds the (chunk, V, 2) temporaries
-        ap = p[i : i + 2048, None, :] - a[None]
-        t = np.clip(np.sum(ap * ab, axis=-1) / np.sum(ab * ab, axis=-1), 0.0, 1.0)
-        d2 = np.sum((ap - t[..., None] * ab) ** 2, axis=-1)
-        best[i : i + 2048] = np.argmin(d2, axis=1)
+        best[i : i + 2048], _, _ = geometry.nearest_segment(spec.outline, p[i : i + 2048])
     return spec.segment_edge[best].astype(np.int32)
 
 
@@ -597,9 +570,8 @@ def evenly_spaced(q: np.ndarray, candidates: np.ndarray, m: int) -> tuple[np.nda
     pool = np.flatnonzero(candidates)
     if len(pool) == 0:
         raise EvtjaxError("perception: no contact candidates left on the contour")
-    step = np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)
-    s_all = np.concatenate([[0.0], np.cumsum(step)[:-1]])
-    length = step.sum()
+    contour = geometry.Outline(q)
+    s_all, length = contour.starts, contour.perimeter
     s = s_all[pool]
     targets = s[0] + np.arange(m) * length / m
     gap = np.abs(((s[None, :] - targets[:, None]) + length / 2) % length - length / 2)
@@ -640,9 +612,9 @@ def contacts_from_mask(
     psi_l = np.where(valid, np.asarray(bounds.psi_l), 0.0)
     psi_r = np.where(valid, np.asarray(bounds.psi_r), 0.0)
 
-    n_l = camera.q_direction_to_object(_rotate(n0, psi_l))
-    n_r = camera.q_direction_to_object(_rotate(n0, psi_r))
-    n = camera.q_direction_to_object(_rotate(n0, (psi_l + psi_r) / 2))  # the bisector
+    n_l = camera.q_direction_to_object(geometry.rotate(n0, psi_l))
+    n_r = camera.q_direction_to_object(geometry.rotate(n0, psi_r))
+    n = camera.q_direction_to_object(geometry.rotate(n0, (psi_l + psi_r) / 2))  # the bisector
     reach = 0.5 * np.max(np.abs(n0), axis=1, keepdims=True)
     p = camera.q_to_object(analysis.q[rows] - reach * n0)
     return Contacts(

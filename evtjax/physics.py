@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from evtjax import geometry
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
 from evtjax.scene import Scene
@@ -184,75 +185,23 @@ def finger_pushes(
 
 
 # ---------------------------------------------------------------------------------------------
-# Boundary geometry (host side, numpy)
+# Snapping a commanded contact to the outline (host side, numpy)
 
 
-@dataclasses.dataclass(frozen=True)
-class Boundary:
-    """Arc-length parametrisation of a closed counter-clockwise polyline (V, 2) m."""
-
-    vertices: np.ndarray
-
-    @property
-    def starts(self) -> np.ndarray:
-        """(V,) m, arc length at each vertex."""
-        return np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
-
-    @property
-    def lengths(self) -> np.ndarray:
-        return np.linalg.norm(np.roll(self.vertices, -1, axis=0) - self.vertices, axis=1)
-
-    @property
-    def perimeter(self) -> float:
-        return float(self.lengths.sum())
-
-    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest boundary point of each of (N, 2) points: its arc length (N,) m and distance
-        (N,) m."""
-        a = self.vertices
-        ab = np.roll(a, -1, axis=0) - a
-        rel = points[:, None, :] - a[None]
-        t = np.clip(np.sum(rel * ab, -1) / np.sum(ab * ab, -1), 0.0, 1.0)
-        dist = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
-        k = np.argmin(dist, axis=1)
-        rows = np.arange(len(points))
-        return self.starts[k] + t[rows, k] * self.lengths[k], dist[rows, k]
-
-    def point(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Boundary point (N, 2) m and inward unit normal (N, 2) at arc lengths (N,) m (wrapped).
-        At a vertex the normal is the bisector of its two segments' normals."""
-        s = np.mod(s, self.perimeter)
-        k = np.clip(np.searchsorted(self.starts, s, side="right") - 1, 0, len(self.vertices) - 1)
-        t = (s - self.starts[k]) / self.lengths[k]
-        a = self.vertices
-        ab = np.roll(a, -1, axis=0) - a
-        p = a[k] + t[:, None] * ab[k]
-        tangent = ab / self.lengths[:, None]
-        inward = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # left of a CCW boundary
-        at_start = np.isclose(t, 0.0, atol=1e-9)
-        n = np.where(at_start[:, None], inward[k] + inward[k - 1], inward[k])
-        return p, n / np.linalg.norm(n, axis=1, keepdims=True)
-
-
-def project_to_outline(
+def snap_to_outline(
     scene: Scene, point, max_distance: float = 5e-3
 ) -> tuple[np.ndarray, np.ndarray]:
     """The outline point nearest `point` (2,) m and the inward normal there; EvtjaxError when it
     is more than `max_distance` m away."""
-    boundary = Boundary(scene.outline)
+    boundary = geometry.Outline(scene.outline)
     s, dist = boundary.project(np.asarray(point, dtype=float)[None])
     if dist[0] > max_distance:
         raise EvtjaxError(
             f"contact: expected a point within {max_distance * 1e3:g} mm of the outline of "
             f"{scene.spec.name}, got one {dist[0] * 1e3:.1f} mm away"
         )
-    p, n = boundary.point(s)
+    p, n, _ = boundary.at(s)
     return p[0], n[0]
-
-
-def _rotate(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -531,15 +480,15 @@ def push(
     engine = engine or default_engine()
     batch = int(np.shape(pushes.contact)[0])
     host = _check_params(params, batch)
-    boundary = Boundary(scene.outline)
+    boundary = geometry.Outline(scene.outline)
 
     contact_cmd = np.asarray(pushes.contact, dtype=float)
     direction_cmd = np.asarray(pushes.direction, dtype=float)
     direction_cmd = direction_cmd / np.linalg.norm(direction_cmd, axis=1, keepdims=True)
     s_cmd, _ = boundary.project(contact_cmd)
     s_act = s_cmd + np.asarray(pushes.contact_offset, dtype=float)
-    contact, normal = boundary.point(s_act)
-    direction = _rotate(direction_cmd, np.asarray(pushes.direction_error, dtype=float))
+    contact, normal, _ = boundary.at(s_act)
+    direction = geometry.rotate(direction_cmd, np.asarray(pushes.direction_error, dtype=float))
     distance = np.asarray(pushes.distance, dtype=float)
     if np.any(distance <= 0):
         raise EvtjaxError("pushes: distance: expected > 0 m")
@@ -631,14 +580,14 @@ CONTACT_SAMPLE_SPACING = 0.5e-3
 
 
 def _geometry(scene: Scene) -> _Geometry:
-    b = Boundary(scene.outline)
+    b = geometry.Outline(scene.outline)
     if scene.config.pressure == "pads":
         r = scene.config.pad_radius
         support = np.column_stack([scene.pads, np.full(len(scene.pads), r)])
     else:
         r = 0.0
         support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
-    samples, _ = b.point(np.arange(0.0, b.perimeter, CONTACT_SAMPLE_SPACING))
+    samples, _, _ = b.at(np.arange(0.0, b.perimeter, CONTACT_SAMPLE_SPACING))
     return _Geometry(
         jnp.asarray(scene.outline, jnp.float32),
         jnp.asarray(b.starts, jnp.float32),
@@ -685,20 +634,10 @@ def _to_object(points: jax.Array, pos: jax.Array, yaw: jax.Array) -> jax.Array:
 def _boundary_distance(geom: _Geometry, points: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Distance (T,) m from points (T, 2) in O to the outline, and the nearest point's arc
     length (T,) m. Signed: negative inside the outline (even-odd crossing test)."""
-    a = geom.vertices
-    ab = jnp.roll(a, -1, axis=0) - a
-    rel = points[:, None, :] - a[None]
-    t = jnp.clip(jnp.sum(rel * ab, -1) / jnp.sum(ab * ab, -1), 0.0, 1.0)
-    dist = jnp.linalg.norm(rel - t[..., None] * ab, axis=-1)
-    k = jnp.argmin(dist, axis=1)
-    rows = jnp.arange(points.shape[0])
-    lengths = jnp.linalg.norm(ab, axis=1)
-    s = geom.starts[k] + t[rows, k] * lengths[k]
-    y0, y1 = a[None, :, 1], (a + ab)[None, :, 1]
-    crosses = (y0 > points[:, None, 1]) != (y1 > points[:, None, 1])
-    x_at = a[None, :, 0] + (points[:, None, 1] - y0) / (y1 - y0 + 1e-30) * ab[None, :, 0]
-    inside = jnp.sum(crosses & (points[:, None, 0] < x_at), axis=1) % 2 == 1
-    d = dist[rows, k]
+    k, t, d = geometry.nearest_segment(geom.vertices, points)
+    lengths = jnp.linalg.norm(jnp.roll(geom.vertices, -1, axis=0) - geom.vertices, axis=1)
+    s = geom.starts[k] + t * lengths[k]
+    inside = geometry.point_in_polygon(points, geom.vertices)
     return jnp.where(inside, -d, d), s
 
 
@@ -804,7 +743,7 @@ def push_jaw(
     engine = engine or default_engine()
     batch = int(np.shape(pushes.contacts)[0])
     host = _check_params(params, batch)
-    boundary = Boundary(scene.outline)
+    boundary = geometry.Outline(scene.outline)
     r = scene.config.finger_radius
 
     pose0 = np.asarray(pushes.pose, dtype=float).reshape(batch, 3)
@@ -816,7 +755,7 @@ def push_jaw(
         raise EvtjaxError("pushes: distance: expected > 0 m")
     contacts = np.asarray(pushes.contacts, dtype=float).reshape(batch, 2, 2)
     s, _ = boundary.project(contacts.reshape(-1, 2))
-    p, n = boundary.point(s)
+    p, n, _ = boundary.at(s)
     touch = (p - r * n).reshape(batch, 2, 2)  # finger centres at touch, in O
     offset = touch[:, 1] - touch[:, 0] - asynchrony[:, None] * d_obj
     opening = np.abs(offset[:, 0] * d_obj[:, 1] - offset[:, 1] * d_obj[:, 0])
@@ -827,7 +766,7 @@ def push_jaw(
             f"{scene.config.max_stroke * 1e3:g} mm, got {opening[i] * 1e3:.1f} mm"
         )
     gap = config.gap + np.maximum(0.0, -asynchrony)
-    world = lambda v: _rotate(v, pose0[:, 2])  # noqa: E731 - O at the initial pose → world
+    world = lambda v: geometry.rotate(v, pose0[:, 2])  # noqa: E731 - O at the initial pose → world
     direction = world(d_obj)
     start = pose0[:, :2] + world(touch[:, 0] - gap[:, None] * d_obj)
     finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)

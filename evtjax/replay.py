@@ -28,8 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 import shapely
 
+from evtjax import geometry
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.objects import ObjectSpec, load_library
+from evtjax.objects import CORNER_TURN_RAD, ObjectSpec, load_library
 from evtjax.stats import clopper_pearson
 from evtjax.types import RealPushes
 from evtjax.voting import (
@@ -48,9 +49,6 @@ TIP_RADIUS_M = 4.75e-3
 # lie on a grid of tenths of a side; the shortest side (hex, 60.5 mm) puts s = 0.1 at 6 mm from
 # its corner, so 3 mm separates the corner pushes (s = 0, 1) from all others with margin for noise.
 CORNER_RADIUS_M = 3e-3
-# An outline vertex is a corner when the outline turns there by more than this (a sampled curve
-# turns by at most 3 deg per vertex, see objects.CURVE_MAX_STEP_RAD).
-CORNER_TURN_RAD = math.radians(10.0)
 # Rotations below this are counted apart from the vote, and are the pure-translation case
 # (theta_PT) of the update rule.
 SMALL_ROTATION_RAD = math.radians(1.0)
@@ -341,28 +339,6 @@ def _dataset_origin(spec: ObjectSpec) -> np.ndarray:
     return np.zeros(2) if spec.dataset_origin is None else np.asarray(spec.dataset_origin)
 
 
-def outline_corners(spec: ObjectSpec) -> np.ndarray:
-    """(C, 2) m, the outline vertices where it turns by more than CORNER_TURN_RAD."""
-    v = spec.outline
-    into, out = v - np.roll(v, 1, axis=0), np.roll(v, -1, axis=0) - v
-    turn = np.arctan2(into[:, 0] * out[:, 1] - into[:, 1] * out[:, 0], np.sum(into * out, axis=1))
-    return v[np.abs(turn) > CORNER_TURN_RAD]
-
-
-def project_to_outline(spec: ObjectSpec, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest outline points (N, 2) m of points (N, 2) m in O, and the inward normals (N, 2) of
-    their segments (the outline is counter-clockwise, so inward is the segment turned left)."""
-    a = spec.outline
-    b = np.roll(a, -1, axis=0)
-    ab = b - a  # (V, 2)
-    u = np.einsum("nvk,vk->nv", points[:, None] - a[None], ab) / np.sum(ab * ab, axis=1)
-    foot = a[None] + np.clip(u, 0.0, 1.0)[..., None] * ab[None]  # (N, V, 2)
-    nearest = np.argmin(np.linalg.norm(points[:, None] - foot, axis=-1), axis=1)
-    contact = foot[np.arange(len(points)), nearest]
-    tangent = ab[nearest] / np.linalg.norm(ab[nearest], axis=1, keepdims=True)
-    return contact, np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-
-
 def pushes_in_object_frame(
     spec: ObjectSpec,
     init_pose: np.ndarray,
@@ -384,8 +360,8 @@ def pushes_in_object_frame(
     stroke = np.einsum("nji,nj->ni", _rot(init_pose[:, 2]), tip_end - tip_start)
     travel = np.linalg.norm(stroke, axis=1)
     direction = stroke / np.maximum(travel, 1e-12)[:, None]
-    contact, side_normal = project_to_outline(spec, tip_o)
-    corners = outline_corners(spec)
+    contact, side_normal, _ = spec.boundary.at(spec.boundary.project(tip_o)[0])
+    corners = spec.outline[geometry.corners(spec.outline, CORNER_TURN_RAD)]
     to_corner = np.linalg.norm(contact[:, None] - corners[None], axis=-1).min(axis=1)
     corner = to_corner < CORNER_RADIUS_M
     to_contact = contact - tip_o
@@ -394,10 +370,7 @@ def pushes_in_object_frame(
     inside = shapely.contains_xy(spec.polygon, tip_o[:, 0], tip_o[:, 1])
     use_tip = corner & ~inside & (distance > 1e-6)
     normal = np.where(use_tip[:, None], tip_normal, side_normal)
-    push_angle = np.arctan2(
-        normal[:, 0] * direction[:, 1] - normal[:, 1] * direction[:, 0],
-        np.sum(normal * direction, axis=1),
-    )
+    push_angle = np.arctan2(geometry.cross(normal, direction), np.sum(normal * direction, axis=1))
     motion = object_origin_in_world(spec, final_pose) - object_origin_in_world(spec, init_pose)
     displacement = np.einsum("nji,nj->ni", _rot(init_pose[:, 2]), motion)
     f = lambda x: jnp.asarray(x, dtype=jnp.float32)  # noqa: E731

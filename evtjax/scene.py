@@ -27,6 +27,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from evtjax import geometry
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
 
@@ -166,7 +167,7 @@ def physics_outline(outline: np.ndarray, tolerance: float) -> np.ndarray:
     counter-clockwise, without the closing vertex. Straight-sided outlines come back unchanged."""
     ring = shapely.simplify(Polygon(outline), tolerance, preserve_topology=True).exterior
     points = np.asarray(ring.coords)[:-1]
-    return points if _signed_area(points) > 0 else points[::-1].copy()
+    return geometry.counter_clockwise(points)
 
 
 def is_convex(vertices: np.ndarray, eps: float = 1e-12) -> bool:
@@ -186,13 +187,13 @@ def convex_decomposition(
     """
     outline = np.asarray(outline, dtype=float)
     if is_convex(outline):
-        return _split_convex(outline[_strict_corners(outline)], max_vertices)
+        return _split_convex(outline[_convex_vertices(outline)], max_vertices)
     triangles = shapely.constrained_delaunay_triangles(Polygon(outline))
     index = {_key(p): i for i, p in enumerate(outline)}
     pieces: list[list[int]] = []
     for tri in shapely.get_parts(triangles):
         ids = [index[_key(p)] for p in np.asarray(tri.exterior.coords)[:-1]]
-        if _signed_area(outline[ids]) < 0:
+        if geometry.signed_area(outline[ids]) < 0:
             ids = ids[::-1]
         pieces.append(ids)
 
@@ -213,7 +214,7 @@ def convex_decomposition(
         merged = False
         for _, a, b, k, other in diagonals(pieces):
             ring = _join(pieces[k], pieces[other], a, b)
-            if is_convex(outline[ring]) and len(_strict_corners(outline[ring])) <= max_vertices:
+            if is_convex(outline[ring]) and len(_convex_vertices(outline[ring])) <= max_vertices:
                 pieces[k] = ring
                 del pieces[other]
                 merged = True
@@ -276,19 +277,21 @@ def support_pads(
 
 
 def _turns(vertices: np.ndarray) -> np.ndarray:
-    prev = np.roll(vertices, 1, axis=0)
-    nxt = np.roll(vertices, -1, axis=0)
-    a, b = vertices - prev, nxt - vertices
-    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    """(V,) m^2, the cross product of the edges into and out of each vertex (> 0: a left turn)."""
+    return geometry.cross(
+        vertices - np.roll(vertices, 1, axis=0), np.roll(vertices, -1, axis=0) - vertices
+    )
 
 
-def _strict_corners(vertices: np.ndarray) -> np.ndarray:
+def _convex_vertices(vertices: np.ndarray) -> np.ndarray:
+    """Indices of the vertices where a counter-clockwise polygon turns left (straight runs
+    and reflex vertices dropped): the vertices of a convex piece."""
     scale = np.max(np.abs(vertices)) ** 2
     return np.flatnonzero(_turns(vertices) > 1e-12 * scale)
 
 
 def _drop_straight(outline: np.ndarray, ring: list[int]) -> list[int]:
-    keep = _strict_corners(outline[ring])
+    keep = _convex_vertices(outline[ring])
     return [ring[i] for i in keep]
 
 
@@ -303,11 +306,6 @@ def _join(ring_a: list[int], ring_b: list[int], a: int, b: int) -> list[int]:
 
 def _key(p) -> tuple[int, int]:
     return (round(p[0] / _SAME_POINT_M), round(p[1] / _SAME_POINT_M))
-
-
-def _signed_area(vertices: np.ndarray) -> float:
-    x, y = vertices.T
-    return float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) / 2)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -25,11 +25,12 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from evtjax import geometry
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.estimate import json_deg, json_mm
+from evtjax.geometry import cross, left_normal, rotate
 from evtjax.objects import ObjectSpec
 from evtjax.types import Configurations, Contacts, PushParams
-from evtjax.voting import cross, left_normal, rotate
 
 # |sin| of the angle between two directions below which they count as parallel (their lines
 # meet too far away, or not at all, for an intersection to mean anything).
@@ -311,8 +312,7 @@ class StableSet:
     @property
     def angles(self) -> np.ndarray:
         """(K,) rad, the directions n_d from +x, counter-clockwise."""
-        d = self.configs["direction"]
-        return np.arctan2(d[:, 1], d[:, 0])
+        return geometry.angle_of(self.configs["direction"])
 
     def __len__(self) -> int:
         return len(self.friction_ok)
@@ -574,13 +574,7 @@ def execute_plans(
         pose[index] = np.asarray(out.pose_end, dtype=float)
         theta0 = start[:, 2]
         d_obj = np.stack([s.direction for s in steps])
-        d_world = np.stack(
-            [
-                np.cos(theta0) * d_obj[:, 0] - np.sin(theta0) * d_obj[:, 1],
-                np.sin(theta0) * d_obj[:, 0] + np.cos(theta0) * d_obj[:, 1],
-            ],
-            axis=1,
-        )
+        d_world = geometry.rotate(d_obj, theta0)
         hit = np.asarray(out.touched, bool)
         tt = np.asarray(out.touch_travel, dtype=float)
         travel_end = np.asarray(out.travel, dtype=float)[:, -1]

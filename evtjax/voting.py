@@ -20,24 +20,10 @@ import jax
 import jax.numpy as jnp
 
 from evtjax import region
+from evtjax.geometry import cross, left_normal, rotate
 from evtjax.types import Band, Line, Region, RegionGrid
 
 CCW, TRANSLATION, CW = 1, 0, -1
-
-
-def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:
-    """(..., 2) vectors rotated counter-clockwise by `angle` (rad)."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
-def left_normal(v: jax.Array) -> jax.Array:
-    """(..., 2) `v` turned 90 deg counter-clockwise: the direction 'to the left' of a ray along v."""
-    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
-
-
-def cross(a: jax.Array, b: jax.Array) -> jax.Array:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
 def moment(point: jax.Array, direction: jax.Array, c: jax.Array) -> jax.Array:
@@ -93,8 +79,8 @@ def band(
     wide = half_angle + right >= jnp.pi
     return Band(
         contact=jnp.asarray(contact),
-        d_left=rotate(direction, half_angle),
-        d_right=rotate(direction, -right),
+        d_left=rotate(jnp.asarray(direction), half_angle),
+        d_right=rotate(jnp.asarray(direction), -right),
         d_e=jnp.where(wide, _KEEP_ALL_D_E, d_e),
     )
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evtjax import physics
+from evtjax import geometry, physics
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.objects import get_object
@@ -36,7 +36,7 @@ def mvt_sense(contact, normal, direction, com, mu):
     """Reference: the MVT's majority vote of the two friction-cone edges and the push ray."""
     alpha = math.atan(mu)
     votes = 0
-    for ray in (physics._rotate(normal, alpha), direction, physics._rotate(normal, -alpha)):
+    for ray in (geometry.rotate(normal, alpha), direction, geometry.rotate(normal, -alpha)):
         m = (contact[0] - com[0]) * ray[1] - (contact[1] - com[1]) * ray[0]
         votes += np.sign(m)
     return int(np.sign(votes))
@@ -82,7 +82,7 @@ def mjx_runs():
 
 def _predicted(scene, out, i):
     contact = np.asarray(out.contact[i])
-    _, normal = physics.project_to_outline(scene, contact)
+    _, normal = physics.snap_to_outline(scene, contact)
     return mvt_sense(contact, normal, np.asarray(out.direction[i]), np.zeros(2), MU)
 
 

@@ -22,7 +22,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
-from evtjax import region, voting
+from evtjax import geometry, region, voting
 from evtjax.types import Band, Line
 
 N_SENSE = 100_000  # samples per variant and case (CCW, CW, zero moment)
@@ -41,9 +41,9 @@ def test_mvt_closed_form_cases():
     assert voting.mvt_vote(alpha, normal, contact, push, jnp.array([-0.01, 0.05])) == voting.CCW
     assert voting.mvt_vote(alpha, normal, contact, push, jnp.array([0.0, 0.05])) == 0
     # A push 40 deg off the normal, outside a 20 deg cone: the cone edge decides, not R_p.
-    push_off = voting.rotate(normal, math.radians(-40))  # pointing up-right
+    push_off = geometry.rotate(normal, math.radians(-40))  # pointing up-right
     decider = voting.deciding_direction(alpha, normal, push_off)
-    np.testing.assert_allclose(decider, voting.rotate(normal, -alpha), atol=1e-7)
+    np.testing.assert_allclose(decider, geometry.rotate(normal, -alpha), atol=1e-7)
     # A CoM between R_p and the cone edge: R_p alone would say CCW, the cone edge (and with it
     # R_fr, so two of three rays) says CW, and the MVT follows the majority.
     com = jnp.array([0.03, 0.06])
@@ -93,8 +93,8 @@ def two_line_keeps(left: Line, right: Line, sense, c):
 
 def two_line_edges(b: Band) -> tuple[Line, Line]:
     return (
-        Line(b.contact + b.d_e * voting.left_normal(b.d_left), b.d_left),
-        Line(b.contact - b.d_e * voting.left_normal(b.d_right), b.d_right),
+        Line(b.contact + b.d_e * geometry.left_normal(b.d_left), b.d_left),
+        Line(b.contact - b.d_e * geometry.left_normal(b.d_right), b.d_right),
     )
 
 
@@ -113,11 +113,11 @@ def sample_pushes(key, n, delta_max, alpha_range, worst_normal=False, zero_momen
         side = jnp.where(jax.random.bernoulli(keys[1], shape=(n,)), 1.0, -1.0)
     else:
         side = jax.random.uniform(keys[1], (n,), minval=-1, maxval=1)
-    normal = voting.rotate(est, delta * side)
+    normal = geometry.rotate(est, delta * side)
     radius = D_E * jnp.sqrt(jax.random.uniform(keys[2], (n,)))
     angle = jax.random.uniform(keys[3], (n,), maxval=2 * math.pi)
     contact = radius[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], 1)
-    push = voting.rotate(est, THETA_E * jax.random.uniform(keys[4], (n,), minval=-1, maxval=1))
+    push = geometry.rotate(est, THETA_E * jax.random.uniform(keys[4], (n,), minval=-1, maxval=1))
     lo = alpha_range[0](delta) if callable(alpha_range[0]) else alpha_range[0]
     alpha = lo + jax.random.uniform(keys[5], (n,)) * (alpha_range[1] - lo)
     if zero_moment:
@@ -217,9 +217,11 @@ def _brute_force(b: Band, points: np.ndarray, n_base=64, n_dir=721):
     A dense sample: base points on the d_e circle (the extreme ones) and its centre, directions
     evenly over the span. Returns three (P,) bool arrays and (P,) the largest sampling error of
     the left distance (m), from the direction step and the circle's chords."""
-    span = math.atan2(float(voting.cross(b.d_right, b.d_left)), float(np.dot(b.d_right, b.d_left)))
+    span = math.atan2(
+        float(geometry.cross(b.d_right, b.d_left)), float(np.dot(b.d_right, b.d_left))
+    )
     angles = np.linspace(0.0, span, n_dir)
-    dirs = np.asarray(voting.rotate(jnp.asarray(b.d_right)[None], jnp.asarray(angles)))
+    dirs = np.asarray(geometry.rotate(jnp.asarray(b.d_right)[None], jnp.asarray(angles)))
     phi = np.linspace(0, 2 * math.pi, n_base, endpoint=False)
     bases = np.concatenate(
         [np.zeros((1, 2)), float(b.d_e) * np.stack([np.cos(phi), np.sin(phi)], 1)]
@@ -332,7 +334,7 @@ def test_split_areas_are_what_the_updates_cut():
     for _ in range(20):
         b = voting.band(
             jnp.asarray(rng.uniform(-0.05, 0.05, 2)),
-            jnp.asarray(voting.rotate(jnp.array([0.0, 1.0]), rng.uniform(0, 2 * math.pi))),
+            jnp.asarray(geometry.rotate(jnp.array([0.0, 1.0]), rng.uniform(0, 2 * math.pi))),
             jnp.asarray(np.radians(rng.uniform(0, 10))),
             jnp.asarray(D_E),
         )
@@ -385,8 +387,8 @@ def paper_bands(est, delta, region_polygon: Polygon) -> tuple[Line, Line]:
     shift_l, shift_r = np.zeros(n), np.zeros(n)
     np.maximum.at(shift_l, owner, m_left)  # how far C_p ∩ A reaches left of the unshifted R_nl
     np.maximum.at(shift_r, owner, -m_right)
-    left = Line(origin + shift_l[:, None] * voting.left_normal(d_l), d_l)
-    right = Line(origin - shift_r[:, None] * voting.left_normal(d_r), d_r)
+    left = Line(origin + shift_l[:, None] * geometry.left_normal(d_l), d_l)
+    right = Line(origin - shift_r[:, None] * geometry.left_normal(d_r), d_r)
     return left, right
 
 

@@ -91,7 +91,7 @@ def run(args) -> None:
     def batch_of(n):
         offsets = np.linspace(-15e-3, 15e-3, n) if n > 1 else np.zeros(1)
         y = spec.outline[:, 1].min()
-        contact, _ = zip(*(physics.project_to_outline(scene, [x, y]) for x in offsets), strict=True)
+        contact, _ = zip(*(physics.snap_to_outline(scene, [x, y]) for x in offsets), strict=True)
         params = physics.make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
         pushes = physics.finger_pushes(
             np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3
