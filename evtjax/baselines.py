@@ -161,7 +161,7 @@ def friction_moments(support, dtheta, displacement, contact, direction_eps):
     length = jnp.sqrt(jnp.sum(u * u, axis=-1, keepdims=True) + direction_eps**2)
     f = -u / length
     r = support[None] - contact[:, None]
-    m = r[..., 0] * f[..., 1] - r[..., 1] * f[..., 0]
+    m = geometry.cross(r, f)
     return m, jnp.max(jnp.linalg.norm(u, axis=-1), axis=1)
 
 

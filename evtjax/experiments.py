@@ -19,7 +19,7 @@ import numpy as np
 from evtjax import geometry, voting
 from evtjax.errors import input_error
 from evtjax.objects import ObjectSpec
-from evtjax.study import Field, Study, param_key
+from evtjax.schema import Field, Study, param_key
 
 
 @dataclasses.dataclass(frozen=True)

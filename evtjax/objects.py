@@ -14,6 +14,7 @@ import math
 import tomllib
 from collections.abc import Mapping
 from functools import cached_property
+from importlib import resources
 from pathlib import Path
 
 import jax
@@ -61,8 +62,10 @@ CORNER_TURN_RAD = math.radians(15.0)
 
 
 def assets_dir() -> Path:
-    """The repository's `assets/` folder (the package is installed in place, see README)."""
-    return Path(__file__).resolve().parent.parent / "assets"
+    """The object assets: `evtjax/assets` inside an installed wheel (the repository's top-level
+    `assets/`, carried as package data), else that folder beside the source tree."""
+    packaged = Path(str(resources.files("evtjax"))) / "assets"
+    return packaged if packaged.is_dir() else Path(__file__).resolve().parent.parent / "assets"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -758,7 +758,7 @@ def push_jaw(
     p, n, _ = boundary.at(s)
     touch = (p - r * n).reshape(batch, 2, 2)  # finger centres at touch, in O
     offset = touch[:, 1] - touch[:, 0] - asynchrony[:, None] * d_obj
-    opening = np.abs(offset[:, 0] * d_obj[:, 1] - offset[:, 1] * d_obj[:, 0])
+    opening = np.abs(geometry.cross(offset, d_obj))
     if np.any(opening > scene.config.max_stroke + 1e-9):
         i = int(np.argmax(opening))
         raise EvtjaxError(

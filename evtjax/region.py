@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evtjax import geometry
 from evtjax.errors import input_error
 from evtjax.types import Region, RegionGrid
 
@@ -249,10 +250,10 @@ def _two_line_rows(grid: RegionGrid, p1, d1, s1, p2, d2, s2) -> tuple[jax.Array,
 
     # The crossing p1 + t d1, from the base points' offset (small for bands and wedges) rather
     # than from the lines' offsets from the grid origin, which are large and lose digits.
-    det = u1[0] * u2[1] - u1[1] * u2[0]
+    det = geometry.cross(u1, u2)
     conditioned = jnp.abs(det) >= PARALLEL_DET
     offset = (p2 - p1) / grid.h
-    t = (offset[0] * u2[1] - offset[1] * u2[0]) / jnp.where(conditioned, det, 1.0)
+    t = geometry.cross(offset, u2) / jnp.where(conditioned, det, 1.0)
     apex = _to_cells(grid, p1) + t * u1
     rows = jnp.arange(n, dtype=jnp.float32)
     in_row = (
@@ -324,7 +325,7 @@ def wedge(grid: RegionGrid, apex: jax.Array, d_right: jax.Array, d_left: jax.Arr
     half-planes.
     """
     rows = _two_line_rows(grid, apex, d_right, 1.0, apex, d_left, -1.0)
-    convex = d_right[0] * d_left[1] - d_right[1] * d_left[0] >= 0
+    convex = geometry.cross(d_right, d_left) >= 0
     left_of_right = _half_plane_words(grid, apex, d_right, 1.0)
     right_of_left = _half_plane_words(grid, apex, d_left, -1.0)
     return Region(jnp.where(convex, _rows_to_words(grid, *rows), left_of_right | right_of_left))

@@ -1,4 +1,4 @@
-"""Real pushes: the MIT push dataset (Yu et al., IROS 2016) through the voting rules (issue 7).
+"""Real pushes: the MIT push dataset (Yu et al., IROS 2016) through the voting rules.
 
 Readers for the kit in ../shared/data/mit_push/ (its README gives the formats and frames): raw
 recordings (`motion_surface=..._shape=..._....json`, three timestamped streams) and endpoint

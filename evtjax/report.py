@@ -668,3 +668,47 @@ def plot_estimate(result, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions: int = 12) -> None:
+    """Like Fig. 16: the object, the CoM region, up to `max_directions` stable directions (at
+    the region's centroid) with their configurations' contacts in the same colour, and the plan
+    (black arrows, numbered) towards the target (dashed)."""
+    import matplotlib.pyplot as plt
+
+    from evtjax.translate import TranslateConfig
+
+    fig, ax = plt.subplots(figsize=(6, 5.5))
+    draw_outline(ax, spec)
+    region = np.vstack([stable.region.vertices, stable.region.vertices[:1]]) * 1e3
+    ax.fill(region[:, 0], region[:, 1], color="tab:green", alpha=0.4, lw=0, label="CoM region")
+    groups = stable.directions(TranslateConfig().direction_bin)
+    show = [
+        groups[i] for i in np.unique(np.linspace(0, len(groups) - 1, max_directions).astype(int))
+    ]
+    colours = plt.cm.hsv(np.linspace(0, 1, len(show), endpoint=False))
+    c = stable.region.centroid * 1e3
+    for colour, members in zip(colours, show, strict=True):
+        k = members[0]
+        p = stable.configs["contacts"][k] * 1e3
+        d = stable.configs["direction"][k]
+        ax.plot(p[:, 0], p[:, 1], "o", color=colour, ms=5, mec="k", mew=0.4)
+        ax.annotate("", xy=c + 25 * d, xytext=c, arrowprops=dict(arrowstyle="->", color=colour))
+    origin = np.zeros(2)
+    for i, push in enumerate(plan.pushes, 1):
+        step = push.direction * push.distance * 1e3
+        ax.annotate(
+            "", xy=origin + step, xytext=origin, arrowprops=dict(arrowstyle="->", color="k", lw=1.6)
+        )
+        ax.text(*(origin + step / 2), str(i), fontsize=9, ha="right", va="bottom")
+        origin = origin + step
+    t = plan.target * 1e3
+    ax.plot([0, t[0]], [0, t[1]], "k--", lw=1, label="target")
+    ax.set_title(
+        f"{spec.name}: {len(stable)} configurations, {len(groups)} directions, "
+        f"spans R^2: {stable.spans_plane}"
+    )
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
 import fcntl
 import hashlib
 import json
@@ -25,7 +24,6 @@ import re
 import sys
 import time
 import tomllib
-import zlib
 from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from importlib import metadata
@@ -36,70 +34,15 @@ import jax
 import numpy as np
 
 from evtjax.errors import EvtjaxError, input_error
+from evtjax.experiments import EXPERIMENTS
+from evtjax.objects import load_library
+from evtjax.schema import Field, Study, chunk_key, param_key
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
 CHUNK_DIR = "chunks"
 PART_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 DEPENDENCIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "shapely", "optax", "pyarrow")
-
-
-# ---------------------------------------------------------------------------------------------
-# Fields a study file may set
-
-
-@dataclasses.dataclass(frozen=True)
-class Field:
-    """One settable key of a study file.
-
-    kind: "dist" (a number, {uniform = [lo, hi]} or {grid = [v, ...]}, drawn per trial),
-    "number", "int", "choice" (one of `choices`), "choices" (a list of them), "bool".
-    lo/hi bound every number the field can take (inclusive).
-    """
-
-    kind: str
-    default: Any
-    help: str
-    lo: float = -math.inf
-    hi: float = math.inf
-    choices: tuple = ()
-
-
-@dataclasses.dataclass(frozen=True)
-class Study:
-    """A validated study. `values` maps "section.key" to the parsed value of every field (defaults
-    filled in); distributions are ("const", v), ("uniform", lo, hi) or ("grid", (v, ...))."""
-
-    path: Path
-    text_hash: str
-    name: str
-    experiment: str
-    objects: tuple[str, ...]
-    trials: int
-    chunk_size: int
-    seed: int
-    values: Mapping[str, Any]
-    part: bool = False  # one part of a suite file: it runs into DIR/<name>/
-    chunk_size_requested: int | None = None  # the file's chunk_size, before clipping to trials
-
-    @property
-    def chunks_per_object(self) -> int:
-        return math.ceil(self.trials / self.chunk_size)
-
-    @property
-    def n_chunks(self) -> int:
-        return self.chunks_per_object * len(self.objects)
-
-    def chunk_object(self, chunk: int) -> str:
-        return self.objects[chunk // self.chunks_per_object]
-
-    def chunk_trials(self, chunk: int) -> np.ndarray:
-        """Indices, within the chunk's object, of the chunk's real (not padding) trials."""
-        start = (chunk % self.chunks_per_object) * self.chunk_size
-        return np.arange(start, min(start + self.chunk_size, self.trials))
-
-    def grid_params(self) -> list[str]:
-        return [k for k, v in self.values.items() if isinstance(v, tuple) and v[0] == "grid"]
 
 
 TOP_LEVEL = {
@@ -175,9 +118,6 @@ def load_study(path: str | Path) -> Study:
 
 
 def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
-    from evtjax.experiments import EXPERIMENTS
-    from evtjax.objects import load_library
-
     top = {}
     for key, field in TOP_LEVEL.items():
         if key not in raw:
@@ -310,15 +250,6 @@ def _parse_value(field: Field, value, path: Path, name: str):
 
 # ---------------------------------------------------------------------------------------------
 # Sampling
-
-
-def param_key(chunk_key: jax.Array, name: str) -> jax.Array:
-    """A key of its own for every drawn quantity, stable across runs and Python versions."""
-    return jax.random.fold_in(chunk_key, zlib.crc32(name.encode()))
-
-
-def chunk_key(study: Study, chunk: int) -> jax.Array:
-    return jax.random.fold_in(jax.random.key(study.seed), chunk)
 
 
 def sample_params(study: Study, chunk: int) -> dict[str, np.ndarray]:
@@ -998,9 +929,6 @@ def run_study(
     the chunk in flight. `stop_after` ends the run after that many new chunks (tests use it to
     interrupt); `on_repair` hears one line per repaired file. Returns the manifest.
     """
-    from evtjax.experiments import EXPERIMENTS
-    from evtjax.objects import load_library
-
     with locked(out_dir) as out_dir:
         manifest = _open_run(study, out_dir)
         for line in _check_chunks(out_dir, manifest, repair=True):

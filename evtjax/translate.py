@@ -27,7 +27,6 @@ from shapely.geometry import Polygon
 
 from evtjax import geometry
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.estimate import json_deg, json_mm
 from evtjax.geometry import cross, left_normal, rotate
 from evtjax.objects import ObjectSpec
 from evtjax.types import Configurations, Contacts, PushParams
@@ -268,7 +267,7 @@ def admissible_pairs(spec: ObjectSpec, contacts: Contacts, pairs: np.ndarray, co
     n = np.asarray(contacts.n, dtype=float)
     i, j = pairs[:, 0], pairs[:, 1]
     straight = np.array([e.straight for e in spec.edges])[edge]
-    sin = np.abs(n[i, 0] * n[j, 1] - n[i, 1] * n[j, 0])
+    sin = np.abs(cross(n[i], n[j]))
     apart = sin >= math.sin(config.min_normal_angle)
     two_edges = (edge[i] != edge[j]) | (~straight[i] & ~straight[j])
     return valid[i] & valid[j] & two_edges & apart
@@ -476,11 +475,11 @@ def plan_translation(
     a, b = np.meshgrid(best, best, indexing="ij")
     a, b = a.ravel(), b.ravel()
     # Eq. 6: [d_i, d_j] = d_target [n_i, n_j]^-1 n_target, both >= 0, least d_i + d_j.
-    det = d[a, 0] * d[b, 1] - d[a, 1] * d[b, 0]
+    det = cross(d[a], d[b])
     ok = np.abs(det) > PARALLEL_SIN
     safe = np.where(ok, det, 1.0)
-    di = d_target * (n_target[0] * d[b, 1] - n_target[1] * d[b, 0]) / safe
-    dj = d_target * (d[a, 0] * n_target[1] - d[a, 1] * n_target[0]) / safe
+    di = d_target * cross(n_target, d[b]) / safe
+    dj = d_target * cross(d[a], n_target) / safe
     feasible = ok & (di >= 0) & (dj >= 0) & (di + dj <= config.max_detour * d_target)
     if not feasible.any():
         deg = math.degrees(math.atan2(n_target[1], n_target[0]))
@@ -627,173 +626,3 @@ def error_table(categories, result: TranslationResult) -> list[dict]:
             )
         )
     return rows
-
-
-# ---------------------------------------------------------------------------------------------
-# `evtjax translate`
-
-
-def _true_com(args, spec: ObjectSpec) -> tuple[np.ndarray, str | None]:
-    """The true CoM (2,) m and the lead-block configuration for mass and inertia (None: the
-    shell alone), from --com-mm or --blocks (default A where the object has it)."""
-    if args.com_mm is not None:
-        com = np.asarray(args.com_mm, dtype=float)
-        if not spec.polygon.convex_hull.buffer(1e-9).contains(shapely.Point(com)):
-            raise input_error(
-                "command line",
-                "--com-mm",
-                f"a point inside the convex hull of {spec.name}",
-                f"{com[0] * 1e3:g},{com[1] * 1e3:g}",
-            )
-        return com, None
-    name = args.blocks or ("A" if "A" in spec.configs else None)
-    if name is not None and name not in spec.configs:
-        raise input_error("command line", "--blocks", f"one of {sorted(spec.configs)}", name)
-    return spec.mass_properties(name).com_xy, name
-
-
-def run_cli(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
-    """`evtjax translate`: a CoM region (estimated first, or --region-from), plan, execute.
-    Returns the JSON summary (keys are an interface: keep them) and what --plot draws."""
-    from evtjax import physics
-    from evtjax.estimate import outline_contacts, run_single_estimate
-    from evtjax.objects import get_object
-    from evtjax.scene import SceneConfig, build_scene
-
-    target = np.asarray(args.target_mm, dtype=float)
-    if not np.linalg.norm(target) > 1e-6:
-        raise input_error("command line", "--target-mm", "a displacement of non-zero length")
-    if not args.max_stroke_mm > 0:
-        raise input_error(
-            "command line", "--max-stroke-mm", "a positive number", args.max_stroke_mm
-        )
-    spec = get_object(args.object)
-    com, blocks = _true_com(args, spec)
-    key_perception, key_pairs = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 5))
-    if args.region_from is not None:
-        region = region_from_json(args.region_from, spec)
-        source = str(args.region_from)
-        if args.exact_normals:
-            contacts = outline_contacts(spec)
-        else:
-            from evtjax.perception import Camera, perceive
-
-            camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
-            contacts = perceive(spec, camera, key_perception, m=64)
-    else:
-        estimate = run_single_estimate(args)
-        region = PlanningRegion.from_outline(
-            np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
-        )
-        contacts, source = estimate.contacts, "estimate"
-    config = TranslateConfig(
-        limits=args.limits,
-        n_pairs=args.pairs,
-        cosine_threshold=args.cosine_threshold,
-        max_stroke=args.max_stroke_mm * 1e-3,
-    )
-    stable = plan_configurations(spec, contacts, region, key_pairs, mu_p=args.mu_p, config=config)
-    plan = plan_translation(stable, target, config)
-    scene = build_scene(
-        spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
-    )
-    params = physics.make_params(
-        spec,
-        1,
-        config=blocks,
-        com=com,
-        mu_p=args.mu_p,
-        mu_g=args.mu_g,
-        speed=args.speed_mm_s * 1e-3,
-    )
-    engine = physics.default_engine() if args.engine in (None, "mvt") else args.engine
-    result = execute_plans(
-        scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config
-    )
-    n = len(plan.pushes)
-    summary = {
-        "object": spec.name,
-        "target_mm": json_mm(target),
-        "true_com_mm": json_mm(com),
-        "region_source": source,
-        "region_centroid_mm": json_mm(region.centroid),
-        "n_configurations": len(stable),
-        "n_directions": len(stable.directions(config.direction_bin)),
-        "spans_plane": stable.spans_plane,
-        "plan": [
-            {
-                "contacts_mm": json_mm(p.contacts),
-                "direction_deg": json_deg(p.direction),
-                "distance_mm": round(p.distance * 1e3, 3),
-                "width_mm": round(p.width * 1e3, 3),
-                "margin_mm": round(p.margin * 1e3, 3),
-                "friction_condition_ok": p.friction_ok,
-            }
-            for p in plan.pushes
-        ],
-        "n_pushes": n,
-        "friction_condition_ok": all(p.friction_ok for p in plan.pushes),
-        "engine": engine,
-        "speed_mm_s": args.speed_mm_s,
-        "asynchrony_mm": args.asynchrony_mm,
-        "final_pose_mm_deg": [
-            *json_mm(result.pose_end[0, :2]),
-            round(math.degrees(result.pose_end[0, 2]), 3),
-        ],
-        "translation_error_mm": round(float(result.translation_error[0]) * 1e3, 3),
-        "rotation_error_deg": round(math.degrees(float(result.rotation_error[0])), 3),
-        "relative_translation_mm": json_mm(result.relative_translation[0, :n]),
-        "relative_rotation_deg": np.round(np.degrees(result.relative_rotation[0, :n]), 3).tolist(),
-        "touch_asynchrony_mm": [
-            None if not np.isfinite(a) else round(float(a) * 1e3, 3)
-            for a in result.touch_asynchrony[0, :n]
-        ],
-        "broken": bool(result.broken[0]),
-    }
-    return summary, spec, stable, plan
-
-
-def plot_translation(
-    spec: ObjectSpec, stable: StableSet, plan: Plan, path: Path, max_directions: int = 12
-) -> None:
-    """Like Fig. 16: the object, the CoM region, up to `max_directions` stable directions (at
-    the region's centroid) with their configurations' contacts in the same colour, and the plan
-    (black arrows, numbered) towards the target (dashed)."""
-    import matplotlib.pyplot as plt
-
-    from evtjax.report import draw_outline
-
-    fig, ax = plt.subplots(figsize=(6, 5.5))
-    draw_outline(ax, spec)
-    region = np.vstack([stable.region.vertices, stable.region.vertices[:1]]) * 1e3
-    ax.fill(region[:, 0], region[:, 1], color="tab:green", alpha=0.4, lw=0, label="CoM region")
-    groups = stable.directions(TranslateConfig().direction_bin)
-    show = [
-        groups[i] for i in np.unique(np.linspace(0, len(groups) - 1, max_directions).astype(int))
-    ]
-    colours = plt.cm.hsv(np.linspace(0, 1, len(show), endpoint=False))
-    c = stable.region.centroid * 1e3
-    for colour, members in zip(colours, show, strict=True):
-        k = members[0]
-        p = stable.configs["contacts"][k] * 1e3
-        d = stable.configs["direction"][k]
-        ax.plot(p[:, 0], p[:, 1], "o", color=colour, ms=5, mec="k", mew=0.4)
-        ax.annotate("", xy=c + 25 * d, xytext=c, arrowprops=dict(arrowstyle="->", color=colour))
-    origin = np.zeros(2)
-    for i, push in enumerate(plan.pushes, 1):
-        step = push.direction * push.distance * 1e3
-        ax.annotate(
-            "", xy=origin + step, xytext=origin, arrowprops=dict(arrowstyle="->", color="k", lw=1.6)
-        )
-        ax.text(*(origin + step / 2), str(i), fontsize=9, ha="right", va="bottom")
-        origin = origin + step
-    t = plan.target * 1e3
-    ax.plot([0, t[0]], [0, t[1]], "k--", lw=1, label="target")
-    ax.set_title(
-        f"{spec.name}: {len(stable)} configurations, {len(groups)} directions, "
-        f"spans R^2: {stable.spans_plane}"
-    )
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -102,15 +102,16 @@ def no_work(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("work started before the input was checked")
 
-    import evtjax.estimate
+    import evtjax.commands.estimate
+    import evtjax.commands.translate
     import evtjax.physics
     import evtjax.study
-    import evtjax.translate
 
     monkeypatch.setattr(evtjax.study, "_run_chunk", forbidden)
     monkeypatch.setattr(evtjax.physics, "push", forbidden)
-    monkeypatch.setattr(evtjax.estimate, "run_single_estimate", forbidden)
-    monkeypatch.setattr(evtjax.translate, "run_cli", forbidden)
+    monkeypatch.setattr(evtjax.commands.estimate, "run_single_estimate", forbidden)
+    monkeypatch.setattr(evtjax.commands.translate, "run_single_estimate", forbidden)
+    monkeypatch.setattr(evtjax.commands.translate, "run_translate", forbidden)
 
 
 class Ctx:

@@ -15,7 +15,7 @@ import time
 
 
 def add_arguments(parser) -> None:
-    from evtjax.cli import count
+    from evtjax.commands.flags import count
 
     # Bounds keep B x M cuts (and shapely's polygons for them) within a few GB.
     parser.add_argument(

@@ -15,7 +15,7 @@ import time
 
 
 def add_arguments(parser) -> None:
-    from evtjax.cli import count, count_list, distance_mm, speed_mm_s
+    from evtjax.commands.flags import count, count_list, distance_mm, speed_mm_s
 
     parser.add_argument("--object", default="rectangle", help="object name (default rectangle)")
     parser.add_argument("--pressure", choices=("pads", "corners"), default="pads")
@@ -59,7 +59,7 @@ def run(args) -> None:
     import numpy as np
 
     from evtjax import physics
-    from evtjax.cli import print_json
+    from evtjax.commands.flags import print_json
     from evtjax.objects import get_object
     from evtjax.scene import SceneConfig, build_scene
 

@@ -18,7 +18,7 @@ BATCHES = (1, 64, 1024)
 
 
 def add_arguments(parser) -> None:
-    from evtjax.cli import count, number, seed
+    from evtjax.commands.flags import count, number, seed
 
     parser.add_argument("--object", default="rectangle", help="object whose hull is the region")
     # 1024 regions of 1024 x 1024 bits are 128 MB per copy; larger grids would not fit.
@@ -65,7 +65,7 @@ def run(args) -> None:
     import shapely
 
     from evtjax import region
-    from evtjax.cli import print_json
+    from evtjax.commands.flags import print_json
     from evtjax.errors import input_error
     from evtjax.objects import get_object
 

@@ -1,0 +1,97 @@
+"""`evtjax replay`: real MIT pushes through the MVT vote, the region update and the simulator."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from evtjax.commands.flags import (
+    FRICTION_RANGE,
+    count,
+    d_e_mm,
+    delta_deg,
+    number,
+    print_json,
+    readable_file,
+    theta_e_deg,
+)
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "replay", help="real MIT pushes through the MVT vote and the CoM-region update"
+    )
+    p.add_argument(
+        "paths",
+        type=Path,
+        nargs="+",
+        metavar="PATH",
+        help="raw recordings (motion_surface=...json) and real_push_endpoints_*.json",
+    )
+    p.add_argument(
+        "--mu-p",
+        type=number("an assumed friction coefficient mu_p", *FRICTION_RANGE, lo_open=True),
+        default=0.25,
+        help="assumed pusher-object friction for the vote, (0, 5] (default 0.25)",
+    )
+    p.add_argument(
+        "--d-e-mm", type=d_e_mm, default=2.0, help="contact bound d_e, [0, 50] mm (default 2)"
+    )
+    p.add_argument(
+        "--theta-e-deg",
+        type=theta_e_deg,
+        default=3.0,
+        help="push-direction bound theta_e, [0, 45] deg (default 3)",
+    )
+    p.add_argument(
+        "--delta-deg",
+        type=delta_deg,
+        default=1.0,
+        help="assumed normal error delta, [0, 45] deg (default 1)",
+    )
+    p.add_argument(
+        "--sim-sample",
+        type=count("pushes per file", 0, 100_000),
+        default=100,
+        metavar="N",
+        help="simulate up to N non-corner pushes per file on a grid of pressure models "
+        "and frictions (default 100; 0 skips the simulation)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=run)
+
+
+def run(args) -> None:
+
+    from evtjax.replay import format_report, replay_report, unique_paths
+
+    for path in args.paths:
+        readable_file(path, "replay file")
+    # replay_report leaves repeats out too, and lists them in its JSON.
+    _, duplicates = unique_paths(args.paths)
+    if duplicates:
+        print(
+            f"evtjax replay: {len(duplicates)} duplicate path(s) read once: "
+            + ", ".join(str(d) for d in duplicates),
+            file=sys.stderr,
+        )
+    report = replay_report(
+        args.paths,
+        mu_p=args.mu_p,
+        d_e=args.d_e_mm * 1e-3,
+        theta_e=math.radians(args.theta_e_deg),
+        delta=math.radians(args.delta_deg),
+    )
+    if args.sim_sample:
+        from evtjax.replay import sim_to_real_report
+
+        report["sim_to_real"] = sim_to_real_report(args.paths, n_per_file=args.sim_sample)
+    if args.json:
+        print_json(report)
+    else:
+        print(format_report(report))
+        if args.sim_sample:
+            from evtjax.replay import format_sim_report
+
+            print(format_sim_report(report["sim_to_real"]))

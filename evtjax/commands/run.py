@@ -1,0 +1,85 @@
+"""`evtjax run`: a study file into a results directory (resumable), then its report."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from evtjax.errors import EvtjaxError
+
+
+def add(sub) -> None:
+    p = sub.add_parser("run", help="run a study (TOML) into a results directory, then report")
+    p.add_argument("study", type=Path, help="the study file, e.g. studies/quick.toml")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="results directory; an existing one is resumed from its finished chunks",
+    )
+    p.add_argument(
+        "--chunks", metavar="A:B", help="run only chunks A..B-1 (half-open, like a slice)"
+    )
+    p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def run(args) -> None:
+    from evtjax.report import write_report
+    from evtjax.study import (
+        check_run_dir,
+        is_complete,
+        load_studies,
+        locked,
+        parse_chunks,
+        run_study,
+    )
+
+    studies = load_studies(args.study)  # the whole file is validated before anything is written
+    suite = studies[0].part
+    if suite and args.chunks is not None:
+        raise EvtjaxError(
+            f"{args.study}: --chunks applies to single studies, not to a file of parts"
+        )
+    ranges = [parse_chunks(args.chunks, study.n_chunks) for study in studies]
+    complete = True
+    fresh = []
+    # The lock also proves --out writable before the first chunk is computed.
+    with locked(args.out):
+        for study in studies:
+            check_run_dir(study, args.out / study.name if suite else args.out)
+        if suite:
+            from evtjax.study import write_suite_index
+
+            write_suite_index(args.out, studies)
+        for study, chunks in zip(studies, ranges, strict=True):
+            out = args.out / study.name if suite else args.out
+            clipped = (
+                f" (chunk_size {study.chunk_size_requested} clipped to the trials)"
+                if study.chunk_size_requested not in (None, study.chunk_size)
+                else ""
+            )
+            print(
+                f"study {study.name}: {study.experiment}, {len(study.objects)} objects x "
+                f"{study.trials} trials, {study.n_chunks} chunks of {study.chunk_size}{clipped}",
+                file=sys.stderr,
+            )
+            manifest = run_study(
+                study,
+                out,
+                chunks=chunks,
+                progress=not args.quiet,
+                on_repair=lambda line: print(line, file=sys.stderr),
+            )
+            done = len(manifest["chunks_done"])
+            complete &= is_complete(manifest)
+            print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
+            if suite and not args.no_report and done:
+                write_report(out)
+                fresh.append(out)
+        if not args.no_report:
+            path = write_report(args.out, fresh_parts=tuple(fresh))
+            note = "" if complete else " (partial: not every chunk is done)"
+            print(f"wrote {path}{note}", file=sys.stderr)

@@ -1,0 +1,213 @@
+"""The house itself: imports point down a list of layers and never circle (imports inside
+functions count), each geometric operation is defined once (in evtjax/geometry.py), and a plain
+`pip install .` (a wheel, not the source tree) finds its assets, lists the objects and runs a
+study from another directory."""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "evtjax"
+ROOT = PACKAGE.parent
+
+# Bottom to top: a module may import its own layer (without a circle) and the layers below.
+LAYERS = (
+    ("errors", "types", "geometry", "schema"),
+    ("objects", "stats"),
+    ("region", "perception", "scene"),
+    ("voting", "physics"),
+    ("estimate",),
+    ("baselines", "translate", "replay"),
+    ("experiments",),
+    ("study",),
+    ("report",),
+    ("commands",),
+    ("cli",),
+)
+LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def _imports(path: Path, modules: dict[str, Path]) -> list[tuple[int, str]]:
+    """(line, module) of every evtjax import in the file, at any depth (inside functions too)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        for name in names:
+            if name in modules:
+                found.append((node.lineno, name))
+    return found
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    return LAYER[parts[1]] if len(parts) > 1 else -1
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {m: {n for _, n in _imports(p, modules) if n != m} for m, p in modules.items()}
+
+
+def test_every_module_has_a_layer():
+    missing = sorted({m.split(".")[1] for m in _modules() if "." in m} - set(LAYER))
+    assert not missing, f"modules without a layer in LAYERS: {missing}"
+
+
+def test_no_upward_imports():
+    modules = _modules()
+    upward = []
+    for module, path in modules.items():
+        if module == "evtjax":
+            continue
+        for line, target in _imports(path, modules):
+            if target != "evtjax" and _layer(target) > _layer(module):
+                upward.append(f"{path.relative_to(ROOT)}:{line} {module} -> {target}")
+    assert not upward, "\n".join(upward)
+
+
+def test_no_import_cycles():
+    graph = _graph()
+    # A package imports its own __init__ when a submodule is imported: not an edge back.
+    for m in graph:
+        graph[m] = {n for n in graph[m] if not m.startswith(n + ".")}
+    state: dict[str, int] = {}
+    stack: list[str] = []
+    cycles = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == 1:
+                cycles.append(stack[stack.index(n) :] + [n])
+            elif n not in state:
+                visit(n)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
+
+
+# Names the copies of each operation had (and the one definition has) across the package.
+GEOMETRY = {
+    "rotate": {"rotate", "_rotate"},
+    "cross": {"cross", "cross2", "_cross"},
+    "signed area": {"signed_area", "_signed_area", "_polygon_area", "polygon_area"},
+    "point in polygon": {"point_in_polygon", "_inside_polygon", "inside_polygon"},
+    "projection onto the outline": {"nearest_segment", "project_to_outline", "project"},
+    "turning angle": {"turning_angles"},
+    "corner test": {"corners", "outline_corners", "_strict_corners"},
+    "arc-length parametrisation": {"Outline", "Boundary", "boundary_at", "arc_starts"},
+}
+# Thin methods that hand the work to geometry (a name, not a second definition).
+DELEGATES = {("evtjax/objects.py", "corners"), ("evtjax/geometry.py", "project")}
+
+
+def _is_cross_product(node: ast.AST) -> bool:
+    """`a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]` written out."""
+
+    def index(sub) -> int | None:
+        s = sub.slice
+        if isinstance(s, ast.Tuple):
+            s = s.elts[-1]
+        return s.value if isinstance(s, ast.Constant) else None
+
+    if not (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub)):
+        return False
+    terms = (node.left, node.right)
+    if not all(isinstance(t, ast.BinOp) and isinstance(t.op, ast.Mult) for t in terms):
+        return False
+    factors = [f for t in terms for f in (t.left, t.right)]
+    if not all(isinstance(f, ast.Subscript) for f in factors):
+        return False
+    return [index(f) for f in factors] == [0, 1, 1, 0]
+
+
+def test_each_geometric_operation_is_defined_once():
+    where: dict[str, list[str]] = {op: [] for op in GEOMETRY}
+    inline = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.ClassDef):
+                for op, names in GEOMETRY.items():
+                    if node.name in names and (rel, node.name) not in DELEGATES:
+                        where[op].append(f"{rel}:{node.lineno} {node.name}")
+            if rel != "evtjax/geometry.py" and _is_cross_product(node):
+                inline.append(f"{rel}:{node.lineno}")
+    twice = {op: places for op, places in where.items() if len(places) != 1}
+    assert not twice, twice
+    assert all(p[0].startswith("evtjax/geometry.py") for p in where.values()), where
+    assert not inline, f"cross products written out instead of geometry.cross: {inline}"
+
+
+TINY_STUDY = """
+name = "tiny"
+experiment = "single_push"
+objects = ["rectangle"]
+trials = 4
+chunk_size = 4
+[physics]
+engine = "mvt"
+"""
+
+
+def test_wheel_installs_and_runs_from_elsewhere(tmp_path):
+    """A wheel of the tree (not the source) installed into a folder of its own, run from another
+    folder with only that on the path (the venv's interpreter brings the dependencies): it finds
+    the assets, lists the objects and runs a study."""
+    wheels, target, work = tmp_path / "wheels", tmp_path / "site", tmp_path / "work"
+    work.mkdir()
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run([*pip, "wheel", "--no-deps", str(ROOT), "-w", str(wheels)], check=True)
+    (wheel,) = wheels.glob("evtjax-*.whl")
+    subprocess.run([*pip, "install", "--no-deps", "--target", str(target), str(wheel)], check=True)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(target)}
+
+    def evtjax(*argv):
+        return subprocess.run(
+            [sys.executable, "-m", "evtjax.cli", *argv],
+            cwd=work,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+
+    where = subprocess.run(
+        [sys.executable, "-c", "import evtjax; print(evtjax.__file__)"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert where.stdout.strip().startswith(str(target)), where.stdout
+    listed = evtjax("objects", "--json")
+    assert listed.returncode == 0, listed.stderr
+    assert '"rectangle"' in listed.stdout and '"mit-hex"' in listed.stdout
+    (work / "tiny.toml").write_text(TINY_STUDY)
+    ran = evtjax("run", "tiny.toml", "--out", "out", "--quiet")
+    assert ran.returncode == 0, ran.stderr
+    assert (work / "out" / "results.parquet").is_file() and (work / "out" / "report.md").is_file()
