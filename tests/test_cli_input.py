@@ -102,16 +102,14 @@ def no_work(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("work started before the input was checked")
 
-    import evtjax.commands.estimate
-    import evtjax.commands.translate
+    import evtjax.commands.trial
     import evtjax.physics
     import evtjax.study
 
     monkeypatch.setattr(evtjax.study, "_run_chunk", forbidden)
     monkeypatch.setattr(evtjax.physics, "push", forbidden)
-    monkeypatch.setattr(evtjax.commands.estimate, "run_single_estimate", forbidden)
-    monkeypatch.setattr(evtjax.commands.translate, "run_single_estimate", forbidden)
-    monkeypatch.setattr(evtjax.commands.translate, "run_translate", forbidden)
+    monkeypatch.setattr(evtjax.commands.trial, "run_single_estimate", forbidden)
+    monkeypatch.setattr(evtjax.commands.trial, "run_translate", forbidden)
 
 
 class Ctx:

@@ -3,3 +3,4 @@ turns them into typed configs, calls the library and prints. Nothing below this 
 argparse Namespace, and the library never prints."""
 
 COMMANDS = ("objects", "estimate", "run", "report", "merge", "replay", "push", "translate", "bench")
+# (commands.flags and commands.trial are shared helpers, not subcommands.)

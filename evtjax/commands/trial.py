@@ -1,0 +1,306 @@
+"""The work behind `evtjax estimate` and `evtjax translate` on one trial, from their flags: the
+true CoM and contact candidates, Algorithm 1 (or a QP baseline), the ZMTEP plan and its
+execution, and the JSON summaries (their keys are an interface). Imported only when one of those
+commands runs, so `evtjax --help` stays quick."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import baselines, physics, region
+from evtjax.commands.flags import true_com
+from evtjax.errors import EvtjaxError, input_error
+from evtjax.estimate import (
+    EstimateConfig,
+    EstimateRecord,
+    initial_regions,
+    json_deg,
+    json_mm,
+    mvt_push_fn,
+    outline_contacts,
+    physics_push_fn,
+    region_outline_mm,
+    run_algorithm1,
+)
+from evtjax.objects import ObjectSpec, get_object
+from evtjax.perception import Camera, perceive
+from evtjax.physics import make_params
+from evtjax.scene import SceneConfig, build_scene
+from evtjax.translate import (
+    Plan,
+    PlanningRegion,
+    StableSet,
+    TranslateConfig,
+    execute_plans,
+    plan_configurations,
+    plan_translation,
+    region_from_json,
+)
+from evtjax.types import Contacts, RegionGrid
+
+
+@dataclasses.dataclass(frozen=True)
+class SingleEstimate:
+    """One trial of `evtjax estimate`: the object, its grid, the true CoM, the record (B = 1)
+    and every intermediate region (T + 1, for plots)."""
+
+    spec: ObjectSpec
+    grid: RegionGrid
+    com: np.ndarray
+    record: EstimateRecord | None  # None for qp-uniform, which keeps no region
+    regions: list
+    contacts: Contacts
+    method: str
+    qp: object = None  # baselines.QPRecord for the QP methods
+
+    def summary(self) -> dict:
+        """The JSON of `evtjax estimate --json` (keys are an interface: keep them). For the QP
+        methods each push's estimate and error are the QP's after that many pushes; qp-uniform
+        keeps no region (area_mm2, contained and region_mm are null / empty)."""
+        if self.record is None:
+            return self._qp_uniform_summary()
+        r = self.record
+        pushes = []
+        for t in np.flatnonzero(r.pushed[0]):
+            pushes.append(
+                _push_json(r, t)
+                | {
+                    "sense": int(r.sense[0, t]),
+                    "area_mm2": round(float(r.area[0, t]) * 1e6, 3),
+                    "estimate_mm": json_mm(r.estimate[0, t]),
+                    "error_mm": round(float(r.error[0, t]) * 1e3, 3),
+                    "contained": bool(r.contained[0, t]),
+                    "finger_contacts": int(r.finger_contacts[0, t]),
+                }
+            )
+        final = jax.tree.map(lambda x: x[0], r.regions)
+        last = pushes[-1] if pushes else None
+        centre = np.asarray(region.centroid(self.grid, final))
+        if self.qp is not None:  # qp-evt: the QP's weighted point, constrained to the region
+            for t, rec in zip(np.flatnonzero(r.pushed[0]), pushes, strict=True):
+                rec["estimate_mm"] = json_mm(self.qp.estimate[0, t])
+                rec["error_mm"] = round(float(self.qp.error[0, t]) * 1e3, 3)
+            centre = self.qp.estimate[0, np.flatnonzero(r.pushed[0])[-1]] if pushes else centre
+        error = float(np.linalg.norm(np.asarray(centre) - self.com)) * 1e3
+        return {
+            "object": self.spec.name,
+            "method": self.method,
+            "true_com_mm": json_mm(self.com),
+            "pushes": pushes,
+            "n_pushes": len(pushes),
+            "region_mm": region_outline_mm(self.grid, final),
+            "area_mm2": last["area_mm2"] if last else round(float(r.initial_area[0]) * 1e6, 3),
+            "estimate_mm": json_mm(centre),
+            "error_mm": round(error, 3),
+            "contained": bool(
+                region.contains(self.grid, final, jnp.asarray(self.com, jnp.float32))
+            ),
+            # The observations contradicted the assumptions at this push (1-based; the region
+            # is the one before it, and the trial stopped there).
+            "inconsistent": bool(r.inconsistent[0]),
+            "inconsistent_at_push": int(r.inconsistent_at[0]) + 1 if r.inconsistent[0] else None,
+        }
+
+    def _qp_uniform_summary(self) -> dict:
+        q = self.qp
+        pushes = []
+        for t in range(q.estimate.shape[1]):
+            pushes.append(
+                _push_json(q, t)
+                | {
+                    "area_mm2": None,
+                    "estimate_mm": json_mm(q.estimate[0, t]),
+                    "error_mm": round(float(q.error[0, t]) * 1e3, 3),
+                    "contained": None,
+                }
+            )
+        return {
+            "object": self.spec.name,
+            "method": self.method,
+            "true_com_mm": json_mm(self.com),
+            "pushes": pushes,
+            "n_pushes": len(pushes),
+            "region_mm": [],
+            "area_mm2": None,
+            "estimate_mm": pushes[-1]["estimate_mm"],
+            "error_mm": pushes[-1]["error_mm"],
+            "contained": None,
+            "inconsistent": None,
+            "inconsistent_at_push": None,
+        }
+
+
+def _push_json(record, t: int) -> dict:
+    """The commanded and actual push t of trial 0 of a record (EstimateRecord or QPRecord)."""
+    dtheta = record.dtheta[0, t]
+    return {
+        "contact_mm": json_mm(record.contact[0, t]),
+        "direction_deg": json_deg(record.direction[0, t]),
+        "actual_contact_mm": json_mm(record.actual_contact[0, t]),
+        "actual_direction_deg": json_deg(record.actual_direction[0, t]),
+        "dtheta_deg": None if not np.isfinite(dtheta) else round(math.degrees(dtheta), 4),
+        "broken": bool(record.broken[0, t]),
+    }
+
+
+def run_single_estimate(args) -> SingleEstimate:
+    """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial."""
+    from evtjax.objects import get_object
+
+    spec = get_object(args.object)
+    com, config_name = true_com(spec, args.com_mm, args.blocks)
+    if args.pushes < 1:
+        raise EvtjaxError(f"--pushes: expected at least 1, got {args.pushes}")
+    key = jax.random.key(args.seed)
+    key_perception, key_pushes = jax.random.split(key)
+    contacts = contact_candidates(args, spec, key_perception)
+    batched = jax.tree.map(lambda x: jnp.asarray(x)[None], contacts)
+    config = EstimateConfig(
+        variant="evt1" if args.method == "evt1" else "band",
+        pushes=args.pushes,
+        d_e=args.d_e_mm * 1e-3,
+        theta_e=math.radians(args.theta_e_deg),
+    )
+    grid = region.make_grid([spec.hull])[0]
+    coms = com[None]
+    if args.engine == "mvt":
+        push_fn = mvt_push_fn(spec, coms, np.array([args.mu_p]))
+    else:
+        scene = build_scene(spec, SceneConfig(pressure=args.pressure))
+        params = make_params(
+            spec,
+            1,
+            config=config_name,
+            com=coms,
+            mu_p=args.mu_p,
+            mu_g=args.mu_g,
+            speed=args.speed_mm_s * 1e-3,
+        )
+        push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, args.engine)
+
+    key_qp = jax.random.fold_in(key_pushes, 1)
+    qp_config = baselines.QPConfig(pushes=args.pushes, d_e=config.d_e, theta_e=config.theta_e)
+    if args.method == "qp-uniform":
+        qp = baselines.run_qp_uniform(spec, batched, coms, push_fn, key_qp, qp_config)
+        return SingleEstimate(spec, grid, com, None, [], contacts, args.method, qp)
+    regions = [jax.tree.map(lambda x: x[0], initial_regions(grid, spec, 1))]
+    history = baselines.RegionHistory()
+
+    def on_round(t, r):
+        regions.append(jax.tree.map(lambda x: x[0], r))
+        history(t, r)
+
+    record = run_algorithm1(
+        spec, grid, batched, coms, push_fn, key_pushes, config, on_round=on_round
+    )
+    qp = None
+    if args.method == "qp-evt":
+        qp = baselines.qp_evt(
+            record, history.stacked(config.pushes), grid, spec, coms, key_qp, qp_config
+        )
+    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method, qp)
+
+
+def contact_candidates(args, spec, key):
+    """The contact candidates of `estimate` and `translate`: perceived by the synthetic camera
+    (--px-per-mm), or with --exact-normals on the true outline (bounds widened by the normal's
+    turn within --d-e-mm)."""
+    if args.exact_normals:
+        return outline_contacts(spec, d_e=args.d_e_mm * 1e-3)
+    camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
+    return perceive(spec, camera, key, m=64)
+
+
+def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
+    """`evtjax translate`: a CoM region (estimated first, or --region-from), plan, execute.
+    Returns the JSON summary (keys are an interface: keep them) and what --plot draws."""
+    target = np.asarray(args.target_mm, dtype=float)
+    if not np.linalg.norm(target) > 1e-6:
+        raise input_error("command line", "--target-mm", "a displacement of non-zero length")
+    if not args.max_stroke_mm > 0:
+        raise input_error(
+            "command line", "--max-stroke-mm", "a positive number", args.max_stroke_mm
+        )
+    spec = get_object(args.object)
+    com, blocks = true_com(spec, args.com_mm, args.blocks)
+    key_perception, key_pairs = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 5))
+    if args.region_from is not None:
+        region = region_from_json(args.region_from, spec)
+        source = str(args.region_from)
+        contacts = contact_candidates(args, spec, key_perception)
+    else:
+        estimate = run_single_estimate(args)
+        region = PlanningRegion.from_outline(
+            np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
+        )
+        contacts, source = estimate.contacts, "estimate"
+    config = TranslateConfig(
+        limits=args.limits,
+        n_pairs=args.pairs,
+        cosine_threshold=args.cosine_threshold,
+        max_stroke=args.max_stroke_mm * 1e-3,
+    )
+    stable = plan_configurations(spec, contacts, region, key_pairs, mu_p=args.mu_p, config=config)
+    plan = plan_translation(stable, target, config)
+    scene = build_scene(
+        spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
+    )
+    params = physics.make_params(
+        spec,
+        1,
+        config=blocks,
+        com=com,
+        mu_p=args.mu_p,
+        mu_g=args.mu_g,
+        speed=args.speed_mm_s * 1e-3,
+    )
+    engine = physics.default_engine() if args.engine in (None, "mvt") else args.engine
+    result = execute_plans(
+        scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config
+    )
+    n = len(plan.pushes)
+    summary = {
+        "object": spec.name,
+        "target_mm": json_mm(target),
+        "true_com_mm": json_mm(com),
+        "region_source": source,
+        "region_centroid_mm": json_mm(region.centroid),
+        "n_configurations": len(stable),
+        "n_directions": len(stable.directions(config.direction_bin)),
+        "spans_plane": stable.spans_plane,
+        "plan": [
+            {
+                "contacts_mm": json_mm(p.contacts),
+                "direction_deg": json_deg(p.direction),
+                "distance_mm": round(p.distance * 1e3, 3),
+                "width_mm": round(p.width * 1e3, 3),
+                "margin_mm": round(p.margin * 1e3, 3),
+                "friction_condition_ok": p.friction_ok,
+            }
+            for p in plan.pushes
+        ],
+        "n_pushes": n,
+        "friction_condition_ok": all(p.friction_ok for p in plan.pushes),
+        "engine": engine,
+        "speed_mm_s": args.speed_mm_s,
+        "asynchrony_mm": args.asynchrony_mm,
+        "final_pose_mm_deg": [
+            *json_mm(result.pose_end[0, :2]),
+            round(math.degrees(result.pose_end[0, 2]), 3),
+        ],
+        "translation_error_mm": round(float(result.translation_error[0]) * 1e3, 3),
+        "rotation_error_deg": round(math.degrees(float(result.rotation_error[0])), 3),
+        "relative_translation_mm": json_mm(result.relative_translation[0, :n]),
+        "relative_rotation_deg": np.round(np.degrees(result.relative_rotation[0, :n]), 3).tolist(),
+        "touch_asynchrony_mm": [
+            None if not np.isfinite(a) else round(float(a) * 1e3, 3)
+            for a in result.touch_asynchrony[0, :n]
+        ],
+        "broken": bool(result.broken[0]),
+    }
+    return summary, spec, stable, plan
