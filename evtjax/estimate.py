@@ -22,9 +22,8 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-import shapely
 
-from evtjax import region, voting
+from evtjax import geometry, region, voting
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec, reaches_second_contact
 from evtjax.types import Band, Contacts, Region, RegionGrid
@@ -362,15 +361,13 @@ def run_algorithm1(
 def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
     """Pushes decided by the MVT itself (ideal quasi-static pushing, no simulation): the sense is
     the vote of the true friction cone at the actual contact of the true outline."""
-    from evtjax.physics import Boundary
-
-    boundary = Boundary(spec.outline)
+    boundary = spec.boundary
     alpha = np.arctan(np.asarray(mu_p, dtype=float))
 
     def push(contact, direction, offset, turn) -> PushResult:
         s, _ = boundary.project(np.asarray(contact, dtype=float))
-        actual, normal = boundary.point(s + offset)
-        actual_dir = np.asarray(voting.rotate(jnp.asarray(direction), jnp.asarray(turn)))
+        actual, normal, _ = boundary.at(s + offset)
+        actual_dir = np.asarray(geometry.rotate(jnp.asarray(direction), jnp.asarray(turn)))
         sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
         nan = np.full(len(s), np.nan)
         return PushResult(
@@ -389,9 +386,9 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
 
 def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str | None) -> PushFn:
     """Pushes simulated on `scene` with per-trial true parameters `params` ((B,) PushParams)."""
-    from evtjax.physics import Boundary, finger_pushes, push
+    from evtjax.physics import finger_pushes, push
 
-    boundary = Boundary(scene.outline)
+    boundary = geometry.Outline(scene.outline)
     alpha = np.arctan(np.asarray(params.mu_p, dtype=float))
     com = np.asarray(params.com, dtype=float)
 
@@ -404,7 +401,7 @@ def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str
         sense = np.asarray(voting.observed_sense(jnp.asarray(dtheta), theta_pt))
         actual = np.asarray(out.contact, dtype=float)
         actual_dir = np.asarray(out.direction, dtype=float)
-        _, normal = boundary.point(boundary.project(actual)[0])
+        _, normal, _ = boundary.at(boundary.project(actual)[0])
         predicted = jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com)
         return PushResult(
             actual,
@@ -438,134 +435,23 @@ def outline_contacts(
             f"{spec.name}: no contact {corner_margin * 1e3:g} mm clear of its corners"
         )
     pick = arc[np.linspace(0, arc.size, m, endpoint=False).astype(int)]
-    p, n, segment = spec.boundary_at(pick)
+    p, n, segment = spec.boundary.at(pick)
     window = np.linspace(-d_e, d_e, 41)
-    _, n_near, _ = spec.boundary_at((pick[:, None] + window[None]).ravel())
+    _, n_near, _ = spec.boundary.at((pick[:, None] + window[None]).ravel())
     n_near = n_near.reshape(m, len(window), 2)
     turn = np.abs(
-        np.arctan2(
-            n[:, None, 0] * n_near[..., 1] - n[:, None, 1] * n_near[..., 0],
-            np.sum(n[:, None] * n_near, axis=-1),
-        )
+        np.arctan2(geometry.cross(n[:, None], n_near), np.sum(n[:, None] * n_near, axis=-1))
     ).max(axis=1)
     delta = np.maximum(float(delta), turn)
     return Contacts(
         p=jnp.asarray(p, jnp.float32),
         n=jnp.asarray(n, jnp.float32),
-        n_l=jnp.asarray(voting.rotate(jnp.asarray(n), jnp.asarray(delta)), jnp.float32),
-        n_r=jnp.asarray(voting.rotate(jnp.asarray(n), -jnp.asarray(delta)), jnp.float32),
+        n_l=jnp.asarray(geometry.rotate(jnp.asarray(n), jnp.asarray(delta)), jnp.float32),
+        n_r=jnp.asarray(geometry.rotate(jnp.asarray(n), -jnp.asarray(delta)), jnp.float32),
         delta=jnp.asarray(delta, jnp.float32),
         edge_id=jnp.asarray(spec.segment_edge[segment], jnp.int32),
         valid=jnp.ones(m, bool),
     )
-
-
-# ---------------------------------------------------------------------------------------------
-# One estimation from the command line
-
-
-@dataclasses.dataclass(frozen=True)
-class SingleEstimate:
-    """One trial of `evtjax estimate`: the object, its grid, the true CoM, the record (B = 1)
-    and every intermediate region (T + 1, for plots)."""
-
-    spec: ObjectSpec
-    grid: RegionGrid
-    com: np.ndarray
-    record: EstimateRecord | None  # None for qp-uniform, which keeps no region
-    regions: list
-    contacts: Contacts
-    method: str
-    qp: object = None  # baselines.QPRecord for the QP methods
-
-    def summary(self) -> dict:
-        """The JSON of `evtjax estimate --json` (keys are an interface: keep them). For the QP
-        methods each push's estimate and error are the QP's after that many pushes; qp-uniform
-        keeps no region (area_mm2, contained and region_mm are null / empty)."""
-        if self.record is None:
-            return self._qp_uniform_summary()
-        r = self.record
-        pushes = []
-        for t in np.flatnonzero(r.pushed[0]):
-            pushes.append(
-                _push_json(r, t)
-                | {
-                    "sense": int(r.sense[0, t]),
-                    "area_mm2": round(float(r.area[0, t]) * 1e6, 3),
-                    "estimate_mm": json_mm(r.estimate[0, t]),
-                    "error_mm": round(float(r.error[0, t]) * 1e3, 3),
-                    "contained": bool(r.contained[0, t]),
-                    "finger_contacts": int(r.finger_contacts[0, t]),
-                }
-            )
-        final = jax.tree.map(lambda x: x[0], r.regions)
-        last = pushes[-1] if pushes else None
-        centre = np.asarray(region.centroid(self.grid, final))
-        if self.qp is not None:  # qp-evt: the QP's weighted point, constrained to the region
-            for t, rec in zip(np.flatnonzero(r.pushed[0]), pushes, strict=True):
-                rec["estimate_mm"] = json_mm(self.qp.estimate[0, t])
-                rec["error_mm"] = round(float(self.qp.error[0, t]) * 1e3, 3)
-            centre = self.qp.estimate[0, np.flatnonzero(r.pushed[0])[-1]] if pushes else centre
-        error = float(np.linalg.norm(np.asarray(centre) - self.com)) * 1e3
-        return {
-            "object": self.spec.name,
-            "method": self.method,
-            "true_com_mm": json_mm(self.com),
-            "pushes": pushes,
-            "n_pushes": len(pushes),
-            "region_mm": region_outline_mm(self.grid, final),
-            "area_mm2": last["area_mm2"] if last else round(float(r.initial_area[0]) * 1e6, 3),
-            "estimate_mm": json_mm(centre),
-            "error_mm": round(error, 3),
-            "contained": bool(
-                region.contains(self.grid, final, jnp.asarray(self.com, jnp.float32))
-            ),
-            # The observations contradicted the assumptions at this push (1-based; the region
-            # is the one before it, and the trial stopped there).
-            "inconsistent": bool(r.inconsistent[0]),
-            "inconsistent_at_push": int(r.inconsistent_at[0]) + 1 if r.inconsistent[0] else None,
-        }
-
-    def _qp_uniform_summary(self) -> dict:
-        q = self.qp
-        pushes = []
-        for t in range(q.estimate.shape[1]):
-            pushes.append(
-                _push_json(q, t)
-                | {
-                    "area_mm2": None,
-                    "estimate_mm": json_mm(q.estimate[0, t]),
-                    "error_mm": round(float(q.error[0, t]) * 1e3, 3),
-                    "contained": None,
-                }
-            )
-        return {
-            "object": self.spec.name,
-            "method": self.method,
-            "true_com_mm": json_mm(self.com),
-            "pushes": pushes,
-            "n_pushes": len(pushes),
-            "region_mm": [],
-            "area_mm2": None,
-            "estimate_mm": pushes[-1]["estimate_mm"],
-            "error_mm": pushes[-1]["error_mm"],
-            "contained": None,
-            "inconsistent": None,
-            "inconsistent_at_push": None,
-        }
-
-
-def _push_json(record, t: int) -> dict:
-    """The commanded and actual push t of trial 0 of a record (EstimateRecord or QPRecord)."""
-    dtheta = record.dtheta[0, t]
-    return {
-        "contact_mm": json_mm(record.contact[0, t]),
-        "direction_deg": json_deg(record.direction[0, t]),
-        "actual_contact_mm": json_mm(record.actual_contact[0, t]),
-        "actual_direction_deg": json_deg(record.actual_direction[0, t]),
-        "dtheta_deg": None if not np.isfinite(dtheta) else round(math.degrees(dtheta), 4),
-        "broken": bool(record.broken[0, t]),
-    }
 
 
 def json_mm(value) -> list:
@@ -586,87 +472,3 @@ def region_outline_mm(grid: RegionGrid, a_com: Region) -> list[list[float]]:
     piece = max(getattr(geometry, "geoms", [geometry]), key=lambda g: g.area)
     ring = np.asarray(piece.simplify(0.0).exterior.coords)[:-1]
     return [[round(x * 1e3, 3), round(y * 1e3, 3)] for x, y in ring]
-
-
-def run_single_estimate(args) -> SingleEstimate:
-    """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial."""
-    from evtjax.objects import get_object
-    from evtjax.perception import Camera, perceive
-
-    spec = get_object(args.object)
-    config_name = args.blocks
-    if args.com_mm is not None:
-        com = np.asarray(args.com_mm, dtype=float)
-        if not spec.polygon.convex_hull.buffer(1e-9).contains(shapely.Point(com)):
-            raise EvtjaxError(
-                f"--com-mm: expected a point inside the convex hull of {spec.name}, "
-                f"got ({com[0] * 1e3:.1f}, {com[1] * 1e3:.1f}) mm"
-            )
-    elif config_name is not None:
-        if config_name not in spec.configs:
-            raise EvtjaxError(
-                f"--blocks: {spec.name} has no lead-block configuration {config_name}"
-            )
-        com = spec.mass_properties(config_name).com_xy
-    else:
-        com = spec.mass_properties("A" if "A" in spec.configs else None).com_xy
-        config_name = "A" if "A" in spec.configs else None
-    if args.pushes < 1:
-        raise EvtjaxError(f"--pushes: expected at least 1, got {args.pushes}")
-    key = jax.random.key(args.seed)
-    key_perception, key_pushes = jax.random.split(key)
-    if args.exact_normals:
-        contacts = outline_contacts(spec, d_e=args.d_e_mm * 1e-3)
-    else:
-        camera = Camera.fit(spec, px_per_m=args.px_per_mm * 1e3)
-        contacts = perceive(spec, camera, key_perception, m=64)
-    batched = jax.tree.map(lambda x: jnp.asarray(x)[None], contacts)
-    config = EstimateConfig(
-        variant="evt1" if args.method == "evt1" else "band",
-        pushes=args.pushes,
-        d_e=args.d_e_mm * 1e-3,
-        theta_e=math.radians(args.theta_e_deg),
-    )
-    grid = region.make_grid([spec.hull])[0]
-    coms = com[None]
-    if args.engine == "mvt":
-        push_fn = mvt_push_fn(spec, coms, np.array([args.mu_p]))
-    else:
-        from evtjax.physics import make_params
-        from evtjax.scene import SceneConfig, build_scene
-
-        scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-        params = make_params(
-            spec,
-            1,
-            config=config_name if args.com_mm is None else None,
-            com=coms,
-            mu_p=args.mu_p,
-            mu_g=args.mu_g,
-            speed=args.speed_mm_s * 1e-3,
-        )
-        push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, args.engine)
-
-    from evtjax import baselines
-
-    key_qp = jax.random.fold_in(key_pushes, 1)
-    qp_config = baselines.QPConfig(pushes=args.pushes, d_e=config.d_e, theta_e=config.theta_e)
-    if args.method == "qp-uniform":
-        qp = baselines.run_qp_uniform(spec, batched, coms, push_fn, key_qp, qp_config)
-        return SingleEstimate(spec, grid, com, None, [], contacts, args.method, qp)
-    regions = [jax.tree.map(lambda x: x[0], initial_regions(grid, spec, 1))]
-    history = baselines.RegionHistory()
-
-    def on_round(t, r):
-        regions.append(jax.tree.map(lambda x: x[0], r))
-        history(t, r)
-
-    record = run_algorithm1(
-        spec, grid, batched, coms, push_fn, key_pushes, config, on_round=on_round
-    )
-    qp = None
-    if args.method == "qp-evt":
-        qp = baselines.qp_evt(
-            record, history.stacked(config.pushes), grid, spec, coms, key_qp, qp_config
-        )
-    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method, qp)

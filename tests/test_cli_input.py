@@ -102,15 +102,14 @@ def no_work(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("work started before the input was checked")
 
-    import evtjax.estimate
+    import evtjax.commands.trial
     import evtjax.physics
     import evtjax.study
-    import evtjax.translate
 
     monkeypatch.setattr(evtjax.study, "_run_chunk", forbidden)
     monkeypatch.setattr(evtjax.physics, "push", forbidden)
-    monkeypatch.setattr(evtjax.estimate, "run_single_estimate", forbidden)
-    monkeypatch.setattr(evtjax.translate, "run_cli", forbidden)
+    monkeypatch.setattr(evtjax.commands.trial, "run_single_estimate", forbidden)
+    monkeypatch.setattr(evtjax.commands.trial, "run_translate", forbidden)
 
 
 class Ctx:

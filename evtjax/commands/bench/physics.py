@@ -15,7 +15,7 @@ import time
 
 
 def add_arguments(parser) -> None:
-    from evtjax.cli import count, count_list, distance_mm, speed_mm_s
+    from evtjax.commands.flags import count, count_list, distance_mm, speed_mm_s
 
     parser.add_argument("--object", default="rectangle", help="object name (default rectangle)")
     parser.add_argument("--pressure", choices=("pads", "corners"), default="pads")
@@ -59,7 +59,7 @@ def run(args) -> None:
     import numpy as np
 
     from evtjax import physics
-    from evtjax.cli import print_json
+    from evtjax.commands.flags import print_json
     from evtjax.objects import get_object
     from evtjax.scene import SceneConfig, build_scene
 
@@ -91,7 +91,7 @@ def run(args) -> None:
     def batch_of(n):
         offsets = np.linspace(-15e-3, 15e-3, n) if n > 1 else np.zeros(1)
         y = spec.outline[:, 1].min()
-        contact, _ = zip(*(physics.project_to_outline(scene, [x, y]) for x in offsets), strict=True)
+        contact, _ = zip(*(physics.snap_to_outline(scene, [x, y]) for x in offsets), strict=True)
         params = physics.make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
         pushes = physics.finger_pushes(
             np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3

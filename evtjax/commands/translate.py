@@ -1,0 +1,113 @@
+"""`evtjax translate`: a CoM region (estimated first, or read with --region-from), modified-ZMTEP
+plans towards --target-mm, and their execution with the two-finger pusher."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from evtjax.commands.flags import (
+    TARGET_LIMIT_MM,
+    add_estimate_flags,
+    count,
+    number,
+    png_path,
+    point_mm,
+    print_json,
+    readable_file,
+)
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "translate",
+        help="estimate the CoM region (or read one), plan pure translations with the modified "
+        "ZMTEP and execute them with the two-finger pusher",
+        description="Estimates the CoM region with `evtjax estimate`'s flags (unless "
+        "--region-from gives one), plans one or two two-finger pushes to --target-mm, and "
+        "executes them in simulation (--engine mvt: estimate with the MVT, execute with the "
+        "default simulator). --speed-mm-s and --mu-p apply to both stages.",
+    )
+    add_estimate_flags(p)
+    p.add_argument(
+        "--target-mm",
+        type=point_mm(TARGET_LIMIT_MM, length=True),
+        required=True,
+        metavar="DX,DY",
+        help="target displacement of the object, in O at its canonical pose",
+    )
+    p.add_argument(
+        "--region-from",
+        type=Path,
+        metavar="FILE",
+        help="take the CoM region from this JSON's region_mm (e.g. `evtjax estimate --json`) "
+        "instead of estimating it",
+    )
+    p.add_argument(
+        "--asynchrony-mm",
+        type=number("a finger asynchrony", -20.0, 20.0, unit="mm"),
+        default=0.0,
+        help="finger 1 touches this much finger travel after finger 0, [-20, 20] (default 0)",
+    )
+    p.add_argument(
+        "--max-stroke-mm",
+        type=number("a jaw opening", 10.0, 500.0, unit="mm"),
+        default=85.0,
+        help="widest jaw opening, [10, 500] mm (default 85)",
+    )
+    p.add_argument(
+        "--cosine-threshold",
+        type=number("a cosine threshold (1 - cos)", 0.0, 1.0),
+        default=0.005,
+        help="one push when a stable direction is this close to the target (1 - cos), [0, 1]",
+    )
+    p.add_argument(
+        "--pairs",
+        type=count("contact pairs", 1, 1 << 16),
+        default=4096,
+        help="contact pairs to evaluate, 1-65536",
+    )
+    p.add_argument(
+        "--limits",
+        choices=("normal", "friction"),
+        default="normal",
+        help="force limits: the normal bounds (paper) or the friction cone narrowed by delta",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", type=Path, metavar="FILE", help="draw the directions and plan (PNG)")
+    p.set_defaults(run=run)
+
+
+def run(args) -> None:
+    from evtjax.objects import get_object
+
+    get_object(args.object)
+    if args.region_from is not None:
+        readable_file(args.region_from, "region file (--region-from)")
+    plot = None if args.plot is None else png_path(args.plot, "--plot")
+    from evtjax.commands import trial
+    from evtjax.report import plot_translation
+
+    summary, spec, stable, plan = trial.run_translate(args)
+    if plot is not None:
+        plot_translation(spec, stable, plan, plot)
+        print(f"wrote {plot}", file=sys.stderr)
+    if args.json:
+        print_json(summary)
+        return
+    print(
+        f"{spec.name}: target ({summary['target_mm'][0]:.1f}, {summary['target_mm'][1]:.1f}) mm, "
+        f"{summary['n_configurations']} stable configurations, {summary['n_directions']} "
+        f"directions, spans R^2: {summary['spans_plane']}"
+    )
+    for i, push in enumerate(summary["plan"]):
+        print(
+            f"  push {i + 1}: {push['direction_deg']:7.1f} deg, {push['distance_mm']:6.1f} mm, "
+            f"stroke {push['width_mm']:.1f} mm, Eq. 5 {push['friction_condition_ok']}; relative "
+            f"to the pusher {summary['relative_translation_mm'][i]:.2f} mm, "
+            f"{summary['relative_rotation_deg'][i]:+.2f} deg"
+        )
+    print(
+        f"  against the target: {summary['translation_error_mm']:.2f} mm, "
+        f"{summary['rotation_error_deg']:+.2f} deg"
+    )
