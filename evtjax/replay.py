@@ -837,8 +837,8 @@ def simulate_real(
     ((G, K, 2) m, in O) of the simulation, `broken`, and the real `dtheta_real` (K,) and
     `displacement_real` (K, 2).
     """
-    from evtjax import physics
-    from evtjax.scene import SceneConfig, build_scene
+    from evtjax.sim.push import finger_pushes, make_params, push
+    from evtjax.sim.scene import SceneConfig, build_scene
 
     p = replay.pushes
     scene = build_scene(replay.spec, SceneConfig(pressure=pressure, finger_radius=TIP_RADIUS_M))
@@ -851,7 +851,7 @@ def simulate_real(
     distance = np.asarray(p.travel, dtype=float)[index] - np.maximum(gap - TIP_RADIUS_M, 0.0)
     speed = np.asarray(p.speed, dtype=float)[index]
     tile = lambda x: np.concatenate([x] * len(grid))  # noqa: E731
-    params = physics.make_params(
+    params = make_params(
         replay.spec,
         k * len(grid),
         com=np.zeros(2),
@@ -859,8 +859,8 @@ def simulate_real(
         mu_g=np.repeat([g[1] for g in grid], k),
         speed=tile(speed),
     )
-    pushes = physics.finger_pushes(tile(contact), tile(direction), distance=tile(distance))
-    out = physics.push(scene, params, pushes, engine=engine)
+    pushes = finger_pushes(tile(contact), tile(direction), distance=tile(distance))
+    out = push(scene, params, pushes, engine=engine)
     shape = (len(grid), k)
     return {
         "grid": grid,

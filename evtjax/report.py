@@ -363,7 +363,7 @@ def _methods(results: dict) -> list[str]:
 
 
 def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
-    """Why the true CoM was first cut away (experiments.loss_causes), per method and category,
+    """Why the true CoM was first cut away (experiments.com_estimation.loss_causes), per method and category,
     with the pushes that touched two walls at once and the undecided (translation) pushes."""
     methods = [m for m in methods if f"{m}_lost_cause" in r]
     if not methods:

@@ -34,7 +34,7 @@ import jax
 import numpy as np
 
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.experiments import EXPERIMENTS
+from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
 from evtjax.schema import Field, Study, chunk_key, param_key
 

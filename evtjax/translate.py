@@ -1,6 +1,6 @@
 """Pure translation with the modified ZMTEP (Sec. IV, Eq. 5 and 6): two-edge-contact
 configurations from perceived contacts and a CoM region, the stable pushing directions, one- or
-two-push plans, and their execution with the two-finger pusher (evtjax.physics.push_jaw).
+two-push plans, and their execution with the two-finger pusher (evtjax.sim.push.push_jaw).
 
     region = PlanningRegion.from_outline(vertices)                     # e.g. estimate's region_mm
     stable = plan_configurations(spec, contacts, region, key, mu_p=0.8)  # StableSet
@@ -543,9 +543,10 @@ def execute_plans(
     their contacts along n_d and move together at each trial's `params.speed`.
 
     asynchrony: () or (B,) m, how much later finger 1 touches than finger 0 (the failure mode
-    of Sec. VII). engine: "mujoco" or "mjx" (default physics.default_engine()).
+    of Sec. VII). engine: "mujoco" or "mjx" (default sim.engines.default_engine()).
     """
-    from evtjax import physics
+    from evtjax.sim.config import PushConfig
+    from evtjax.sim.push import push_jaw
     from evtjax.types import JawPush
 
     batch = len(plans)
@@ -555,7 +556,7 @@ def execute_plans(
     rel_t, rel_r, async_, touched = nan2(), nan2(), nan2(), np.zeros((batch, 2, 2), bool)
     broken = np.zeros(batch, bool)
     n_pushes = np.array([len(p.pushes) for p in plans])
-    push_config = physics.PushConfig(gap=config.approach)
+    push_config = PushConfig(gap=config.approach)
     for k in range(int(n_pushes.max())):
         index = np.flatnonzero(n_pushes > k)
         steps = [plans[i].pushes[k] for i in index]
@@ -566,9 +567,7 @@ def execute_plans(
             asynchrony=jnp.asarray(asynchrony[index]),
             pose=jnp.asarray(pose[index]),
         )
-        out = physics.push_jaw(
-            scene, _subset(params, index), pushes, engine=engine, config=push_config
-        )
+        out = push_jaw(scene, _subset(params, index), pushes, engine=engine, config=push_config)
         start = pose[index]
         pose[index] = np.asarray(out.pose_end, dtype=float)
         theta0 = start[:, 2]

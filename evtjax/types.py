@@ -94,7 +94,7 @@ class NormalBounds:
 
 # --- physics ---------------------------------------------------------------------------------
 # The true quantities of a trial (what the simulation uses, never what an algorithm assumes), the
-# pushes, and their outcomes. evtjax.physics takes and returns them with a leading batch axis (B,).
+# pushes, and their outcomes. evtjax.sim.push takes and returns them with a leading batch axis (B,).
 
 
 @jax.tree_util.register_dataclass
@@ -164,7 +164,7 @@ class JawPush:
 @dataclasses.dataclass(frozen=True)
 class PushOutcome:
     """Outcome of a single-finger push (DESIGN.md "Physics"; thresholds in
-    physics.OutcomeThresholds), read at the end of the rollout, after the finger has stopped.
+    sim.config.OutcomeThresholds), read at the end of the rollout, after the finger has stopped.
 
     dtheta: () rad, the object's rotation (counter-clockwise positive, unwrapped).
     displacement: (2,) m, motion of the object-frame origin (in O at the start pose).

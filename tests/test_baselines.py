@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 import shapely
 
-from evtjax import baselines, region
-from evtjax.estimate import EstimateConfig, outline_contacts, physics_push_fn
+from evtjax import region
+from evtjax.estimate import baselines
+from evtjax.estimate.algorithm1 import EstimateConfig
+from evtjax.estimate.contacts import outline_contacts
+from evtjax.estimate.push_sources import physics_push_fn
 from evtjax.objects import get_object
 
 SYNTHETIC_TOL = 0.2e-3  # m, estimate vs the closed-form CoM (the Tikhonov term biases slightly)
@@ -196,8 +199,8 @@ MU_P, MU_G = 0.5, 0.4
 
 @pytest.fixture(scope="module")
 def simulated():
-    from evtjax.physics import make_params
-    from evtjax.scene import SceneConfig, build_scene
+    from evtjax.sim.push import make_params
+    from evtjax.sim.scene import SceneConfig, build_scene
 
     out = {}
     for name, config in CASES:

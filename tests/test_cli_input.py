@@ -103,11 +103,12 @@ def no_work(monkeypatch):
         raise AssertionError("work started before the input was checked")
 
     import evtjax.commands.trial
-    import evtjax.physics
+    import evtjax.sim.push
     import evtjax.study
 
     monkeypatch.setattr(evtjax.study, "_run_chunk", forbidden)
-    monkeypatch.setattr(evtjax.physics, "push", forbidden)
+    # Every push (finger or jaw) simulates through sim.push.simulate, however it was imported.
+    monkeypatch.setattr(evtjax.sim.push, "simulate", forbidden)
     monkeypatch.setattr(evtjax.commands.trial, "run_single_estimate", forbidden)
     monkeypatch.setattr(evtjax.commands.trial, "run_translate", forbidden)
 

@@ -13,14 +13,9 @@ import pytest
 
 from evtjax import region
 from evtjax.cli import main
-from evtjax.estimate import (
-    EstimateConfig,
-    choose_pushes,
-    mvt_push_fn,
-    outline_contacts,
-    physics_push_fn,
-    run_algorithm1,
-)
+from evtjax.estimate.algorithm1 import EstimateConfig, choose_pushes, run_algorithm1
+from evtjax.estimate.contacts import outline_contacts
+from evtjax.estimate.push_sources import mvt_push_fn, physics_push_fn
 from evtjax.objects import PAPER_OBJECTS, get_object
 
 N_IDEAL = 48  # trials per object with the ideal-MVT engine
@@ -152,8 +147,8 @@ def test_paper_settings_high_friction_convex_polygons():
     settings (8 pushes of 5 cm, d_e 2 mm, theta_e 3 deg, theta_PT 1 deg), mu_p 0.8: the true CoM
     stays contained and the mean error after 8 pushes on the convex polygons is at most 5 mm.
     N = 3 objects x 3 lead-block configurations, seed 1 (measured: see the printed mean)."""
-    from evtjax.physics import make_params
-    from evtjax.scene import SceneConfig, build_scene
+    from evtjax.sim.push import make_params
+    from evtjax.sim.scene import SceneConfig, build_scene
 
     errors = []
     for name in ("rectangle", "triangle", "hexagon"):

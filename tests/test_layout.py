@@ -9,6 +9,7 @@ import ast
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "evtjax"
@@ -19,9 +20,9 @@ LAYERS = (
     ("errors", "types", "geometry", "schema"),
     ("objects", "stats"),
     ("region", "perception", "scene"),
-    ("voting", "physics"),
+    ("voting", "sim"),
     ("estimate",),
-    ("baselines", "translate", "replay"),
+    ("translate", "replay"),
     ("experiments",),
     ("study",),
     ("report",),
@@ -29,6 +30,21 @@ LAYERS = (
     ("cli",),
 )
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
+# Inside a stage package the modules read top-down, like MJX's _src: each imports only the ones
+# listed before it (the package's __init__ imports none of them).
+STAGES = {
+    "sim": ("compiled", "config", "scene", "engines", "outcome", "push", "solver_study"),
+    "experiments": (
+        "base",
+        "single_push",
+        "com_estimation",
+        "zmtep",
+        "translation",
+        "friction_condition",
+        "registry",
+    ),
+    "estimate": ("contacts", "algorithm1", "push_sources", "output", "baselines"),
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -81,6 +97,26 @@ def test_no_upward_imports():
             if target != "evtjax" and _layer(target) > _layer(module):
                 upward.append(f"{path.relative_to(ROOT)}:{line} {module} -> {target}")
     assert not upward, "\n".join(upward)
+
+
+def test_stage_packages_read_top_down():
+    modules = _modules()
+    for stage, order in STAGES.items():
+        found = {m.split(".")[2] for m in modules if m.startswith(f"evtjax.{stage}.")}
+        assert found == set(order), f"{stage}: modules {sorted(found)}, listed {order}"
+        rank = {name: i for i, name in enumerate(order)}
+        upward = []
+        for module, path in modules.items():
+            parts = module.split(".")
+            if parts[:2] != ["evtjax", stage]:
+                continue
+            for line, target in _imports(path, modules):
+                t = target.split(".")
+                if t[:2] != ["evtjax", stage] or (len(t) == 2 and len(parts) > 2):
+                    continue  # `from evtjax.<stage> import <module>` names the package too
+                if len(parts) == 2 or rank[t[2]] >= rank[parts[2]]:
+                    upward.append(f"{path.relative_to(ROOT)}:{line} {module} -> {target}")
+        assert not upward, "\n".join(upward)
 
 
 def test_no_import_cycles():
@@ -171,6 +207,14 @@ chunk_size = 4
 [physics]
 engine = "mvt"
 """
+
+
+def test_every_package_travels_in_the_wheel():
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {".".join(p.parent.relative_to(ROOT).parts) for p in PACKAGE.rglob("__init__.py")}
+    assert found <= listed, f"packages missing from pyproject's [tool.setuptools]: {found - listed}"
 
 
 def test_wheel_installs_and_runs_from_elsewhere(tmp_path):

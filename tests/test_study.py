@@ -242,7 +242,7 @@ SMOKE = {
 @pytest.mark.parametrize("experiment", sorted(SMOKE))
 def test_every_experiment_runs_with_physics_and_reports(experiment, tmp_path):
     """Smoke test: every experiment, two trials of a hexagon with the simulator, a report."""
-    from evtjax.experiments import EXPERIMENTS
+    from evtjax.experiments.registry import EXPERIMENTS
 
     assert set(SMOKE) == set(EXPERIMENTS)
     path = tmp_path / "smoke.toml"

@@ -17,12 +17,13 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString, Point, Polygon
 
-from evtjax import physics, translate
+from evtjax import translate
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
-from evtjax.estimate import outline_contacts
+from evtjax.estimate.contacts import outline_contacts
 from evtjax.objects import get_object
-from evtjax.scene import SceneConfig, build_scene
+from evtjax.sim.push import make_params
+from evtjax.sim.scene import SceneConfig, build_scene
 
 DELTA = math.radians(12.0)
 MU_P = 0.8
@@ -263,7 +264,7 @@ def test_planned_translations_reach_the_target(setup, jaw_scene):
                 speeds.append(speed)
     n_pushes = np.array([len(p.pushes) for p in plans])
     assert set(n_pushes) == {1, 2}
-    params = physics.make_params(
+    params = make_params(
         spec, len(plans), config="A", com=com, mu_p=MU_P, mu_g=MU_G, speed=np.array(speeds)
     )
     result = translate.execute_plans(jaw_scene, params, plans, engine="mujoco")
@@ -319,7 +320,7 @@ def test_violating_configuration_rotates_more(setup, jaw_scene):
         translate.Plan(0.06 * bad, (violating,)),
         translate.Plan(0.06 * d0, (push,)),
     ]
-    params = physics.make_params(spec, 3, config="A", com=com, mu_p=MU_P, mu_g=MU_G, speed=0.03)
+    params = make_params(spec, 3, config="A", com=com, mu_p=MU_P, mu_g=MU_G, speed=0.03)
     result = translate.execute_plans(
         jaw_scene, params, plans, asynchrony=np.array([0.0, 0.0, 3e-3]), engine="mujoco"
     )

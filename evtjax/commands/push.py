@@ -69,22 +69,23 @@ def add(sub) -> None:
 def run(args) -> None:
     import numpy as np
 
-    from evtjax import physics
     from evtjax.objects import get_object
-    from evtjax.scene import SceneConfig, build_scene
+    from evtjax.sim.engines import default_engine
+    from evtjax.sim.push import finger_pushes, make_params, push, snap_to_outline
+    from evtjax.sim.scene import SceneConfig, build_scene
 
     spec = get_object(args.object)
     true_com(spec, None, args.config, flag="--config")  # refuses a configuration it lacks
     # The CoM is --com-mm or the origin; --config gives the mass and inertia only.
     com, _ = true_com(spec, args.com_mm, None, default=None)
     scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-    contact, normal = physics.snap_to_outline(scene, args.contact_mm)
+    contact, normal = snap_to_outline(scene, args.contact_mm)
     if args.direction_deg is None:
         direction = normal
     else:
         a = math.radians(args.direction_deg)
         direction = np.array([math.cos(a), math.sin(a)])
-    params = physics.make_params(
+    params = make_params(
         spec,
         1,
         config=args.config,
@@ -93,9 +94,9 @@ def run(args) -> None:
         mu_g=args.mu_g,
         speed=args.speed_mm_s * 1e-3,
     )
-    pushes = physics.finger_pushes(contact[None], direction[None], distance=args.distance_mm * 1e-3)
-    engine = args.engine or physics.default_engine()
-    out = physics.push(scene, params, pushes, engine=engine)
+    pushes = finger_pushes(contact[None], direction[None], distance=args.distance_mm * 1e-3)
+    engine = args.engine or default_engine()
+    out = push(scene, params, pushes, engine=engine)
     row = {
         "object": spec.name,
         "engine": engine,

@@ -12,25 +12,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import baselines, physics, region
+from evtjax import region
 from evtjax.commands.flags import true_com
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.estimate import (
+from evtjax.estimate import baselines
+from evtjax.estimate.algorithm1 import (
     EstimateConfig,
     EstimateRecord,
     initial_regions,
-    json_deg,
-    json_mm,
-    mvt_push_fn,
-    outline_contacts,
-    physics_push_fn,
-    region_outline_mm,
     run_algorithm1,
 )
+from evtjax.estimate.contacts import outline_contacts
+from evtjax.estimate.output import json_deg, json_mm, region_outline_mm
+from evtjax.estimate.push_sources import mvt_push_fn, physics_push_fn
 from evtjax.objects import ObjectSpec, get_object
 from evtjax.perception import Camera, perceive
-from evtjax.physics import make_params
-from evtjax.scene import SceneConfig, build_scene
+from evtjax.sim.engines import default_engine
+from evtjax.sim.push import make_params
+from evtjax.sim.scene import SceneConfig, build_scene
 from evtjax.translate import (
     Plan,
     PlanningRegion,
@@ -250,7 +249,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     scene = build_scene(
         spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
     )
-    params = physics.make_params(
+    params = make_params(
         spec,
         1,
         config=blocks,
@@ -259,7 +258,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         mu_g=args.mu_g,
         speed=args.speed_mm_s * 1e-3,
     )
-    engine = physics.default_engine() if args.engine in (None, "mvt") else args.engine
+    engine = default_engine() if args.engine in (None, "mvt") else args.engine
     result = execute_plans(
         scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config
     )

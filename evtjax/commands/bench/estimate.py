@@ -2,9 +2,10 @@
 
 Both sides do the same round for every trial: split the region by each candidate's band (+C_n)
 into left / inside / right areas, score Eq. 2 + Eq. 4 with the region's minor axis, take the best
-candidate, and update the region for a sense of rotation. The raster side is evtjax.estimate's
-jitted choose/update on B bit-packed regions; the reference does it with shapely 2's vectorised
-functions on polygons, over all trials and candidates at once (the fastest shapely way).
+candidate, and update the region for a sense of rotation. The raster side is
+evtjax.estimate.algorithm1's jitted choose/update on B bit-packed regions; the reference does it
+with shapely 2's vectorised functions on polygons, over all trials and candidates at once (the
+fastest shapely way).
 Physics is excluded.
 """
 
@@ -39,7 +40,8 @@ def _raster_round(spec, batch: int, m: int, repeats: int):
     import numpy as np
 
     from evtjax import region
-    from evtjax.estimate import apply_updates, choose_pushes, initial_regions, outline_contacts
+    from evtjax.estimate.algorithm1 import apply_updates, choose_pushes, initial_regions
+    from evtjax.estimate.contacts import outline_contacts
 
     grid = region.make_grid([spec.hull])[0]
     contacts = outline_contacts(spec, m, delta=math.radians(2.0))
@@ -72,7 +74,7 @@ def _shapely_round(spec, batch: int, m: int, repeats: int):
     import shapely
 
     from evtjax import voting
-    from evtjax.estimate import outline_contacts
+    from evtjax.estimate.contacts import outline_contacts
     from evtjax.objects import polygon_area_moments
 
     contacts = outline_contacts(spec, m, delta=math.radians(2.0))

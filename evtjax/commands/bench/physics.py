@@ -4,7 +4,7 @@ Both engines run the same scene, solver settings and pushes (line offsets spread
 at the centroid), one call per engine and batch size; compiles happen ahead of time inside that
 call and are reported as compile_s, apart from the run time the rates use (for native MuJoCo the
 compile is the outcome reduction's). `--study` prints the timestep and iteration study
-(physics.solver_study) instead.
+(sim.solver_study) instead.
 """
 
 from __future__ import annotations
@@ -58,13 +58,16 @@ def run(args) -> None:
     import jax
     import numpy as np
 
-    from evtjax import physics
     from evtjax.commands.flags import print_json
     from evtjax.objects import get_object
-    from evtjax.scene import SceneConfig, build_scene
+    from evtjax.sim.compiled import COMPILE_SECONDS
+    from evtjax.sim.engines import default_engine
+    from evtjax.sim.push import finger_pushes, make_params, push, rollout_steps, snap_to_outline
+    from evtjax.sim.scene import SceneConfig, build_scene
+    from evtjax.sim.solver_study import STUDY_REFERENCE, solver_study
 
     if args.study:
-        rows = physics.solver_study()
+        rows = solver_study()
         if args.json:
             print_json({"solver_study": rows})
             return
@@ -79,10 +82,7 @@ def run(args) -> None:
                 f"{r['dtheta_max_deg_30mm_s']:>8.2f}{r['dtheta_max_deg_150mm_s']:>8.2f}"
                 f"{r['disp_max_mm']:>11.2f}{r['disp_median_mm']:>11.2f}"
             )
-        print(
-            f"reference: dt {physics.STUDY_REFERENCE[0] * 1e3} ms, "
-            f"{physics.STUDY_REFERENCE[1]} iterations"
-        )
+        print(f"reference: dt {STUDY_REFERENCE[0] * 1e3} ms, {STUDY_REFERENCE[1]} iterations")
         return
 
     spec = get_object(args.object)
@@ -91,22 +91,20 @@ def run(args) -> None:
     def batch_of(n):
         offsets = np.linspace(-15e-3, 15e-3, n) if n > 1 else np.zeros(1)
         y = spec.outline[:, 1].min()
-        contact, _ = zip(*(physics.snap_to_outline(scene, [x, y]) for x in offsets), strict=True)
-        params = physics.make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
-        pushes = physics.finger_pushes(
-            np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3
-        )
+        contact, _ = zip(*(snap_to_outline(scene, [x, y]) for x in offsets), strict=True)
+        params = make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
+        pushes = finger_pushes(np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3)
         return params, pushes
 
     def timed(engine, n):
         """One call: wall time minus the ahead-of-time compiles it triggered."""
         params, pushes = batch_of(n)
-        physics.COMPILE_SECONDS.clear()
+        COMPILE_SECONDS.clear()
         t0 = time.perf_counter()
-        out = physics.push(scene, params, pushes, engine=engine)
+        out = push(scene, params, pushes, engine=engine)
         np.asarray(out.dtheta)
         total = time.perf_counter() - t0
-        compiled = sum(physics.COMPILE_SECONDS.values())
+        compiled = sum(COMPILE_SECONDS.values())
         return total - compiled, compiled, out
 
     pushes_per_s: dict = {"mjx": {}, "mujoco": {}}
@@ -121,7 +119,7 @@ def run(args) -> None:
         broken += int(np.sum(out.broken))
     best_mjx = max(pushes_per_s["mjx"].values())
     best_native = max(pushes_per_s["mujoco"].values())
-    steps = physics.rollout_steps(scene, args.speed_mm_s * 1e-3, args.distance_mm * 1e-3)
+    steps = rollout_steps(scene, args.speed_mm_s * 1e-3, args.distance_mm * 1e-3)
     payload = {
         "object": spec.name,
         "pressure": args.pressure,
@@ -135,7 +133,7 @@ def run(args) -> None:
         "compile_s": compile_s,
         "ratio_mjx_best_vs_native": best_mjx / best_native,
         "broken": broken,
-        "default_engine": physics.default_engine(),
+        "default_engine": default_engine(),
     }
     if args.json:
         print_json(payload)

@@ -7,7 +7,7 @@ import shapely
 from shapely.geometry import MultiPoint, Point, Polygon
 
 from evtjax.objects import get_object, load_library
-from evtjax.scene import (
+from evtjax.sim.scene import (
     MAX_PIECE_VERTICES,
     SceneConfig,
     build_scene,

@@ -1,7 +1,7 @@
 """MJCF scene for pushing one object: `ObjectSpec` → `Scene` (MJCF text, compiled MjModel, ids).
 
 One scene per object, pusher kind, ground pressure model and finger radius; the physics stage
-(evtjax.physics) compiles it once per batch size and varies the true per-trial quantities (CoM,
+(evtjax.sim.push) compiles it once per batch size and varies the true per-trial quantities (CoM,
 mass, inertia, frictions, finger placement) through model fields, never by regenerating MJCF.
 
 Layout, all in the object frame O at the canonical pose (z = 0 on the support plane):
@@ -47,7 +47,7 @@ _SAME_POINT_M = 1e-9
 
 @dataclasses.dataclass(frozen=True)
 class SolverConfig:
-    """Solver and drive settings shared by both engines (evidence: `physics.solver_study`).
+    """Solver and drive settings shared by both engines (evidence: `sim.solver_study`).
 
     timestep: s. iterations / ls_iterations: Newton solver limits (MJX runs them as fixed loops
     with early exit at `tolerance`, native MuJoCo the same). impratio: frictional-to-normal

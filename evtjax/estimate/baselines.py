@@ -34,7 +34,7 @@ import numpy as np
 
 from evtjax import geometry, region
 from evtjax.errors import EvtjaxError
-from evtjax.estimate import EstimateConfig, EstimateRecord, PushFn, run_algorithm1
+from evtjax.estimate.algorithm1 import EstimateConfig, EstimateRecord, PushFn, run_algorithm1
 from evtjax.objects import ObjectSpec
 from evtjax.types import Contacts, Region, RegionGrid
 

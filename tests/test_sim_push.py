@@ -8,11 +8,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evtjax import geometry, physics
+from evtjax import geometry
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.objects import get_object
-from evtjax.scene import SceneConfig, build_scene
+from evtjax.sim.compiled import TRACE_COUNTS
+from evtjax.sim.config import OutcomeThresholds
+from evtjax.sim.outcome import outline_geometry, reduce_finger
+from evtjax.sim.push import finger_pushes, make_params, push, push_jaw, snap_to_outline
+from evtjax.sim.scene import SceneConfig, build_scene
+from evtjax.sim.solver_study import solver_study, study_pushes
 from evtjax.types import JawPush
 
 # A convex polygon, a curved object and a concave one; both pressure models.
@@ -47,7 +52,7 @@ def run_case(name, pressure, engine, extra_com=(), speeds=SPEEDS):
     by +-COM_SHIFT across the line (`extra_com`)."""
     spec = get_object(name)
     scene = build_scene(spec, SceneConfig(pressure=pressure))
-    contact, direction = physics.study_pushes(scene, OFFSETS)
+    contact, direction = study_pushes(scene, OFFSETS)
     n = len(OFFSETS) * len(speeds)
     contact, direction = contact[:n], direction[:n]
     speeds_all = np.repeat(speeds, len(OFFSETS))
@@ -57,9 +62,9 @@ def run_case(name, pressure, engine, extra_com=(), speeds=SPEEDS):
         direction = np.vstack([direction, [0.0, 1.0]])
         speeds_all = np.append(speeds_all, SPEEDS[-1])
         com = np.vstack([com, [dx, 0.0]])
-    params = physics.make_params(spec, len(contact), com=com, mu_p=MU, mu_g=MU, speed=speeds_all)
-    pushes = physics.finger_pushes(contact, direction)
-    return scene, params, pushes, physics.push(scene, params, pushes, engine=engine)
+    params = make_params(spec, len(contact), com=com, mu_p=MU, mu_g=MU, speed=speeds_all)
+    pushes = finger_pushes(contact, direction)
+    return scene, params, pushes, push(scene, params, pushes, engine=engine)
 
 
 @pytest.fixture(scope="module")
@@ -71,18 +76,18 @@ def native():
 def mjx_runs():
     # Two compiles (one per scene): a convex polygon with pads, a concave one with corners; the
     # fast pushes only (fewer steps: MJX on CPU is the slow engine).
-    before = physics.TRACE_COUNTS["mjx_rollout"]
+    before = TRACE_COUNTS["mjx_rollout"]
     runs = {
         case: run_case(*case, "mjx", (COM_SHIFT, -COM_SHIFT), speeds=SPEEDS[-1:])
         for case in (("rectangle", "pads"), ("l-shape", "corners"))
     }
-    assert physics.TRACE_COUNTS["mjx_rollout"] - before == 2
+    assert TRACE_COUNTS["mjx_rollout"] - before == 2
     return runs
 
 
 def _predicted(scene, out, i):
     contact = np.asarray(out.contact[i])
-    _, normal = physics.snap_to_outline(scene, contact)
+    _, normal = snap_to_outline(scene, contact)
     return mvt_sense(contact, normal, np.asarray(out.direction[i]), np.zeros(2), MU)
 
 
@@ -155,9 +160,9 @@ def test_mjx_agrees_with_native(native, mjx_runs):
 
 def test_no_recompile_and_same_outcome_twice(mjx_runs):
     scene, params, pushes, out = mjx_runs[("rectangle", "pads")]
-    before = dict(physics.TRACE_COUNTS)
-    again = physics.push(scene, params, pushes, engine="mjx")
-    other = physics.push(
+    before = dict(TRACE_COUNTS)
+    again = push(scene, params, pushes, engine="mjx")
+    other = push(
         scene,
         params,
         pushes.__class__(
@@ -169,14 +174,14 @@ def test_no_recompile_and_same_outcome_twice(mjx_runs):
         ),
         engine="mjx",
     )
-    assert dict(physics.TRACE_COUNTS) == before  # new numbers, same batch size: no trace
+    assert dict(TRACE_COUNTS) == before  # new numbers, same batch size: no trace
     np.testing.assert_array_equal(np.asarray(again.dtheta), np.asarray(out.dtheta))
     assert not np.array_equal(np.asarray(other.dtheta), np.asarray(out.dtheta))
 
 
 def test_native_same_parameters_same_outcome(native):
     scene, params, pushes, out = native[("l-shape", "pads")]
-    again = physics.push(scene, params, pushes, engine="mujoco")
+    again = push(scene, params, pushes, engine="mujoco")
     for field in ("dtheta", "displacement", "slid", "max_penetration"):
         np.testing.assert_array_equal(
             np.asarray(getattr(again, field)), np.asarray(getattr(out, field))
@@ -186,15 +191,15 @@ def test_native_same_parameters_same_outcome(native):
 def test_execution_errors_are_applied_and_reported():
     spec = get_object("rectangle")
     scene = build_scene(spec)
-    params = physics.make_params(spec, 1, speed=0.1)
-    pushes = physics.finger_pushes(
+    params = make_params(spec, 1, speed=0.1)
+    pushes = finger_pushes(
         [[0.0, -0.04]],
         [0.0, 1.0],
         distance=0.01,
         contact_offset=3e-3,
         direction_error=math.radians(5),
     )
-    out = physics.push(scene, params, pushes, engine="mujoco")
+    out = push(scene, params, pushes, engine="mujoco")
     # Counter-clockwise along the bottom edge is +x; the direction turns counter-clockwise.
     np.testing.assert_allclose(np.asarray(out.contact[0]), [3e-3, -0.04], atol=1e-9)
     np.testing.assert_allclose(
@@ -216,16 +221,14 @@ def test_broken_rollouts_are_flagged():
         direction=jnp.tile(jnp.array([0.0, 1.0]), (2, 1)),
         cmd_travel=jnp.zeros((2, T)),
         moving=jnp.zeros((2, T), bool),
-        geom=physics._geometry(scene),
+        geom=outline_geometry(scene),
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(i) for i in scene.pusher_qpos),
         radius=5e-3,
         dt=2e-3,
-        th=physics.OutcomeThresholds(),
+        th=OutcomeThresholds(),
     )
-    out = jax.jit(physics._reduce_finger, static_argnames=tuple(kwargs)[5:])(
-        jnp.asarray(q), **kwargs
-    )
+    out = jax.jit(reduce_finger, static_argnames=tuple(kwargs)[5:])(jnp.asarray(q), **kwargs)
     assert np.asarray(out["broken"]).tolist() == [False, True]
     assert not np.any(np.asarray(out["touched"]))
 
@@ -234,7 +237,7 @@ def test_jaw_push_translates_and_reports_asynchrony():
     spec = get_object("rectangle")
     scene = build_scene(spec, SceneConfig(pusher="jaw"))
     B = 2
-    params = physics.make_params(spec, B, com=[0.0, 0.0], speed=0.05)
+    params = make_params(spec, B, com=[0.0, 0.0], speed=0.05)
     pushes = JawPush(
         contacts=jnp.array([[[-0.03, -0.04], [0.03, -0.04]]] * B),
         direction=jnp.array([[0.0, 1.0]] * B),
@@ -242,12 +245,12 @@ def test_jaw_push_translates_and_reports_asynchrony():
         asynchrony=jnp.array([0.0, 3e-3]),
         pose=jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.5]]),
     )
-    out = physics.push_jaw(scene, params, pushes, engine="mujoco", n_frames=20)
+    out = push_jaw(scene, params, pushes, engine="mujoco", n_frames=20)
     assert abs(math.degrees(float(out.dtheta[0]))) < TRANSLATE_TOL_DEG["convex"]
     np.testing.assert_allclose(np.asarray(out.displacement[0]), [0.0, 0.03], atol=0.5e-3)
     # Finger 0 touches first and turns the object clockwise before finger 1 arrives.
     travel = np.asarray(out.touch_travel[1])
-    assert travel[1] - travel[0] >= 3e-3 - physics.OutcomeThresholds().touch_tol
+    assert travel[1] - travel[0] >= 3e-3 - OutcomeThresholds().touch_tol
     assert float(out.dtheta[1]) < 0
     # The push runs along n_d turned by the initial pose.
     d = np.asarray(out.displacement[1])
@@ -262,23 +265,23 @@ def test_jaw_push_translates_and_reports_asynchrony():
         pose=jnp.zeros((1, 3)),
     )
     with pytest.raises(EvtjaxError, match="jaw opening"):
-        physics.push_jaw(scene, physics.make_params(spec, 1), too_wide, engine="mujoco")
+        push_jaw(scene, make_params(spec, 1), too_wide, engine="mujoco")
 
 
 def test_bad_parameters_raise():
     spec = get_object("rectangle")
     scene = build_scene(spec)
-    pushes = physics.finger_pushes([[0.0, -0.04]], [0.0, 1.0])
+    pushes = finger_pushes([[0.0, -0.04]], [0.0, 1.0])
     with pytest.raises(EvtjaxError, match="mu_g"):
-        physics.push(scene, physics.make_params(spec, 1, mu_g=-0.1), pushes, engine="mujoco")
+        push(scene, make_params(spec, 1, mu_g=-0.1), pushes, engine="mujoco")
     with pytest.raises(EvtjaxError, match="engine"):
-        physics.push(scene, physics.make_params(spec, 1), pushes, engine="bullet")
+        push(scene, make_params(spec, 1), pushes, engine="bullet")
 
 
 def test_chosen_timestep_is_converged():
     """The documented check in small: dt 2 ms / 10 iterations against dt 1 ms / 50 iterations on
     the rectangle's ten study pushes (the full table: `evtjax bench physics --study`)."""
-    rows = physics.solver_study(
+    rows = solver_study(
         objects=("rectangle",), settings=((2e-3, 10),), reference=(1e-3, 50), pressures=("pads",)
     )
     assert rows[0]["dtheta_max_deg"] <= 2.5 and rows[0]["dtheta_median_deg"] <= 1.0
@@ -349,18 +352,18 @@ def test_finger_contacts_counts_two_walls_in_a_concave_corner():
     spec = get_object("l-shape")
     corner = _concave_corner(spec)
     scene = build_scene(spec)
-    params = physics.make_params(spec, 3, speed=0.05)
+    params = make_params(spec, 3, speed=0.05)
     # The inner horizontal wall runs from the corner towards +x; its inward normal is -y.
     contacts = corner + np.array([[5.05e-3, 0.0], [30e-3, 0.0], [30e-3, 0.0]])
-    pushes = physics.finger_pushes(contacts, [0.0, -1.0], distance=0.01)
-    out = physics.push(scene, params, pushes, engine="mujoco")
+    pushes = finger_pushes(contacts, [0.0, -1.0], distance=0.01)
+    out = push(scene, params, pushes, engine="mujoco")
     assert int(out.finger_contacts[0]) >= 2
     assert int(out.finger_contacts[1]) == 1
     rect = get_object("rectangle")
-    single = physics.push(
+    single = push(
         build_scene(rect),
-        physics.make_params(rect, 1, speed=0.05),
-        physics.finger_pushes([[0.0, -0.04]], [0.0, 1.0], distance=0.01),
+        make_params(rect, 1, speed=0.05),
+        finger_pushes([[0.0, -0.04]], [0.0, 1.0], distance=0.01),
         engine="mujoco",
     )
     assert int(single.finger_contacts[0]) == 1

@@ -1,0 +1,1 @@
+"""The experiments a study can run (registry), one module each, on shared pieces (base)."""

@@ -1,0 +1,186 @@
+"""What every experiment is and the pieces they share.
+
+An experiment declares the study fields it takes (with defaults, ranges and what they mean),
+checks a parsed study against the library, runs one chunk (static size `chunk_size`) from the
+sampled parameters and a key of its own, and returns one column per outcome. Each lives in a
+module of its own beside its fields (`fields()`); `registry` collects them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax.errors import input_error
+from evtjax.objects import ObjectSpec, reaches_second_contact, sample_in_convex_polygon
+from evtjax.schema import Field, Study
+from evtjax.sim.engines import ENGINES
+from evtjax.sim.push import make_params
+from evtjax.sim.scene import SceneConfig, build_scene
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    name: str
+    description: str
+    fields: Mapping[str, Field]
+    run_chunk: Callable
+    validate: Callable
+    conditions: tuple[str, ...] = ()
+
+
+def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
+    return {
+        "physics.engine": Field(
+            "choice",
+            engines[0],
+            "push outcome source: 'mvt' lets the MVT itself "
+            "decide (ideal quasi-static pushing, no simulation)",
+            choices=engines,
+        ),
+        "physics.pressure": Field(
+            "choice", "pads", "ground pressure model", choices=("pads", "corners")
+        ),
+        "physics.speed_mm_s": Field("dist", 50.0, "finger speed", lo=1.0, hi=500.0),
+        "physics.distance_mm": Field("number", 50.0, "push length", lo=1.0, hi=300.0),
+        "true.mu_p": Field(
+            "dist", {"uniform": [0.05, 1.0]}, "true pusher-object friction", lo=0.0, hi=5.0
+        ),
+        "true.mu_g": Field("dist", 0.4, "true object-ground friction", lo=0.0, hi=5.0),
+        "true.com_margin_mm": Field(
+            "number", 3.0, "CoMs drawn in the hull keep this far from its rim", lo=0.0, hi=50.0
+        ),
+        "true.com": Field(
+            "choice",
+            "hull",
+            "CoM source: uniform in the hull, or the lead-block configurations in turn",
+            choices=("hull", "blocks"),
+        ),
+    }
+
+
+ERROR_FIELDS = {
+    "assumed.d_e_mm": Field("number", 2.0, "assumed contact position error bound", lo=0.0, hi=50.0),
+    "assumed.theta_e_deg": Field(
+        "number", 3.0, "assumed push direction error bound", lo=0.0, hi=45.0
+    ),
+    "assumed.theta_pt_deg": Field("number", 1.0, "pure-translation threshold", lo=0.0, hi=45.0),
+    "assumed.applied_scale": Field(
+        "number",
+        1.0,
+        "execution errors are drawn uniformly within this "
+        "multiple of the assumed bounds (> 1 tests bound violations)",
+        lo=0.0,
+        hi=10.0,
+    ),
+}
+
+
+def engine_choices() -> tuple[str, ...]:
+    return ("mujoco", "mvt", *[e for e in ENGINES if e != "mujoco"])
+
+
+_SCENES: dict = {}
+
+
+def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **options):
+    """One scene per object, pressure model and pusher for the whole process (compiles are per
+    scene). options: further SceneConfig fields (e.g. max_stroke for the jaw)."""
+
+    key = (str(spec.source), spec.name, pressure, pusher, tuple(sorted(options.items())))
+    if key not in _SCENES:
+        _SCENES[key] = build_scene(spec, SceneConfig(pressure=pressure, pusher=pusher, **options))
+    return _SCENES[key]
+
+
+def sample_contacts(
+    spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float, d_e: float = 0.0
+):
+    """(n, 2) m contact points uniform in arc length over the chosen edges ('any', 'straight',
+    'curved'), at least `corner_margin` m along the boundary from any corner and not where the
+    finger, within d_e, can reach a second wall (objects.reaches_second_contact), with the
+    inward normal (n, 2) of their segment and their edge id (n,)."""
+
+    arc = spec.admissible_arc(corner_margin, edges)
+    point, normal, _ = spec.boundary.at(arc)
+    arc = arc[~reaches_second_contact(point, normal, spec.outline_samples(), d_e=d_e)]
+    if arc.size == 0:
+        raise input_error(
+            spec.source,
+            "contacts",
+            f"{edges} edges with contacts {corner_margin * 1e3:g} mm "
+            "clear of corners; the object has none",
+        )
+    point, normal, segment = spec.boundary.at(
+        arc[np.asarray(jax.random.choice(key, arc.size, (n,)))]
+    )
+    return point, normal, spec.segment_edge[segment]
+
+
+def sample_coms(
+    spec: ObjectSpec, key: jax.Array, n: int, source: str, trials: np.ndarray, margin: float = 0.0
+):
+    """(n, 2) m true CoMs and the lead-block configuration name of each ('' for the hull).
+    'hull': uniform in the convex hull shrunk by `margin` m (a CoM at the very rim tips the object
+    over when pushed, which says nothing about the theorems)."""
+    if source == "hull":
+        inner = spec.polygon.convex_hull.buffer(-margin) if margin > 0 else spec.polygon.convex_hull
+        vertices = np.asarray(inner.exterior.coords)[:-1]
+        com = sample_in_convex_polygon(key, jnp.asarray(vertices), n)
+        return np.asarray(com, dtype=float), np.array([""] * n)
+    names = sorted(spec.configs)
+    config = np.array([names[i % len(names)] for i in trials])
+    coms = {c: spec.mass_properties(c).com_xy for c in names}
+    return np.stack([coms[c] for c in config]), config
+
+
+def deg(angle_rad) -> np.ndarray:
+    return np.degrees(np.asarray(angle_rad, dtype=float))
+
+
+def validate_block_objects(study: Study, library) -> None:
+    if study.values["true.com"] == "blocks":
+        for i, name in enumerate(study.objects):
+            if not library[name].configs:
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    "objects with lead-block configurations when true.com = 'blocks'",
+                    name,
+                )
+
+
+def trial_physics_params(
+    study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
+):
+    """(B,) PushParams of a chunk's true quantities: mass and inertia of each trial's lead-block
+    configuration (or of the shell plus blocks of 'A' for CoMs drawn in the hull; the CoM is
+    moved, the mass kept), and the drawn frictions and speeds."""
+
+    v = study.values
+    speed = params["physics_speed_mm_s"] * 1e-3
+    if v["true.com"] == "blocks":
+        per_config = {c: make_params(spec, 1, config=c) for c in set(config)}
+        stacked = jax.tree_util.tree_map(
+            lambda *xs: jnp.concatenate(xs), *[per_config[c] for c in config]
+        )
+        return dataclasses.replace(
+            stacked,
+            mu_p=jnp.asarray(params["true_mu_p"]),
+            mu_g=jnp.asarray(params["true_mu_g"]),
+            speed=jnp.asarray(speed),
+        )
+    mass_config = "A" if "A" in spec.configs else None
+    return make_params(
+        spec,
+        len(com),
+        config=mass_config,
+        com=com,
+        mu_p=params["true_mu_p"],
+        mu_g=params["true_mu_g"],
+        speed=speed,
+    )

@@ -1,0 +1,281 @@
+"""com_estimation: Algorithm 1 (or a QP baseline) per trial, the error after each push and whether the
+true CoM stays in the region.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import geometry, region
+from evtjax.estimate import baselines
+from evtjax.estimate.algorithm1 import EstimateConfig, initial_regions, region_stats, run_algorithm1
+from evtjax.estimate.contacts import outline_contacts
+from evtjax.estimate.output import region_outline_mm
+from evtjax.estimate.push_sources import mvt_push_fn, physics_push_fn
+from evtjax.experiments.base import (
+    ERROR_FIELDS,
+    Experiment,
+    cached_scene,
+    deg,
+    engine_choices,
+    physics_fields,
+    sample_coms,
+    trial_physics_params,
+    validate_block_objects,
+)
+from evtjax.objects import ObjectSpec, load_library
+from evtjax.perception import Camera, perceive
+from evtjax.schema import Field, Study, param_key
+
+ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
+
+
+def fields() -> dict[str, Field]:
+    fields = physics_fields(engine_choices())
+    fields["true.com"] = Field(
+        "choice", "blocks", fields["true.com"].help, choices=("hull", "blocks")
+    )
+    return {
+        **fields,
+        **ERROR_FIELDS,
+        "algorithm.methods": Field(
+            "choices",
+            ["evt", "evt1"],
+            "evt: Algorithm 1 with +C_n; evt1: with C_p; every method runs on the same trials",
+            choices=ESTIMATE_METHODS,
+        ),
+        "algorithm.pushes": Field("int", 8, "most pushes per trial (T)", lo=1, hi=64),
+        "algorithm.candidates": Field(
+            "int", 64, "candidate contacts scored per push", lo=4, hi=512
+        ),
+        "algorithm.stop_fraction": Field(
+            "number",
+            0.99,
+            "stop when no sense would shrink the region below this fraction",
+            lo=0.5,
+            hi=1.0,
+        ),
+        "algorithm.grid": Field(
+            "choice", 256, "raster cells per side", choices=(64, 128, 256, 512)
+        ),
+        "normals.source": Field(
+            "choice",
+            "perception",
+            "perception: the synthetic camera and Eq. 1, once "
+            "per chunk at a random pose; exact: true normals with bound delta_deg",
+            choices=("perception", "exact"),
+        ),
+        "normals.px_per_mm": Field("number", 2.0, "camera scale", lo=0.25, hi=20.0),
+        "normals.delta_deg": Field("number", 0.5, "bound given to exact normals", lo=0.0, hi=30.0),
+    }
+
+
+def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
+    """(M,) contact candidates shared by a chunk's trials."""
+
+    v = study.values
+    m = v["algorithm.candidates"]
+    if v["normals.source"] == "exact":
+        return outline_contacts(
+            spec, m, math.radians(v["normals.delta_deg"]), d_e=v["assumed.d_e_mm"] * 1e-3
+        )
+
+    key_pose, key_perceive = jax.random.split(key)
+    theta, du, dv = np.asarray(jax.random.uniform(key_pose, (3,), minval=-1.0, maxval=1.0))
+    camera = Camera.fit(
+        spec,
+        px_per_m=v["normals.px_per_mm"] * 1e3,
+        theta=float(theta * math.pi),
+        offset_px=(float(du) / 2, float(dv) / 2),
+    )
+    return perceive(spec, camera, key_perceive, m=m)
+
+
+def trial_push_fn(
+    study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
+):
+    """The chunk's push source: the MVT itself, or the simulator with the trials' true values."""
+
+    v = study.values
+    if v["physics.engine"] == "mvt":
+        return mvt_push_fn(spec, com, params["true_mu_p"])
+    physics_params = trial_physics_params(study, spec, params, com, config)
+    return physics_push_fn(
+        cached_scene(spec, v["physics.pressure"]),
+        physics_params,
+        v["physics.distance_mm"] * 1e-3,
+        math.radians(v["assumed.theta_pt_deg"]),
+        v["physics.engine"],
+    )
+
+
+def _run_com_estimation(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    v = study.values
+    n = study.chunk_size
+    com, config = sample_coms(
+        spec, param_key(key, "com"), n, v["true.com"], trials, v["true.com_margin_mm"] * 1e-3
+    )
+    contacts = chunk_contacts(study, spec, param_key(key, "perception"))
+    batched = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n, *np.shape(x))), contacts)
+    grid = study_grid(study, spec)
+    push_fn = trial_push_fn(study, spec, params, com, config)
+    out: dict[str, np.ndarray] = {
+        "block_config": config,
+        "com_x_mm": com[:, 0] * 1e3,
+        "com_y_mm": com[:, 1] * 1e3,
+        "mean_delta_deg": np.full(
+            n, float(np.degrees(np.mean(np.asarray(contacts.delta)[np.asarray(contacts.valid)])))
+        ),
+        "alpha_deg": deg(np.arctan(params["true_mu_p"])),
+    }
+
+    methods = v["algorithm.methods"]
+    pushes = v["algorithm.pushes"]
+    qp_config = baselines.QPConfig(
+        pushes=pushes,
+        distance=v["physics.distance_mm"] * 1e-3,
+        d_e=v["assumed.d_e_mm"] * 1e-3,
+        theta_e=math.radians(v["assumed.theta_e_deg"]),
+    )
+    # Algorithm 1 runs for evt and evt1, and for evt's pushes under qp-evt (the paper's QP-EVT
+    # reuses EVT-CoM's pushes); the QP baselines add their own columns.
+    runs = [m for m in ("evt", "evt1") if m in methods or (m == "evt" and "qp-evt" in methods)]
+    for method in runs:
+        cfg = EstimateConfig(
+            variant="evt1" if method == "evt1" else "band",
+            pushes=pushes,
+            distance=v["physics.distance_mm"] * 1e-3,
+            d_e=v["assumed.d_e_mm"] * 1e-3,
+            theta_e=math.radians(v["assumed.theta_e_deg"]),
+            theta_pt=math.radians(v["assumed.theta_pt_deg"]),
+            stop_fraction=v["algorithm.stop_fraction"],
+            applied_scale=v["assumed.applied_scale"],
+        )
+        history = baselines.RegionHistory()
+        rec = run_algorithm1(
+            spec,
+            grid,
+            batched,
+            com,
+            push_fn,
+            param_key(key, f"pushes/{method}"),
+            cfg,
+            on_round=history if method == "evt" and "qp-evt" in methods else None,
+        )
+        if method == "evt" and "qp-evt" in methods:
+            qp = baselines.qp_evt(
+                rec, history.stacked(pushes), grid, spec, com, param_key(key, "qp-evt"), qp_config
+            )
+            _qp_columns(out, "qp_evt", qp, rec.initial_error)
+            out["qp_evt_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
+        if method not in methods:
+            continue
+        out[f"{method}_initial_error_mm"] = rec.initial_error * 1e3
+        for t in range(cfg.pushes):
+            out[f"{method}_error_mm_{t + 1}"] = rec.error[:, t] * 1e3
+            out[f"{method}_area_mm2_{t + 1}"] = rec.area[:, t] * 1e6
+            out[f"{method}_contained_{t + 1}"] = rec.contained[:, t]
+        out[f"{method}_error_mm"] = rec.error[:, -1] * 1e3
+        out[f"{method}_area_mm2"] = rec.area[:, -1] * 1e6
+        out[f"{method}_contained"] = rec.contained[:, -1]
+        out[f"{method}_ever_lost"] = ~rec.contained.all(axis=1)
+        out[f"{method}_n_pushes"] = rec.n_pushes
+        out[f"{method}_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
+        out[f"{method}_inconsistent"] = rec.inconsistent
+        out[f"{method}_inconsistent_at"] = rec.inconsistent_at + 1  # push number, 0: never
+        out[f"{method}_undecided_pushes"] = (rec.pushed & (rec.sense == 0)).sum(axis=1)
+        out[f"{method}_multi_contact_pushes"] = (rec.pushed & (rec.finger_contacts > 1)).sum(1)
+        lost_at, cause = loss_causes(spec, rec, batched, cfg, np.arctan(params["true_mu_p"]))
+        out[f"{method}_lost_at"] = lost_at
+        out[f"{method}_lost_cause"] = cause
+        out[f"{method}_region_mm"] = np.array(
+            [
+                json.dumps(region_outline_mm(grid, jax.tree.map(lambda x, i=i: x[i], rec.regions)))
+                for i in range(n)
+            ]
+        )
+    if "qp-uniform" in methods:
+        qp = baselines.run_qp_uniform(
+            spec, batched, com, push_fn, param_key(key, "qp-uniform"), qp_config
+        )
+
+        _, _, error0, _ = region_stats(
+            grid, initial_regions(grid, spec, n), jnp.asarray(com, jnp.float32)
+        )
+        _qp_columns(out, "qp_uniform", qp, np.asarray(error0))
+        out["qp_uniform_broken_pushes"] = qp.broken.sum(axis=1)
+    out["broken"] = np.zeros(n, bool)
+    for method in methods:
+        out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
+    return out
+
+
+def loss_causes(
+    spec: ObjectSpec, rec, contacts, config, alpha: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per trial (B,): the push (1-based, 0 if never) whose update first cut the true CoM away,
+    and why, in the order checked: more than one finger contact at once (the MVT assumes one),
+    an observed sense other than the MVT's vote on the true quantities (the simulator or the
+    theta_PT threshold), the true normal at the actual contact outside the candidate's bound
+    [n_r, n_l] (perception), alpha below delta - theta_e for the EVT 1 variant (outside its
+    provable range), or none of these ('unexplained': a failure of the rule itself)."""
+    batch = rec.contained.shape[0]
+    lost = rec.pushed & ~rec.contained
+    first = np.where(lost.any(axis=1), np.argmax(lost, axis=1), -1)
+    cause = np.array([""] * batch, dtype=object)
+    boundary = spec.boundary
+    for i in np.flatnonzero(first >= 0):
+        t = first[i]
+        k = rec.candidate[i, t]
+        _, normal, _ = boundary.at(boundary.project(rec.actual_contact[i, t][None])[0])
+        estimate = np.asarray(contacts.n)[i, k]
+        off = abs(
+            math.atan2(geometry.cross(estimate, normal[0]), float(np.dot(estimate, normal[0])))
+        )
+        delta = float(np.asarray(contacts.delta)[i, k])
+        if rec.finger_contacts[i, t] > 1:
+            cause[i] = "multi_contact"
+        elif rec.sense[i, t] != rec.predicted[i, t]:
+            cause[i] = "sense_against_mvt"
+        elif off > delta + 1e-6:
+            cause[i] = "normal_outside_bound"
+        elif config.variant == "evt1" and alpha[i] < delta - config.theta_e:
+            cause[i] = "evt1_alpha"
+        else:
+            cause[i] = "unexplained"
+    return first + 1, cause.astype(str)
+
+
+def _qp_columns(out: dict, prefix: str, qp, initial_error: np.ndarray) -> None:
+    """A QP baseline's estimate error after each number of pushes, like Algorithm 1's columns."""
+    out[f"{prefix}_initial_error_mm"] = np.asarray(initial_error) * 1e3
+    for t in range(qp.error.shape[1]):
+        out[f"{prefix}_error_mm_{t + 1}"] = qp.error[:, t] * 1e3
+    out[f"{prefix}_error_mm"] = qp.error[:, -1] * 1e3
+    out[f"{prefix}_n_pushes"] = qp.n_used[:, -1]
+
+
+def study_grid(study: Study, spec: ObjectSpec):
+    """The study's raster for this object: one cell size for all objects (the largest sets it)."""
+
+    library = load_library()
+    hulls = [library[name].hull for name in study.objects]
+    grids = region.make_grid(hulls, n=study.values["algorithm.grid"])
+    return grids[study.objects.index(spec.name)]
+
+
+EXPERIMENT = Experiment(
+    name="com_estimation",
+    description="Algorithm 1 per trial: error after each push and containment of the true CoM",
+    fields=fields(),
+    run_chunk=_run_com_estimation,
+    validate=validate_block_objects,
+    conditions=("object", "category", "true_mu_p"),
+)

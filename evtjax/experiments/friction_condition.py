@@ -1,0 +1,78 @@
+"""friction_condition: single ZMTEP pushes, pure translation against alpha / delta (Eq. 5)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from evtjax.errors import EvtjaxError
+from evtjax.experiments.base import Experiment, deg
+from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
+from evtjax.objects import ObjectSpec
+from evtjax.schema import Field, Study, param_key
+from evtjax.translate import Plan, configuration_push
+
+
+def fields() -> dict[str, Field]:
+    fields = zmtep_fields()
+    fields["true.mu_p"] = Field(
+        "dist", {"uniform": [0.05, 0.45]}, "true pusher-object friction", lo=0.0, hi=5.0
+    )
+    fields["physics.distance_mm"] = Field("number", 100.0, "push length", lo=1.0, hi=300.0)
+    fields["success.max_rotation_deg"] = Field(
+        "number", 2.0, "a push with |rotation| up to this translated", lo=0.0, hi=90.0
+    )
+    return fields
+
+
+def _run_friction_condition(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    """One push per trial with a stable configuration drawn at random from the planner's set."""
+
+    v = study.values
+    n = study.chunk_size
+    com, config, stables, tconfig = zmtep_setup(study, spec, params, key, trials)
+    pick = np.asarray(jax.random.uniform(param_key(key, "configuration"), (n,)))
+    plans = []
+    delta = np.full(n, np.nan)
+    for i in range(n):
+        if isinstance(stables[i], EvtjaxError):
+            plans.append(None)
+            continue
+        k = int(pick[i] * len(stables[i]))
+        push_ = configuration_push(stables[i], k, v["physics.distance_mm"] * 1e-3)
+        plans.append(Plan(push_.direction * push_.distance, (push_,)))
+        delta[i] = stables[i].configs["delta"][k]
+    planned = np.array([p is not None for p in plans])
+    alpha = np.arctan(params["true_mu_p"])
+    out = {
+        "block_config": config,
+        "com_x_mm": com[:, 0] * 1e3,
+        "com_y_mm": com[:, 1] * 1e3,
+        "planned": planned,
+        "alpha_deg": deg(alpha),
+        "delta_deg": deg(delta),
+        "alpha_over_delta": alpha / np.maximum(delta, 1e-9),
+        "eq5_holds": alpha >= 2 * delta,
+        "rotation_deg": np.full(n, np.nan),
+        "relative_translation_mm": np.full(n, np.nan),
+        "broken": np.zeros(n, bool),
+    }
+    index = np.flatnonzero(planned)
+    if index.size:
+        result = execute_planned(study, spec, params, com, config, plans, index, tconfig)
+        out["rotation_deg"][index] = np.degrees(np.abs(result.relative_rotation[:, 0]))
+        out["relative_translation_mm"][index] = result.relative_translation[:, 0] * 1e3
+        out["broken"][index] = result.broken
+    out["translated"] = out["rotation_deg"] <= v["success.max_rotation_deg"]
+    return out
+
+
+EXPERIMENT = Experiment(
+    name="friction_condition",
+    description="single ZMTEP pushes: pure translation against alpha / delta (Eq. 5)",
+    fields=fields(),
+    run_chunk=_run_friction_condition,
+    validate=validate_zmtep,
+)

@@ -1,0 +1,248 @@
+"""single_push: one push per trial, the vote and both update rules checked against the true CoM."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import geometry, voting
+from evtjax.errors import input_error
+from evtjax.experiments.base import (
+    ERROR_FIELDS,
+    Experiment,
+    cached_scene,
+    deg,
+    engine_choices,
+    physics_fields,
+    sample_coms,
+    sample_contacts,
+    trial_physics_params,
+    validate_block_objects,
+)
+from evtjax.objects import ObjectSpec
+from evtjax.schema import Field, Study, param_key
+from evtjax.sim.push import finger_pushes
+from evtjax.sim.push import push as sim_push
+
+
+def fields() -> dict[str, Field]:
+    return {
+        **physics_fields(engine_choices()),
+        **ERROR_FIELDS,
+        "assumed.delta_deg": Field(
+            "dist", 3.0, "perceived contact normal error bound (half angle)", lo=0.0, hi=45.0
+        ),
+        "physics.push_angle_deg": Field(
+            "dist",
+            0.0,
+            "commanded push direction, counter-clockwise from the "
+            "estimated normal (Alg. 1 pushes along it: 0)",
+            lo=-80.0,
+            hi=80.0,
+        ),
+        "true.normal_error_scale": Field(
+            "number",
+            1.0,
+            "true normal drawn uniformly within this multiple of delta around the estimate",
+            lo=0.0,
+            hi=10.0,
+        ),
+        "contacts.edges": Field(
+            "choice",
+            "any",
+            "which edges contacts are drawn on",
+            choices=("any", "straight", "curved"),
+        ),
+        "contacts.corner_margin_mm": Field(
+            "number",
+            10.0,
+            "contacts keep this far (along the boundary) from corners",
+            lo=0.0,
+            hi=100.0,
+        ),
+    }
+
+
+def _validate_single_push(study: Study, library) -> None:
+    validate_block_objects(study, library)
+    if study.values["contacts.edges"] != "any":
+        want = study.values["contacts.edges"] == "straight"
+        for i, name in enumerate(study.objects):
+            if not any(e.straight == want for e in library[name].edges):
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    f"an object with {study.values['contacts.edges']} edges",
+                    name,
+                )
+
+
+@jax.jit
+def _votes_and_rules(
+    alpha,
+    normal,
+    contact,
+    push,
+    com,
+    est,
+    delta,
+    d_e,
+    theta_e,
+    sense,
+    contact_cmd,
+    commanded,
+    push_angle,
+):
+    """Per trial: the MVT's predicted sense (true quantities), and whether the band and the EVT 1
+    update rules, applied for the observed sense, keep the true CoM."""
+    predicted = jax.vmap(voting.mvt_vote)(alpha, normal, contact, push, com)
+    band_n = jax.vmap(voting.normal_band, in_axes=(0, 0, 0, None, None, 0))(
+        contact_cmd, est, delta, d_e, theta_e, push_angle
+    )
+    band_p = jax.vmap(voting.push_band, in_axes=(0, 0, None, None))(
+        contact_cmd, commanded, d_e, theta_e
+    )
+    kept_band = jax.vmap(voting.observation_keeps_point)(band_n, sense, com)
+    kept_evt1 = jax.vmap(voting.observation_keeps_point)(band_p, sense, com)
+    return predicted, kept_band, kept_evt1
+
+
+def _run_single_push(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> dict:
+    v = study.values
+    n = study.chunk_size
+    contact, normal_true, edge = sample_contacts(
+        spec,
+        param_key(key, "contact"),
+        n,
+        v["contacts.edges"],
+        v["contacts.corner_margin_mm"] * 1e-3,
+        v["assumed.d_e_mm"] * 1e-3,
+    )
+    com, config = sample_coms(
+        spec, param_key(key, "com"), n, v["true.com"], trials, v["true.com_margin_mm"] * 1e-3
+    )
+    delta = np.radians(params["assumed_delta_deg"])
+
+    def unit(name: str) -> np.ndarray:
+        """(n,) U(-1, 1) draws from the named key."""
+        draw = jax.random.uniform(param_key(key, name), (n,), minval=-1.0, maxval=1.0)
+        return np.asarray(draw, dtype=np.float64)
+
+    # The estimate is the true normal turned within the (scaled) bound: the truth then lies in
+    # [n_r, n_l] of the estimate, as perception promises.
+    est = np.asarray(
+        geometry.rotate(
+            jnp.asarray(normal_true), -v["true.normal_error_scale"] * delta * unit("normal_error")
+        )
+    )
+    d_e = v["assumed.d_e_mm"] * 1e-3
+    theta_e = math.radians(v["assumed.theta_e_deg"])
+    scale = v["assumed.applied_scale"]
+    offset = scale * d_e * unit("contact_offset")
+    direction_error = scale * theta_e * unit("direction_error")
+    alpha = np.arctan(params["true_mu_p"])
+    push_angle = np.radians(params["physics_push_angle_deg"])
+    commanded = np.asarray(geometry.rotate(jnp.asarray(est), push_angle))
+
+    engine = v["physics.engine"]
+    out: dict[str, np.ndarray] = {}
+    if engine == "mvt":
+        boundary = spec.boundary
+        s, _ = boundary.project(contact)
+        actual_contact, _, _ = boundary.at(s + offset)
+        actual_direction = np.asarray(geometry.rotate(jnp.asarray(commanded), direction_error))
+        sense = np.asarray(
+            jax.vmap(voting.mvt_vote)(alpha, normal_true, actual_contact, actual_direction, com)
+        )
+        out.update(
+            dtheta_deg=np.full(n, np.nan),
+            initial_sense=sense,
+            broken=np.zeros(n, bool),
+            contact_lost=np.zeros(n, bool),
+            slid_mm=np.zeros(n),
+            finger_contacts=np.ones(n, np.int32),
+        )
+    else:
+        scene = cached_scene(spec, v["physics.pressure"])
+        physics_params = trial_physics_params(study, spec, params, com, config)
+        pushes = finger_pushes(
+            contact,
+            commanded,
+            distance=v["physics.distance_mm"] * 1e-3,
+            contact_offset=offset,
+            direction_error=direction_error,
+        )
+        outcome = sim_push(scene, physics_params, pushes, engine=engine)
+        actual_contact = np.asarray(outcome.contact, dtype=float)
+        actual_direction = np.asarray(outcome.direction, dtype=float)
+        dtheta = np.asarray(outcome.dtheta, dtype=float)
+        sense = np.asarray(voting.observed_sense(dtheta, math.radians(v["assumed.theta_pt_deg"])))
+        out.update(
+            dtheta_deg=deg(dtheta),
+            initial_sense=np.asarray(outcome.initial_sense),
+            broken=np.asarray(outcome.broken),
+            contact_lost=np.asarray(outcome.contact_lost),
+            slid_mm=np.asarray(outcome.slid) * 1e3,
+            finger_contacts=np.asarray(outcome.finger_contacts, np.int32),
+        )
+
+    predicted, kept_band, kept_evt1 = _votes_and_rules(
+        alpha,
+        normal_true,
+        actual_contact,
+        actual_direction,
+        com,
+        est,
+        delta,
+        d_e,
+        theta_e,
+        sense,
+        contact,
+        commanded,
+        push_angle,
+    )
+    push_offset = np.arctan2(
+        geometry.cross(normal_true, actual_direction), np.sum(normal_true * actual_direction, 1)
+    )
+    out.update(
+        edge=edge,
+        block_config=config,
+        com_x_mm=com[:, 0] * 1e3,
+        com_y_mm=com[:, 1] * 1e3,
+        contact_x_mm=contact[:, 0] * 1e3,
+        contact_y_mm=contact[:, 1] * 1e3,
+        normal_true_deg=deg(geometry.angle_of(normal_true)),
+        normal_est_deg=deg(geometry.angle_of(est)),
+        actual_contact_x_mm=actual_contact[:, 0] * 1e3,
+        actual_contact_y_mm=actual_contact[:, 1] * 1e3,
+        actual_direction_deg=deg(geometry.angle_of(actual_direction)),
+        contact_offset_mm=offset * 1e3,
+        direction_error_deg=deg(direction_error),
+        alpha_deg=deg(alpha),
+        delta_minus_alpha_deg=params["assumed_delta_deg"] - deg(alpha),
+        push_inside_cone=np.abs(push_offset) <= alpha,
+        sense=sense,
+        mvt_sense=np.asarray(predicted),
+        kept_band=np.asarray(kept_band),
+        kept_evt1=np.asarray(kept_evt1),
+        evt1_provable=alpha > delta + theta_e,
+        # C_p stays sound down to alpha >= delta - theta_e (DESIGN.md "The CoM region").
+        evt1_sound=alpha >= delta - theta_e,
+    )
+    return out
+
+
+EXPERIMENT = Experiment(
+    name="single_push",
+    description="one push per trial: does the update rule for the observed sense keep the true CoM "
+    "(band variant +C_n and EVT 1 variant C_p)?",
+    fields=fields(),
+    run_chunk=_run_single_push,
+    validate=_validate_single_push,
+    conditions=("object", "category"),
+)

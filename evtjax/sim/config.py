@@ -1,0 +1,56 @@
+"""How a push is run, besides the per-trial quantities: PushConfig and the outcome thresholds."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class OutcomeThresholds:
+    """The outcome definitions' numbers (DESIGN.md "Physics"), in one place. SI units.
+
+    sense_travel: finger travel after first contact over which the initial sense is read.
+    sense_min: smallest rotation that counts as a sense (below it initial_sense is 0).
+    lost_travel: finger travel without contact (after first touch, while moving) that counts as
+        contact lost. broken_penetration: penetration beyond which a rollout is broken.
+    touch_tol: a finger whose surface is within this of the outline touches it (first touch,
+        slide, initial sense); above the outline simplification and soft-contact gaps.
+    lost_tol: the gap that counts as no contact for contact_lost. At 150 mm/s a light slider
+        chatters ahead of the finger by up to about 1 mm between impacts (measured), which is
+        not a lost contact.
+    rest_speed / rest_spin: at rest when the object's speed (m/s) and spin (rad/s) over the last
+        step are below these.
+    """
+
+    sense_travel: float = 2e-3
+    sense_min: float = math.radians(0.05)
+    lost_travel: float = 5e-3
+    broken_penetration: float = 2e-3
+    touch_tol: float = 2e-4
+    lost_tol: float = 1.5e-3
+    rest_speed: float = 1e-3
+    rest_spin: float = math.radians(1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PushConfig:
+    """How a push is run, besides the per-trial quantities.
+
+    gap: m, finger travel from its start to the contact (it starts this far outside).
+    decel_distance: m, the finger brakes uniformly over the last part of its travel.
+    settle_time: s, simulated after the finger stops, so the outcome is read at rest.
+    step_bucket: step counts are rounded up to a multiple of this (fewer MJX compiles when
+        speeds or distances change between batches).
+    max_chunk: largest batch one MJX call runs (a batch of 2048 hung in the probe); larger
+        batches run in chunks of this size, the last padded. native_chunk: the same for
+        mujoco.rollout (bounds the memory of the state trajectories).
+    """
+
+    gap: float = 2e-3
+    decel_distance: float = 2e-3
+    settle_time: float = 0.1
+    step_bucket: int = 50
+    max_chunk: int = 1024
+    native_chunk: int = 512
+    thresholds: OutcomeThresholds = dataclasses.field(default_factory=OutcomeThresholds)

@@ -1,0 +1,189 @@
+"""The one place that talks to MuJoCo rollouts: (B,) per-trial models, initial states and controls →
+(B, T, nq) qpos trajectories, through native MuJoCo (mujoco.rollout on all cores) or MJX.
+
+Both engines run the same MJCF with the same solver settings and differ only in where the steps
+happen. Per-trial quantities live in model fields (body mass/ipos/inertia and the constants that
+mj_setConst derives from them, pair friction, jaw finger offsets), so MJX compiles once per scene,
+batch size and step count. MJX vmaps over a dict of those fields with a leading batch axis (the
+model's in_axes, applied with tree_replace inside the vmapped function), shards the batch over all
+local JAX devices and runs batches larger than PushConfig.max_chunk in equal chunks; native MuJoCo
+runs one MjModel per trial through mujoco.rollout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import weakref
+
+import jax
+import mujoco
+import numpy as np
+
+from evtjax.errors import EvtjaxError
+from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
+from evtjax.sim.config import PushConfig
+from evtjax.sim.scene import Scene
+
+ENGINES = ("mjx", "mujoco")
+
+
+def default_engine() -> str:
+    """The engine to use here: "mujoco" on a CPU-only machine (native rollout is several times
+    faster there, see `evtjax bench physics`), "mjx" where JAX has an accelerator."""
+    return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+
+
+# Model fields that per-trial parameters change, directly or through mj_setConst.
+_VARIED_FIELDS = (
+    "body_mass",
+    "body_inertia",
+    "body_ipos",
+    "body_iquat",
+    "body_invweight0",
+    "body_subtreemass",
+    "dof_M0",
+    "dof_invweight0",
+    "pair_friction",
+    "geom_pos",
+)
+
+
+def _principal_inertia(inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3, 3) inertia → principal moments (3,) and the quaternion (4,) of the principal axes."""
+    moments, axes = np.linalg.eigh(inertia)
+    if np.linalg.det(axes) < 0:
+        axes[:, 0] = -axes[:, 0]
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, axes.ravel())
+    return moments, quat
+
+
+def trial_models(
+    scene: Scene, params: dict, finger_offsets: np.ndarray | None
+) -> list[mujoco.MjModel]:
+    """One MjModel per trial with its true parameters and recomputed derived constants."""
+    b = scene.slider_body
+    models = []
+    data = mujoco.MjData(scene.model)
+    for i in range(len(params["mass"])):
+        m = mujoco.MjModel.__copy__(scene.model)
+        m.body_mass[b] = params["mass"][i]
+        m.body_ipos[b] = [*params["com"][i], params["com_height"][i]]
+        m.body_inertia[b], m.body_iquat[b] = _principal_inertia(params["inertia"][i])
+        m.pair_friction[scene.finger_pairs, :2] = params["mu_p"][i]
+        m.pair_friction[scene.ground_pairs, :2] = params["mu_g"][i]
+        if finger_offsets is not None:
+            m.geom_pos[scene.finger_geoms, :2] = finger_offsets[i]
+        # Mass and inertia feed body/dof invweight0 (constraint softness) and dof_M0.
+        mujoco.mj_setConst(m, data)
+        models.append(m)
+    return models
+
+
+def simulate(
+    scene: Scene,
+    models: list[mujoco.MjModel],
+    qpos0: np.ndarray,
+    qvel0: np.ndarray,
+    controls: np.ndarray,
+    engine: str,
+    config: PushConfig,
+) -> np.ndarray:
+    """Rolls out B trials; returns qpos after every step, (B, T, nq) (float64 native,
+    float32 MJX). Both engines take the same per-trial models and the same controls."""
+    if engine == "mujoco":
+        return _simulate_native(scene, models, qpos0, qvel0, controls, config)
+    if engine == "mjx":
+        return _simulate_mjx(scene, models, qpos0, qvel0, controls, config)
+    raise EvtjaxError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+
+
+def _simulate_native(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
+    from mujoco import rollout
+
+    m0 = scene.model
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(m0, spec)
+    scratch = mujoco.MjData(m0)
+    state0 = np.empty((len(models), nstate))
+    for i in range(len(models)):
+        scratch.qpos[:] = qpos0[i]
+        scratch.qvel[:] = qvel0[i]
+        mujoco.mj_getState(m0, scratch, state0[i], spec)
+    threads = max(1, os.cpu_count() or 1)
+    datas = [mujoco.MjData(m0) for _ in range(threads)]
+    out = np.empty((len(models), controls.shape[1], m0.nq))
+    for lo in range(0, len(models), config.native_chunk):
+        hi = min(lo + config.native_chunk, len(models))
+        state, _ = rollout.rollout(models[lo:hi], datas, state0[lo:hi], controls[lo:hi])
+        out[lo:hi] = state[..., 1 : 1 + m0.nq]  # FULLPHYSICS: time, qpos, qvel, ...
+    return out
+
+
+# Per scene: the MJX model and the jitted rollout (compiled per batch size and step count).
+_MJX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _mjx_runner(scene: Scene):
+    if scene in _MJX_CACHE:
+        return _MJX_CACHE[scene]
+    with contextlib.redirect_stdout(sys.stderr):  # mjx prints "Failed to import warp" on stdout
+        from mujoco import mjx
+
+    base = mjx.put_model(scene.model)
+    data0 = mjx.make_data(base)  # make_data, not put_data: put_data breaks float64 scans
+
+    def rollout_batch(varied: dict, qpos0, qvel0, controls):
+        TRACE_COUNTS["mjx_rollout"] += 1
+
+        def one(fields, q0, v0, ctrl):
+            m = base.tree_replace(fields)
+            d = data0.replace(qpos=q0, qvel=v0)
+
+            def step(d, c):
+                d = mjx.step(m, d.replace(ctrl=c))
+                return d, d.qpos
+
+            _, qpos = jax.lax.scan(step, d, ctrl)
+            return qpos
+
+        return jax.vmap(one)(varied, qpos0, qvel0, controls)
+
+    runner = (base, rollout_batch, {})
+    _MJX_CACHE[scene] = runner
+    return runner
+
+
+def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    base, rollout_batch, executables = _mjx_runner(scene)
+    batch = len(models)
+    devices = jax.local_devices()
+    n_dev = len(devices)
+    chunk = min(config.max_chunk, batch)
+    chunk = n_dev * math.ceil(chunk / n_dev)  # every device gets the same share
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    sharded = NamedSharding(mesh, PartitionSpec("batch"))
+    dtype = np.asarray(base.body_mass).dtype
+
+    varied_all = {
+        name: np.stack([getattr(m, name) for m in models]).astype(dtype) for name in _VARIED_FIELDS
+    }
+    out = []
+    for lo in range(0, batch, chunk):
+        idx = np.arange(lo, lo + chunk)
+        idx = np.minimum(idx, batch - 1)  # pad the last chunk by repeating its last trial
+        args = (
+            {k: v[idx] for k, v in varied_all.items()},
+            qpos0[idx].astype(dtype),
+            qvel0[idx].astype(dtype),
+            controls[idx].astype(dtype),
+        )
+        args = jax.device_put(args, sharded)
+        qpos = compiled_call(executables, "mjx_rollout", rollout_batch, {}, args)
+        out.append(np.asarray(qpos)[: min(chunk, batch - lo)])
+    return np.concatenate(out)

@@ -1,0 +1,216 @@
+"""Outcome reductions: from qpos trajectories (B, T, nq) to what a push did (DESIGN.md "Physics"),
+on the device, one trial at a time under lax.map."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import geometry
+from evtjax.sim.compiled import TRACE_COUNTS
+from evtjax.sim.scene import Scene
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["vertices", "starts", "support", "samples"],
+    meta_fields=["perimeter", "support_radius"],
+)
+@dataclasses.dataclass(frozen=True)
+class OutlineGeometry:
+    """Device-side copy of what the outcome needs from a scene (static per scene)."""
+
+    vertices: jax.Array  # (V, 2) m
+    starts: jax.Array  # (V,) m arc length at each vertex
+    perimeter: float
+    support: jax.Array  # (S, 3) m points in the slider frame whose height is the ground gap
+    support_radius: float
+    samples: jax.Array  # (K, 2) m points along the outline, CONTACT_SAMPLE_SPACING apart
+
+
+# Outline samples for counting separate finger contacts: a 5 mm finger within touch_tol of a
+# straight edge covers about 2.8 mm of it, several samples, so a touching stretch is never missed.
+CONTACT_SAMPLE_SPACING = 0.5e-3
+
+
+def outline_geometry(scene: Scene) -> OutlineGeometry:
+    b = geometry.Outline(scene.outline)
+    if scene.config.pressure == "pads":
+        r = scene.config.pad_radius
+        support = np.column_stack([scene.pads, np.full(len(scene.pads), r)])
+    else:
+        r = 0.0
+        support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
+    samples, _, _ = b.at(np.arange(0.0, b.perimeter, CONTACT_SAMPLE_SPACING))
+    return OutlineGeometry(
+        jnp.asarray(scene.outline, jnp.float32),
+        jnp.asarray(b.starts, jnp.float32),
+        b.perimeter,
+        jnp.asarray(support, jnp.float32),
+        r,
+        jnp.asarray(samples, jnp.float32),
+    )
+
+
+def _pose_series(qpos: jax.Array, a: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Object position (T, 2), yaw (T,) (from the quaternion, tilt ignored) and rotation
+    matrices (T, 3, 3) from a qpos trajectory (T, nq); a = the free joint's qpos address."""
+    xy = qpos[:, a : a + 2]
+    z = qpos[:, a + 2]
+    w, x, y, q = (qpos[:, a + 3 + k] for k in range(4))
+    norm = jnp.sqrt(w * w + x * x + y * y + q * q)
+    w, x, y, q = w / norm, x / norm, y / norm, q / norm
+    yaw = jnp.arctan2(2 * (w * q + x * y), 1 - 2 * (y * y + q * q))
+    rot = jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + q * q), 2 * (x * y - w * q), 2 * (x * q + w * y)], -1),
+            jnp.stack([2 * (x * y + w * q), 1 - 2 * (x * x + q * q), 2 * (y * q - w * x)], -1),
+            jnp.stack([2 * (x * q - w * y), 2 * (y * q + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+    return jnp.concatenate([xy, z[:, None]], 1), yaw, rot
+
+
+def _unwrap(angle: jax.Array, start: jax.Array) -> jax.Array:
+    """(T,) angles relative to `start`, unwrapped (sum of wrapped step-to-step changes)."""
+    steps = jnp.diff(jnp.concatenate([start[None], angle]))
+    return jnp.cumsum(jnp.arctan2(jnp.sin(steps), jnp.cos(steps)))
+
+
+def _to_object(points: jax.Array, pos: jax.Array, yaw: jax.Array) -> jax.Array:
+    """World points (T, 2) → O, with the object at planar pose (pos (T, 2), yaw (T,))."""
+    rel = points - pos[:, :2]
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
+
+
+def _boundary_distance(geom: OutlineGeometry, points: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Distance (T,) m from points (T, 2) in O to the outline, and the nearest point's arc
+    length (T,) m. Signed: negative inside the outline (even-odd crossing test)."""
+    k, t, d = geometry.nearest_segment(geom.vertices, points)
+    lengths = jnp.linalg.norm(jnp.roll(geom.vertices, -1, axis=0) - geom.vertices, axis=1)
+    s = geom.starts[k] + t * lengths[k]
+    inside = geometry.point_in_polygon(points, geom.vertices)
+    return jnp.where(inside, -d, d), s
+
+
+def _ground_penetration(geom: OutlineGeometry, pos: jax.Array, rot: jax.Array) -> jax.Array:
+    """(T,) m, how deep the lowest support point is below the plane."""
+    z = pos[:, None, 2] + jnp.einsum("tij,sj->tsi", rot, geom.support)[..., 2]
+    return jnp.max(geom.support_radius - z, axis=1)
+
+
+def _separate_contacts(
+    geom: OutlineGeometry, finger: jax.Array, radius: float, tol: float
+) -> jax.Array:
+    """(T,) int32: how many separate stretches of the outline the finger (centres (T, 2) in O)
+    touches at each step. Two contacts are separate when an untouched stretch lies between them
+    (a finger in a concave corner touches both walls, not the corner)."""
+    gap = jnp.linalg.norm(geom.samples[None] - finger[:, None], axis=-1) - radius
+    touching = gap <= tol
+    starts = jnp.sum(touching & ~jnp.roll(touching, 1, axis=1), axis=1)
+    return jnp.where(jnp.all(touching, axis=1), 1, starts).astype(jnp.int32)
+
+
+def _rest(pos, yaw_u, dt, th) -> jax.Array:
+    speed = jnp.linalg.norm(pos[-1, :2] - pos[-2, :2]) / dt
+    spin = jnp.abs(yaw_u[-1] - yaw_u[-2]) / dt
+    return (speed < th.rest_speed) & (spin < th.rest_spin)
+
+
+def reduce_finger(
+    qpos, start, direction, cmd_travel, moving, geom, *, a, pusher_qpos, radius, dt, th
+):
+    """Outcome of single-finger pushes from their qpos trajectories (B, T, nq) (DESIGN.md
+    "Physics"); lax.map over trials bounds the (T, V) distance tables' memory."""
+    TRACE_COUNTS["reduce_finger"] += 1
+
+    def one(args):
+        q, p0, d, s_cmd, mov = args
+        pos, yaw, rot = _pose_series(q, a)
+        yaw_u = _unwrap(yaw, jnp.zeros(()))
+        finger = q[:, jnp.array(pusher_qpos)]
+        travel = (finger - p0) @ d
+        off_line = jnp.abs((finger - p0) @ jnp.array([-d[1], d[0]]))
+        lag = jnp.where(mov, s_cmd - travel, 0.0)
+        finger_o = _to_object(finger, pos, yaw)
+        dist, s = _boundary_distance(geom, finger_o)
+        gap = dist - radius
+        contact = gap <= th.touch_tol
+        touched = jnp.any(contact)
+        first = jnp.argmax(contact)
+        last = contact.shape[0] - 1 - jnp.argmax(contact[::-1])
+        after = jnp.arange(contact.shape[0]) >= first
+        window = travel >= travel[first] + th.sense_travel
+        k2 = jnp.where(jnp.any(window & after), jnp.argmax(window & after), contact.shape[0] - 1)
+        turn = yaw_u[k2] - yaw_u[first]
+        sense = jnp.where(touched & (jnp.abs(turn) >= th.sense_min), jnp.sign(turn), 0.0)
+        last_touch = jax.lax.cummax(jnp.where(gap <= th.lost_tol, travel, -jnp.inf))
+        lost = jnp.any(after & mov & (travel - last_touch > th.lost_travel))
+        slid = s[last] - s[first]
+        slid = jnp.mod(slid + geom.perimeter / 2, geom.perimeter) - geom.perimeter / 2
+        penetration = jnp.maximum(jnp.max(-gap), jnp.max(_ground_penetration(geom, pos, rot)))
+        broken = ~jnp.all(jnp.isfinite(q)) | (penetration > th.broken_penetration)
+        return dict(
+            dtheta=yaw_u[-1],
+            displacement=pos[-1, :2],  # the push starts at the canonical pose
+            initial_sense=sense.astype(jnp.int32),
+            slid=jnp.where(touched, slid, 0.0),
+            touched=touched,
+            contact_lost=lost | ~touched,
+            max_penetration=penetration,
+            broken=broken,
+            at_rest=_rest(pos, yaw_u, dt, th),
+            finger_lag=jnp.max(lag),
+            finger_off_line=jnp.max(jnp.where(mov, off_line, 0.0)),
+            finger_contacts=jnp.max(_separate_contacts(geom, finger_o, radius, th.touch_tol)),
+        )
+
+    return jax.lax.map(one, (qpos, start, direction, cmd_travel, moving), batch_size=16)
+
+
+def reduce_jaw(
+    qpos, pose0, start, direction, offsets, geom, *, a, pusher_qpos, frames, radius, dt, th
+):
+    """Outcome of parallel-jaw pushes from their qpos trajectories (B, T, nq)."""
+    TRACE_COUNTS["reduce_jaw"] += 1
+
+    def one(args):
+        q, p0, st, d, off = args
+        pos, yaw, rot = _pose_series(q, a)
+        yaw_u = p0[2] + _unwrap(yaw, p0[2])
+        body = q[:, jnp.array(pusher_qpos)]
+        travel = (body - st) @ d
+        touched, touch_travel, penetration = [], [], []
+        for k in range(2):
+            dist, _ = _boundary_distance(geom, _to_object(body + off[k], pos, yaw))
+            gap = dist - radius
+            contact = gap <= th.touch_tol
+            touched.append(jnp.any(contact))
+            touch_travel.append(jnp.where(jnp.any(contact), travel[jnp.argmax(contact)], 0.0))
+            penetration.append(jnp.max(-gap))
+        penetration = jnp.maximum(
+            jnp.max(jnp.stack(penetration)), jnp.max(_ground_penetration(geom, pos, rot))
+        )
+        poses = jnp.concatenate([pos[:, :2], yaw_u[:, None]], axis=1)
+        idx = jnp.array(frames)
+        return dict(
+            pose_start=p0,
+            pose_end=poses[-1],
+            poses=poses[idx],
+            travel=travel[idx],
+            dtheta=yaw_u[-1] - p0[2],
+            displacement=pos[-1, :2] - p0[:2],
+            touched=jnp.stack(touched),
+            touch_travel=jnp.stack(touch_travel),
+            max_penetration=penetration,
+            broken=~jnp.all(jnp.isfinite(q)) | (penetration > th.broken_penetration),
+            at_rest=_rest(pos, yaw_u, dt, th),
+        )
+
+    return jax.lax.map(one, (qpos, pose0, start, direction, offsets), batch_size=16)

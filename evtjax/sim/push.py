@@ -1,0 +1,385 @@
+"""Batched straight-line pushes on a `Scene`, a recipe of the stage's calls: check the trial
+quantities, command a straight-line motion, simulate it (`engines`), reduce the trajectories
+(`outcome`).
+
+    scene = build_scene(spec, SceneConfig(pressure="pads"))            # once per object
+    params = make_params(spec, batch=B, com=..., mu_p=..., speed=...)  # true quantities, (B, ...)
+    pushes = finger_pushes(contact, direction, contact_offset=..., direction_error=...)
+    outcome = push(scene, params, pushes, engine="mujoco")            # PushOutcome, (B, ...)
+
+Parallel-jaw pushes (push_jaw) use the same machinery with two fingers on one driven body, their
+offset set per trial through geom_pos.
+
+The finger is driven by position + velocity actuators on two slide joints (mujoco.rollout cannot
+overwrite qpos). Each step's targets are the commanded pose at the end of that step, with the
+commanded acceleration fed forward through the position target (x* = x_cmd + m a / kp), and the
+finger starts already at speed: so it tracks its line without the one-step lag (v dt) or the
+start-up transient a plain PD drive shows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from evtjax import geometry
+from evtjax.errors import EvtjaxError
+from evtjax.objects import ObjectSpec
+from evtjax.sim.compiled import compiled_call
+from evtjax.sim.config import PushConfig
+from evtjax.sim.engines import default_engine, simulate, trial_models
+from evtjax.sim.outcome import outline_geometry, reduce_finger, reduce_jaw
+from evtjax.sim.scene import Scene
+from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
+
+_REDUCERS: dict = {}  # compiled outcome reductions, by static arguments and input signature
+
+
+# ---------------------------------------------------------------------------------------------
+# Building batches
+
+
+def make_params(
+    spec: ObjectSpec,
+    batch: int,
+    *,
+    config: str | None = None,
+    com=None,
+    mu_p=0.4,
+    mu_g=0.4,
+    speed=0.05,
+) -> PushParams:
+    """(B,)-batched true parameters: mass, inertia and CoM height from
+    `spec.mass_properties(config)`, the CoM in the plane from `com` ((2,) or (B, 2) m; default
+    that configuration's CoM), friction coefficients and speed (m/s) scalars or (B,)."""
+    mp = spec.mass_properties(config)
+    com = mp.com_xy if com is None else np.asarray(com, dtype=float)
+
+    def column(value, shape=()):
+        return jnp.asarray(np.broadcast_to(np.asarray(value, dtype=float), (batch, *shape)))
+
+    return PushParams(
+        com=column(com, (2,)),
+        com_height=column(mp.com[2]),
+        mass=column(mp.mass),
+        inertia=column(mp.inertia, (3, 3)),
+        mu_p=column(mu_p),
+        mu_g=column(mu_g),
+        speed=column(speed),
+    )
+
+
+def finger_pushes(
+    contact, direction, *, distance=0.05, contact_offset=0.0, direction_error=0.0
+) -> FingerPush:
+    """(B,)-batched single-finger pushes; arguments broadcast against contact (B, 2) m."""
+    contact = np.atleast_2d(np.asarray(contact, dtype=float))
+    batch = np.broadcast_shapes(contact.shape, np.shape(direction))[0]
+
+    def column(value, shape=()):
+        return jnp.asarray(np.broadcast_to(np.asarray(value, dtype=float), (batch, *shape)))
+
+    direction = np.atleast_2d(np.asarray(direction, dtype=float))
+    direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+    return FingerPush(
+        contact=column(contact, (2,)),
+        direction=column(direction, (2,)),
+        distance=column(distance),
+        contact_offset=column(contact_offset),
+        direction_error=column(direction_error),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Snapping a commanded contact to the outline (host side, numpy)
+
+
+def snap_to_outline(
+    scene: Scene, point, max_distance: float = 5e-3
+) -> tuple[np.ndarray, np.ndarray]:
+    """The outline point nearest `point` (2,) m and the inward normal there; EvtjaxError when it
+    is more than `max_distance` m away."""
+    boundary = geometry.Outline(scene.outline)
+    s, dist = boundary.project(np.asarray(point, dtype=float)[None])
+    if dist[0] > max_distance:
+        raise EvtjaxError(
+            f"contact: expected a point within {max_distance * 1e3:g} mm of the outline of "
+            f"{scene.spec.name}, got one {dist[0] * 1e3:.1f} mm away"
+        )
+    p, n, _ = boundary.at(s)
+    return p[0], n[0]
+
+
+def _check_params(params: PushParams, batch: int) -> dict:
+    host = {
+        f.name: np.asarray(getattr(params, f.name), dtype=float) for f in dataclasses.fields(params)
+    }
+    for name, value in host.items():
+        if value.shape[:1] != (batch,):
+            raise EvtjaxError(
+                f"params: {name}: expected a leading batch axis of {batch}, got shape {value.shape}"
+            )
+        if not np.all(np.isfinite(value)):
+            raise EvtjaxError(f"params: {name}: expected finite values")
+    for name in ("mu_p", "mu_g"):
+        if np.any(host[name] < 0):
+            raise EvtjaxError(f"params: {name}: expected friction >= 0, got {host[name].min()}")
+    for name in ("mass", "speed"):
+        if np.any(host[name] <= 0):
+            raise EvtjaxError(f"params: {name}: expected > 0, got {host[name].min()}")
+    return host
+
+
+# ---------------------------------------------------------------------------------------------
+# The commanded motion
+
+
+@dataclasses.dataclass(frozen=True)
+class _Motion:
+    """Commanded straight-line motion of the pusher body, per trial (numpy, host side).
+
+    start: (B, 2) m, pusher position at t = 0. direction: (B, 2) unit. speed: (B,) m/s.
+    travel: (B,) m, total travel. decel: m, braking distance (uniform deceleration).
+    """
+
+    start: np.ndarray
+    direction: np.ndarray
+    speed: np.ndarray
+    travel: np.ndarray
+    decel: float
+
+    @property
+    def stop_time(self) -> np.ndarray:
+        """(B,) s: cruise over travel - decel, then brake over decel in 2 decel / speed."""
+        return (self.travel + self.decel) / self.speed
+
+    def profile(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Commanded travel (m), speed (m/s) and acceleration (m/s^2) at times t (B, T) s."""
+        v = self.speed[:, None]
+        t_brake = ((self.travel - self.decel) / self.speed)[:, None]
+        a_brake = v**2 / (2 * self.decel)
+        tb = np.clip(t - t_brake, 0.0, 2 * self.decel / v)
+        cruise = np.minimum(t, t_brake)
+        s = v * cruise + v * tb - 0.5 * a_brake * tb**2
+        braking = (t > t_brake) & (tb < 2 * self.decel / v)
+        vel = np.where(t <= t_brake, v, np.where(braking, v - a_brake * tb, 0.0))
+        acc = np.where(braking, -a_brake, 0.0)
+        return s, vel, acc
+
+    def controls(self, n_steps: int, dt: float, pusher_mass: float, kp: float) -> np.ndarray:
+        """(B, T, 4) actuator targets [x, y, vx, vy] for each step, taken at the step's end,
+        with the acceleration fed forward through the position target."""
+        t = dt * np.arange(1, n_steps + 1)[None, :]
+        s, vel, acc = self.profile(np.broadcast_to(t, (len(self.speed), n_steps)))
+        s = s + pusher_mass * acc / kp
+        d = self.direction[:, None, :]
+        pos = self.start[:, None, :] + s[..., None] * d
+        return np.concatenate([pos, vel[..., None] * d], axis=-1)
+
+
+def rollout_steps(
+    scene: Scene, speed: float, distance: float, config: PushConfig | None = None
+) -> int:
+    """Steps one push of `distance` m at `speed` m/s takes (travel, braking, settling, bucket)."""
+    config = config or PushConfig()
+    motion = _Motion(
+        np.zeros((1, 2)),
+        np.array([[1.0, 0.0]]),
+        np.array([speed]),
+        np.array([config.gap + distance]),
+        config.decel_distance,
+    )
+    return _steps_for(motion, scene.config.solver.timestep, config)
+
+
+def _steps_for(motion: _Motion, dt: float, config: PushConfig) -> int:
+    steps = math.ceil((float(motion.stop_time.max()) + config.settle_time) / dt)
+    return config.step_bucket * math.ceil(steps / config.step_bucket)
+
+
+# ---------------------------------------------------------------------------------------------
+# Single-finger pushes
+
+
+def push(
+    scene: Scene,
+    params: PushParams,
+    pushes: FingerPush,
+    *,
+    engine: str | None = None,
+    config: PushConfig | None = None,
+    n_steps: int | None = None,
+) -> PushOutcome:
+    """Runs B single-finger pushes from the canonical pose and returns their outcomes.
+
+    params, pushes: leading batch axis (B,). The commanded contact is projected onto the
+    scene's outline, moved `contact_offset` along it and the direction turned by
+    `direction_error`; the finger then starts `config.gap` before touching there (its centre
+    offset by the finger radius along the outward normal), moves along the actual direction at
+    `speed` for gap + distance, brakes, stops, and the state is simulated `settle_time` longer.
+    engine: "mujoco" or "mjx" (default `default_engine()`). n_steps: fix the rollout length
+    (default: enough for the slowest trial, rounded up to `config.step_bucket`).
+    """
+    if scene.config.pusher != "finger":
+        raise EvtjaxError("push: expected a single-finger scene (SceneConfig(pusher='finger'))")
+    config = config or PushConfig()
+    engine = engine or default_engine()
+    batch = int(np.shape(pushes.contact)[0])
+    host = _check_params(params, batch)
+    boundary = geometry.Outline(scene.outline)
+
+    contact_cmd = np.asarray(pushes.contact, dtype=float)
+    direction_cmd = np.asarray(pushes.direction, dtype=float)
+    direction_cmd = direction_cmd / np.linalg.norm(direction_cmd, axis=1, keepdims=True)
+    s_cmd, _ = boundary.project(contact_cmd)
+    s_act = s_cmd + np.asarray(pushes.contact_offset, dtype=float)
+    contact, normal, _ = boundary.at(s_act)
+    direction = geometry.rotate(direction_cmd, np.asarray(pushes.direction_error, dtype=float))
+    distance = np.asarray(pushes.distance, dtype=float)
+    if np.any(distance <= 0):
+        raise EvtjaxError("pushes: distance: expected > 0 m")
+
+    r = scene.config.finger_radius
+    touch = contact - r * normal  # finger centre when it touches at `contact`
+    motion = _Motion(
+        start=touch - config.gap * direction,
+        direction=direction,
+        speed=host["speed"],
+        travel=config.gap + distance,
+        decel=config.decel_distance,
+    )
+    qpos, steps = _run(scene, host, motion, None, np.zeros((batch, 3)), engine, config, n_steps)
+    dt = scene.config.solver.timestep
+    t = dt * np.arange(1, steps + 1)
+    cmd_travel, _, _ = motion.profile(np.broadcast_to(t, (batch, steps)))
+    moving = t[None, :] < motion.stop_time[:, None]
+    args = (
+        jnp.asarray(qpos, jnp.float32),
+        jnp.asarray(motion.start, jnp.float32),
+        jnp.asarray(motion.direction, jnp.float32),
+        jnp.asarray(cmd_travel, jnp.float32),
+        jnp.asarray(moving),
+        outline_geometry(scene),
+    )
+    static = dict(
+        a=scene.slider_qpos,
+        pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
+        radius=r,
+        dt=dt,
+        th=config.thresholds,
+    )
+    reduced = compiled_call(_REDUCERS, "reduce_finger", reduce_finger, static, args)
+    return PushOutcome(
+        contact=jnp.asarray(contact),
+        direction=jnp.asarray(direction),
+        **reduced,
+    )
+
+
+def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
+    """Builds the per-trial models, initial states and controls, and simulates."""
+    solver = scene.config.solver
+    steps = n_steps or _steps_for(motion, solver.timestep, config)
+    if steps * solver.timestep < float(motion.stop_time.max()):
+        raise EvtjaxError(
+            f"n_steps: expected at least {math.ceil(motion.stop_time.max() / solver.timestep)} "
+            f"steps for the slowest push, got {steps}"
+        )
+    models = trial_models(scene, host, finger_offsets)
+    batch = len(models)
+    m0 = scene.model
+    qpos0 = np.tile(m0.qpos0, (batch, 1))
+    qvel0 = np.zeros((batch, m0.nv))
+    a = scene.slider_qpos
+    qpos0[:, a : a + 2] = pose0[:, :2]
+    qpos0[:, a + 2] = 0.0
+    qpos0[:, a + 3 : a + 7] = np.stack(
+        [np.cos(pose0[:, 2] / 2), 0 * pose0[:, 2], 0 * pose0[:, 2], np.sin(pose0[:, 2] / 2)], 1
+    )
+    qpos0[:, scene.pusher_qpos] = motion.start
+    qvel0[:, scene.pusher_qvel] = motion.speed[:, None] * motion.direction  # already at speed
+    controls = motion.controls(steps, solver.timestep, solver.pusher_mass, solver.drive_kp)
+    qpos = simulate(scene, models, qpos0, qvel0, controls, engine, config)
+    return qpos, steps
+
+
+# ---------------------------------------------------------------------------------------------
+# Parallel-jaw pushes
+
+
+def push_jaw(
+    scene: Scene,
+    params: PushParams,
+    pushes: JawPush,
+    *,
+    engine: str | None = None,
+    config: PushConfig | None = None,
+    n_steps: int | None = None,
+    n_frames: int = 50,
+) -> JawOutcome:
+    """Runs B parallel-jaw pushes (modified ZMTEP) and returns poses over time.
+
+    Each finger's contact is projected onto the outline; finger 0 starts `config.gap` before
+    touching its contact (plus |asynchrony| when finger 1 is to touch first, so both start
+    outside), finger 1 is rigidly offset so that it touches after `asynchrony` more travel, and
+    the pair moves along n_d (in O at the initial pose) for gap + distance. The jaw opening
+    (finger offset across n_d) must not exceed `scene.config.max_stroke`.
+    n_frames: how many poses over time the outcome keeps (K).
+    """
+    if scene.config.pusher != "jaw":
+        raise EvtjaxError("push_jaw: expected a parallel-jaw scene (SceneConfig(pusher='jaw'))")
+    config = config or PushConfig()
+    engine = engine or default_engine()
+    batch = int(np.shape(pushes.contacts)[0])
+    host = _check_params(params, batch)
+    boundary = geometry.Outline(scene.outline)
+    r = scene.config.finger_radius
+
+    pose0 = np.asarray(pushes.pose, dtype=float).reshape(batch, 3)
+    d_obj = np.asarray(pushes.direction, dtype=float).reshape(batch, 2)
+    d_obj = d_obj / np.linalg.norm(d_obj, axis=1, keepdims=True)
+    asynchrony = np.asarray(pushes.asynchrony, dtype=float).reshape(batch)
+    distance = np.asarray(pushes.distance, dtype=float).reshape(batch)
+    if np.any(distance <= 0):
+        raise EvtjaxError("pushes: distance: expected > 0 m")
+    contacts = np.asarray(pushes.contacts, dtype=float).reshape(batch, 2, 2)
+    s, _ = boundary.project(contacts.reshape(-1, 2))
+    p, n, _ = boundary.at(s)
+    touch = (p - r * n).reshape(batch, 2, 2)  # finger centres at touch, in O
+    offset = touch[:, 1] - touch[:, 0] - asynchrony[:, None] * d_obj
+    opening = np.abs(geometry.cross(offset, d_obj))
+    if np.any(opening > scene.config.max_stroke + 1e-9):
+        i = int(np.argmax(opening))
+        raise EvtjaxError(
+            f"pushes: contacts[{i}]: expected a jaw opening within "
+            f"{scene.config.max_stroke * 1e3:g} mm, got {opening[i] * 1e3:.1f} mm"
+        )
+    gap = config.gap + np.maximum(0.0, -asynchrony)
+    world = lambda v: geometry.rotate(v, pose0[:, 2])  # noqa: E731 - O at the initial pose → world
+    direction = world(d_obj)
+    start = pose0[:, :2] + world(touch[:, 0] - gap[:, None] * d_obj)
+    finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)
+    motion = _Motion(start, direction, host["speed"], gap + distance, config.decel_distance)
+    qpos, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
+    frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
+    args = (
+        jnp.asarray(qpos, jnp.float32),
+        jnp.asarray(pose0, jnp.float32),
+        jnp.asarray(start, jnp.float32),
+        jnp.asarray(direction, jnp.float32),
+        jnp.asarray(finger_offsets, jnp.float32),
+        outline_geometry(scene),
+    )
+    static = dict(
+        a=scene.slider_qpos,
+        pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
+        frames=tuple(int(f) for f in frames),
+        radius=r,
+        dt=scene.config.solver.timestep,
+        th=config.thresholds,
+    )
+    reduced = compiled_call(_REDUCERS, "reduce_jaw", reduce_jaw, static, args)
+    return JawOutcome(**reduced)
