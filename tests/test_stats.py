@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import special, stats
 
-from evtjax.stats import betainc, clopper_pearson, mean_std, rate
+from evtjax.stats import clopper_pearson, mean_std, rate
 
 CASES = [
     (0, 10),
@@ -41,12 +41,17 @@ def test_zero_failures_upper_end_is_about_3_7_over_n():
         assert "0/" in str(r) and "CI 0.00–" in str(r)  # never a bare "0%"
 
 
-def test_betainc_matches_scipy_over_a_grid():
+def test_interval_ends_are_the_beta_quantiles_over_a_grid():
+    """The defining property, through the regularised incomplete beta: I_low(k, n - k + 1) is
+    alpha/2 and I_high(k + 1, n - k) is 1 - alpha/2 (the ends' own tails)."""
     rng = np.random.default_rng(0)
-    for a, b, x in zip(
-        rng.uniform(0.5, 300, 200), rng.uniform(0.5, 300, 200), rng.uniform(0, 1, 200), strict=True
-    ):
-        assert betainc(a, b, x) == pytest.approx(special.betainc(a, b, x), abs=1e-11)
+    for n in rng.integers(1, 3000, 100):
+        k = int(rng.integers(1, n)) if n > 1 else 0
+        r = clopper_pearson(k, int(n))
+        if k > 0:
+            assert special.betainc(k, n - k + 1, r.low) == pytest.approx(0.025, abs=1e-8)
+        if k < n:
+            assert special.betainc(k + 1, n - k, r.high) == pytest.approx(0.975, abs=1e-8)
 
 
 def test_rate_and_mean_std():

@@ -33,7 +33,8 @@ def add(sub) -> None:
         "--mu-p",
         type=number("an assumed friction coefficient mu_p", *FRICTION_RANGE, lo_open=True),
         default=0.25,
-        help="assumed pusher-object friction for the vote, (0, 5] (default 0.25)",
+        help="assumed pusher-object friction for the vote, (0, 5] (default 0.25, on purpose not "
+        "estimate's 0.8: the MIT data's pusher is a steel tip on steel objects)",
     )
     p.add_argument(
         "--d-e-mm", type=d_e_mm, default=2.0, help="contact bound d_e, [0, 50] mm (default 2)"
