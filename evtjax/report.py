@@ -106,7 +106,7 @@ def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
     damaged chunk is refused, naming the file), so the trial count is never wrong. For a suite,
     each part's report is rewritten unless it is in `fresh_parts` (just written by the caller).
     """
-    from evtjax.study import MANIFEST, SUITE, check_existing_dir, locked
+    from evtjax.study.store import MANIFEST, SUITE, check_existing_dir, locked
 
     out_dir = check_existing_dir(Path(out_dir), "study directory")
     with locked(out_dir, create=False):
@@ -116,7 +116,7 @@ def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
 
 
 def _write_study_report(out_dir: Path) -> Path:
-    from evtjax.study import read_results, verify_store
+    from evtjax.study.store import read_results, verify_store
 
     manifest = verify_store(out_dir)
     results = read_results(out_dir)
@@ -153,7 +153,7 @@ def _write_study_report(out_dir: Path) -> Path:
 
 
 def _write_text(path: Path, text: str) -> Path:
-    from evtjax.study import _atomic_write_bytes
+    from evtjax.study.store import _atomic_write_bytes
 
     _atomic_write_bytes(path, text.encode())
     return path
@@ -164,7 +164,7 @@ def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Pa
     chunk, gets a line saying so instead of refusing the whole report."""
     import re
 
-    from evtjax.study import MANIFEST, read_manifest, read_suite_index
+    from evtjax.study.store import MANIFEST, read_manifest, read_suite_index
 
     names = read_suite_index(out_dir)
     parts = [out_dir / n for n in names]
@@ -363,7 +363,7 @@ def _methods(results: dict) -> list[str]:
 
 
 def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
-    """Why the true CoM was first cut away (experiments.com_estimation.loss_causes), per method and category,
+    """Why the true CoM was first cut away (com_estimation.loss_causes), per method and category,
     with the pushes that touched two walls at once and the undecided (translation) pushes."""
     methods = [m for m in methods if f"{m}_lost_cause" in r]
     if not methods:

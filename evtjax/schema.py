@@ -1,6 +1,6 @@
 """The schema of a study: its settable fields, the validated study, and the PRNG keys of its
-chunks and drawn quantities. Experiments declare their fields with it; `evtjax.study` parses
-files into it and runs them."""
+chunks and drawn quantities. Experiments declare their fields with it; `evtjax.study.loading`
+parses files into it and `evtjax.study.runner` runs them."""
 
 from __future__ import annotations
 

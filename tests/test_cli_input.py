@@ -20,7 +20,7 @@ import pytest
 
 from evtjax import cli
 from evtjax.cli import main
-from evtjax.study import MANIFEST, RESULTS
+from evtjax.study.store import MANIFEST, RESULTS
 
 TINY = """\
 # A tiny study for the command-line tests.
@@ -104,9 +104,9 @@ def no_work(monkeypatch):
 
     import evtjax.commands.trial
     import evtjax.sim.push
-    import evtjax.study
+    import evtjax.study.runner
 
-    monkeypatch.setattr(evtjax.study, "_run_chunk", forbidden)
+    monkeypatch.setattr(evtjax.study.runner, "_run_chunk", forbidden)
     # Every push (finger or jaw) simulates through sim.push.simulate, however it was imported.
     monkeypatch.setattr(evtjax.sim.push, "simulate", forbidden)
     monkeypatch.setattr(evtjax.commands.trial, "run_single_estimate", forbidden)
@@ -696,7 +696,7 @@ def test_bom_study_file_is_accepted(tmp_path):
 
 
 def test_chunk_size_is_clipped_to_the_trials(tmp_path):
-    from evtjax.study import load_study
+    from evtjax.study.loading import load_study
 
     path = tmp_path / "big.toml"
     path.write_text(

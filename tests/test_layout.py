@@ -43,6 +43,7 @@ STAGES = {
         "friction_condition",
         "registry",
     ),
+    "study": ("store", "loading", "runner"),
     "estimate": ("contacts", "algorithm1", "push_sources", "output", "baselines"),
 }
 

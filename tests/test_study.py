@@ -15,7 +15,9 @@ import pytest
 
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
-from evtjax.study import MANIFEST, RESULTS, load_studies, load_study, read_results, run_study
+from evtjax.study.loading import load_studies, load_study
+from evtjax.study.runner import run_study
+from evtjax.study.store import MANIFEST, RESULTS, read_results
 
 TINY = """\
 # A tiny study for the tests.
@@ -70,10 +72,25 @@ def test_tiny_study_runs_and_reports(study_file, tmp_path):
     assert manifest["versions"]["jax"] and len(manifest["study_sha256"]) == 64
 
 
+def test_progress_goes_through_the_callback(study_file, tmp_path, capsys):
+    """run_study prints nothing; progress_fn hears 0 first, then each chunk up to the total."""
+    study = load_study(study_file)
+    heard = []
+    run_study(study, tmp_path / "out", progress_fn=lambda *a: heard.append(a), stop_after=2)
+    total = sum(len(study.chunk_trials(c)) for c in range(study.n_chunks))
+    assert heard[0] == (0, total, "")
+    assert [d for d, _, _ in heard[1:]] == [
+        len(study.chunk_trials(0)),
+        sum(len(study.chunk_trials(c)) for c in (0, 1)),
+    ]
+    assert heard[1][2] == f"chunk 1/{study.n_chunks} {study.chunk_object(0)}"
+    assert capsys.readouterr() == ("", "")
+
+
 def test_interrupted_and_resumed_equals_uninterrupted(study_file, tmp_path):
     study = load_study(study_file)
     whole = tmp_path / "whole"
-    run_study(study, whole, progress=False)
+    run_study(study, whole)
 
     part = tmp_path / "part"
 
@@ -81,18 +98,18 @@ def test_interrupted_and_resumed_equals_uninterrupted(study_file, tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_study(study, part, progress=False, on_chunk=interrupt)
+        run_study(study, part, on_chunk=interrupt)
     manifest = json.loads((part / MANIFEST).read_text())
     assert manifest["chunks_done"] == [0]  # the finished chunk is kept
     assert len(read_results(part)["trial"]) == 12
-    run_study(study, part, progress=False)
+    run_study(study, part)
     assert results_bytes(part) == results_bytes(whole)
 
 
 def test_chunks_run_apart_and_merged_equal_one_run(study_file, tmp_path):
     study = load_study(study_file)
     whole = tmp_path / "whole"
-    run_study(study, whole, progress=False)
+    run_study(study, whole)
     a, b = tmp_path / "a", tmp_path / "b"
     # Later chunks first, on "another machine": the order must not matter.
     assert (
@@ -280,13 +297,13 @@ def fault_study(tmp_path_factory):
     path.write_text(FAULT)
     study = load_study(path)
     clean = root / "clean"
-    run_study(study, clean, progress=False)
+    run_study(study, clean)
     return study, clean
 
 
 def _write_events(study, tmp_path, monkeypatch) -> list[tuple[str, str]]:
     """(function, file name) of every write a clean run makes, in order."""
-    import evtjax.study as st
+    import evtjax.study.store as st
 
     events = []
     for name in ("_write_table", "_atomic_write_bytes"):
@@ -297,7 +314,7 @@ def _write_events(study, tmp_path, monkeypatch) -> list[tuple[str, str]]:
             return original(path, data)
 
         monkeypatch.setattr(st, name, spy)
-    run_study(study, tmp_path / "count", progress=False)
+    run_study(study, tmp_path / "count")
     monkeypatch.undo()
     return events
 
@@ -307,7 +324,7 @@ def _kill_at(monkeypatch, index: int, mode: str) -> None:
     rename), or after it."""
     import pyarrow.parquet as pq
 
-    import evtjax.study as st
+    import evtjax.study.store as st
 
     calls = [0]
     for name in ("_write_table", "_atomic_write_bytes"):
@@ -360,11 +377,11 @@ def test_kill_at_every_write_point_then_resume_equals_clean_run(fault_study, tmp
             out = tmp_path / f"kill-{index}-{mode}"
             _kill_at(monkeypatch, index, mode)
             with pytest.raises(Killed):
-                run_study(study, out, progress=False)
+                run_study(study, out)
             monkeypatch.undo()
             if (out / MANIFEST).exists():
                 assert _report_count_is_right(out), (index, name, mode)
-            run_study(study, out, progress=False)
+            run_study(study, out)
             assert results_bytes(out) == results_bytes(clean), (index, name, mode)
             assert not list((out / "chunks").glob(".*tmp-*")), "stale temporary files left"
             scenarios += 1
@@ -424,7 +441,7 @@ def test_damaged_files_are_repaired_by_the_next_run(fault_study, tmp_path, damag
     shutil.copytree(clean, out)
     DAMAGE[damage](out)
     assert _report_count_is_right(out)
-    run_study(study, out, progress=False)
+    run_study(study, out)
     assert results_bytes(out) == results_bytes(clean)
     assert _report_count_is_right(out)
     assert "- trials: 8 over" in (out / "report.md").read_text()
@@ -435,7 +452,7 @@ def _other_study(tmp_path) -> Path:
     path = tmp_path / "other.toml"
     path.write_text(FAULT.replace("seed = 7", "seed = 8"))
     other = tmp_path / "other"
-    run_study(load_study(path), other, progress=False)
+    run_study(load_study(path), other)
     return other
 
 
@@ -479,7 +496,7 @@ def test_same_study_chunks_after_deleting_the_manifest_are_recomputed(fault_stud
     out = tmp_path / "run"
     shutil.copytree(clean, out)
     (out / MANIFEST).unlink()
-    run_study(study, out, progress=False)
+    run_study(study, out)
     assert results_bytes(out) == results_bytes(clean)
 
 
@@ -501,11 +518,11 @@ def test_suite_report_with_an_unstarted_part(tmp_path):
     path.write_text(SUITE)
     out = tmp_path / "run"
     studies = load_studies(path)
-    from evtjax.study import write_suite_index
+    from evtjax.study.store import write_suite_index
 
     write_suite_index(out, studies)
-    run_study(studies[0], out / studies[0].name, progress=False)
-    run_study(studies[1], out / studies[1].name, progress=False, stop_after=0)
+    run_study(studies[0], out / studies[0].name)
+    run_study(studies[1], out / studies[1].name, stop_after=0)
     assert main(["report", str(out)]) == 0
     report = (out / "report.md").read_text()
     assert "- trials: 4 over 1 objects; chunks done: 1 of 1" in report
@@ -527,8 +544,9 @@ def test_second_run_into_a_locked_directory_is_refused(fault_study, tmp_path, ca
     out = tmp_path / "run"
     script = (
         "import sys, time\n"
-        "from evtjax.study import load_study, run_study\n"
-        "run_study(load_study(sys.argv[1]), sys.argv[2], progress=False,\n"
+        "from evtjax.study.loading import load_study\n"
+        "from evtjax.study.runner import run_study\n"
+        "run_study(load_study(sys.argv[1]), sys.argv[2],\n"
         "          on_chunk=lambda chunk: time.sleep(1.0))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
@@ -573,8 +591,9 @@ def test_sigkill_mid_run_releases_the_lock_and_the_next_run_repairs(fault_study,
     out = tmp_path / "run"
     script = (
         "import sys, time\n"
-        "from evtjax.study import load_study, run_study\n"
-        "run_study(load_study(sys.argv[1]), sys.argv[2], progress=False,\n"
+        "from evtjax.study.loading import load_study\n"
+        "from evtjax.study.runner import run_study\n"
+        "run_study(load_study(sys.argv[1]), sys.argv[2],\n"
         "          on_chunk=lambda chunk: time.sleep(30))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))

@@ -168,7 +168,7 @@ def readable_file(path: Path, what: str = "file") -> Path:
 def png_path(path: Path, flag: str) -> Path:
     """Where a --plot PNG goes: FILE.png as given, FILE without a suffix gets .png; its folder is
     created and must be writable. The caller prints the returned path, the one written."""
-    from evtjax.study import check_writable, ensure_dir
+    from evtjax.study.store import check_writable, ensure_dir
 
     if path.suffix == "":
         path = path.with_name(path.name + ".png")

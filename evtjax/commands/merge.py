@@ -14,7 +14,7 @@ def add(sub) -> None:
 
 
 def run(args) -> None:
-    from evtjax.study import merge_runs
+    from evtjax.study.store import merge_runs
 
     out = args.out or args.dirs[0]
     manifest = merge_runs(args.dirs, out)

@@ -20,7 +20,7 @@ def run(args) -> None:
     from evtjax.objects import load_library
 
     if args.plot is not None:
-        from evtjax.study import check_writable, ensure_dir
+        from evtjax.study.store import check_writable, ensure_dir
 
         check_writable(ensure_dir(args.plot, "directory for the plots (--plot)"))
     library = load_library()

@@ -28,14 +28,9 @@ def add(sub) -> None:
 
 def run(args) -> None:
     from evtjax.report import write_report
-    from evtjax.study import (
-        check_run_dir,
-        is_complete,
-        load_studies,
-        locked,
-        parse_chunks,
-        run_study,
-    )
+    from evtjax.study.loading import load_studies
+    from evtjax.study.runner import parse_chunks, run_study
+    from evtjax.study.store import check_run_dir, is_complete, locked
 
     studies = load_studies(args.study)  # the whole file is validated before anything is written
     suite = studies[0].part
@@ -51,7 +46,7 @@ def run(args) -> None:
         for study in studies:
             check_run_dir(study, args.out / study.name if suite else args.out)
         if suite:
-            from evtjax.study import write_suite_index
+            from evtjax.study.store import write_suite_index
 
             write_suite_index(args.out, studies)
         for study, chunks in zip(studies, ranges, strict=True):
@@ -66,13 +61,17 @@ def run(args) -> None:
                 f"{study.trials} trials, {study.n_chunks} chunks of {study.chunk_size}{clipped}",
                 file=sys.stderr,
             )
-            manifest = run_study(
-                study,
-                out,
-                chunks=chunks,
-                progress=not args.quiet,
-                on_repair=lambda line: print(line, file=sys.stderr),
-            )
+            bar = _Bar(enabled=not args.quiet)
+            try:
+                manifest = run_study(
+                    study,
+                    out,
+                    chunks=chunks,
+                    progress_fn=bar,
+                    on_repair=lambda line: print(line, file=sys.stderr),
+                )
+            finally:
+                bar.close()
             done = len(manifest["chunks_done"])
             complete &= is_complete(manifest)
             print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
@@ -83,3 +82,26 @@ def run(args) -> None:
             path = write_report(args.out, fresh_parts=tuple(fresh))
             note = "" if complete else " (partial: not every chunk is done)"
             print(f"wrote {path}{note}", file=sys.stderr)
+
+
+class _Bar:
+    """run_study's progress_fn as a tqdm bar on stderr (trials, rate, ETA), opened at the first
+    call (after the files are checked, so repair lines come before it)."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled, self.bar = enabled, None
+
+    def __call__(self, done: int, total: int, label: str) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="trial", file=sys.stderr, dynamic_ncols=True)
+        if label:
+            self.bar.set_postfix_str(label, refresh=False)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

@@ -1,5 +1,5 @@
-"""com_estimation: Algorithm 1 (or a QP baseline) per trial, the error after each push and whether the
-true CoM stays in the region.
+"""com_estimation: Algorithm 1 (or a QP baseline) per trial, the error after each push and
+whether the true CoM stays in the region.
 """
 
 from __future__ import annotations

@@ -1,0 +1,218 @@
+"""Studies from TOML: a file (one study, or a suite of parts) → validated `Study` objects, each
+field checked against its experiment's declaration (evtjax.schema)."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from evtjax.errors import EvtjaxError, input_error
+from evtjax.experiments.registry import EXPERIMENTS
+from evtjax.objects import load_library
+from evtjax.schema import Field, Study
+from evtjax.study.store import PART_NAME, _os_problem
+
+TOP_LEVEL = {
+    "name": Field("str", None, "study name"),
+    "description": Field("str", "", "what the study measures"),
+    "experiment": Field("str", None, "which experiment (see evtjax.experiments)"),
+    "objects": Field("objects", None, "object names from the library"),
+    "trials": Field("int", None, "trials per object", lo=1, hi=10_000_000),
+    "chunk_size": Field("int", 256, "trials per chunk", lo=1, hi=1_000_000),
+    "seed": Field("int", 0, "the study's one PRNG seed", lo=0, hi=2**31 - 1),
+}
+
+
+def load_studies(path: str | Path) -> list[Study]:
+    """Reads and validates a whole study file before any work starts; raises EvtjaxError naming
+    the file and the field.
+
+    A file is one study, or a suite: top-level `name`/`description`, defaults for the parts
+    (objects, trials, chunk_size, seed) and `[[parts]]`, each a study table of its own that
+    runs into DIR/<part name>/.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        raise EvtjaxError(f"{path}: no such study file") from None
+    except IsADirectoryError:
+        raise EvtjaxError(f"{path}: is a directory, expected a study file (TOML)") from None
+    except OSError as err:
+        raise EvtjaxError(f"{path}: cannot read the study file ({_os_problem(err)})") from None
+    try:
+        # utf-8-sig: editors on Windows start files with a byte-order mark, which TOML forbids.
+        raw = tomllib.loads(text.decode("utf-8-sig"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise EvtjaxError(f"{path}: not valid TOML: {err}") from None
+    text_hash = hashlib.sha256(text).hexdigest()
+    if "parts" not in raw:
+        return [_parse_study(raw, path, text_hash, "")]
+    parts = raw["parts"]
+    if not isinstance(parts, list) or not parts or not all(isinstance(p, dict) for p in parts):
+        raise input_error(path, "parts", "an array of tables [[parts]]")
+    inherited = ("objects", "trials", "chunk_size", "seed")
+    for key in raw:
+        if key not in ("name", "description", "parts", *inherited):
+            raise input_error(
+                path, key, f"one of the keys name, description, parts, {', '.join(inherited)}"
+            )
+    studies = []
+    for i, part in enumerate(parts):
+        table = {k: raw[k] for k in inherited if k in raw} | part
+        study = _parse_study(table, path, text_hash, f"parts[{i}].")
+        # A part's name is the directory DIR/<name>: nothing that leaves DIR or lands in it.
+        if not PART_NAME.fullmatch(study.name):
+            raise input_error(
+                path,
+                f"parts[{i}].name",
+                "a plain name (letters, digits, _ and -, at most 64; it names the directory DIR/<name>)",
+                study.name,
+            )
+        studies.append(study)
+    names = [s.name.casefold() for s in studies]
+    if len(set(names)) != len(names):
+        raise input_error(path, "parts", "parts with different names", [s.name for s in studies])
+    return studies
+
+
+def load_study(path: str | Path) -> Study:
+    """The one study of a file that is not a suite."""
+    studies = load_studies(path)
+    if len(studies) != 1:
+        raise EvtjaxError(f"{path}: holds {len(studies)} parts; run it with `evtjax run`")
+    return studies[0]
+
+
+def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
+    top = {}
+    for key, field in TOP_LEVEL.items():
+        if key not in raw:
+            if field.default is None:
+                raise input_error(path, prefix + key, f"a value ({field.help})")
+            top[key] = field.default
+    sections = {k: v for k, v in raw.items() if isinstance(v, dict)}
+    for key, value in raw.items():
+        if key in sections:
+            continue
+        if key not in TOP_LEVEL:
+            raise input_error(
+                path, prefix + key, f"one of the keys {', '.join(TOP_LEVEL)} or a [section]"
+            )
+        top[key] = value
+
+    for key in ("name", "experiment", "description"):
+        if not isinstance(top[key], str):
+            raise input_error(path, prefix + key, "a string", top[key])
+    experiment = EXPERIMENTS.get(top["experiment"])
+    if experiment is None:
+        raise input_error(
+            path, prefix + "experiment", f"one of {', '.join(EXPERIMENTS)}", top["experiment"]
+        )
+    for key in ("trials", "chunk_size", "seed"):
+        top[key] = _parse_value(TOP_LEVEL[key], top[key], path, prefix + key)
+    objects = top["objects"]
+    if isinstance(objects, str):
+        objects = [objects]
+    if not (isinstance(objects, list) and objects and all(isinstance(o, str) for o in objects)):
+        raise input_error(path, prefix + "objects", "a non-empty list of object names", objects)
+    library = load_library()
+    for i, name in enumerate(objects):
+        if name not in library:
+            raise input_error(
+                path,
+                f"{prefix}objects[{i}]",
+                f"an object of the library ({', '.join(library)})",
+                name,
+            )
+    if len(set(objects)) != len(objects):
+        raise input_error(path, prefix + "objects", "each object once", objects)
+
+    fields = experiment.fields
+    known_sections = {name.split(".")[0] for name in fields}
+    values: dict[str, Any] = {}
+    for section, table in sections.items():
+        if section not in known_sections:
+            raise input_error(
+                path,
+                prefix + section,
+                f"a section the experiment {top['experiment']!r} takes ({', '.join(sorted(known_sections))})",
+            )
+        for key, value in table.items():
+            name = f"{section}.{key}"
+            if name not in fields:
+                allowed = sorted(n.split(".", 1)[1] for n in fields if n.startswith(section + "."))
+                raise input_error(path, prefix + name, f"one of the keys {', '.join(allowed)}")
+            values[name] = _parse_value(fields[name], value, path, prefix + name)
+    for name, field in fields.items():
+        if name not in values:
+            values[name] = _parse_value(field, field.default, path, prefix + name)
+    study = Study(
+        path=path,
+        text_hash=text_hash,
+        name=top["name"],
+        experiment=top["experiment"],
+        objects=tuple(objects),
+        trials=top["trials"],
+        # A chunk larger than the trials would only be padding (and memory).
+        chunk_size=min(top["chunk_size"], top["trials"]),
+        seed=top["seed"],
+        values=values,
+        part=prefix != "",
+        chunk_size_requested=top["chunk_size"],
+    )
+    experiment.validate(study, library)
+    return study
+
+
+def _parse_value(field: Field, value, path: Path, name: str):
+    def number(v, where=name):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise input_error(path, where, "a number", v)
+        if not field.lo <= v <= field.hi:
+            raise input_error(path, where, f"a number in [{field.lo:g}, {field.hi:g}]", v)
+        return float(v)
+
+    if field.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise input_error(path, name, "an integer", value)
+        if not field.lo <= value <= field.hi:
+            raise input_error(path, name, f"an integer in [{field.lo:g}, {field.hi:g}]", value)
+        return value
+    if field.kind == "number":
+        return number(value)
+    if field.kind == "bool":
+        if not isinstance(value, bool):
+            raise input_error(path, name, "true or false", value)
+        return value
+    if field.kind == "choice":
+        if value not in field.choices:
+            raise input_error(path, name, f"one of {', '.join(map(str, field.choices))}", value)
+        return value
+    if field.kind == "choices":
+        values = value if isinstance(value, list) else [value]
+        if not values or any(v not in field.choices for v in values):
+            raise input_error(path, name, f"a list of {', '.join(map(str, field.choices))}", value)
+        return tuple(values)
+    if field.kind == "dist":
+        if not isinstance(value, dict):
+            return ("const", number(value))
+        if len(value) != 1 or next(iter(value)) not in ("uniform", "grid"):
+            raise input_error(
+                path, name, "a number, {uniform = [lo, hi]} or {grid = [v, ...]}", value
+            )
+        ((form, args),) = value.items()
+        if not isinstance(args, list) or not args:
+            raise input_error(path, f"{name}.{form}", "a non-empty list of numbers", args)
+        numbers = tuple(number(a, f"{name}.{form}") for a in args)
+        if form == "uniform":
+            if len(numbers) != 2:
+                raise input_error(path, f"{name}.uniform", "[lo, hi]", args)
+            if numbers[0] > numbers[1]:
+                raise input_error(path, f"{name}.uniform", "lo <= hi", args)
+            return ("uniform", *numbers)
+        return ("grid", numbers)
+    raise AssertionError(f"unknown field kind {field.kind}")
