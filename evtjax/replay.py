@@ -469,12 +469,16 @@ def update_keeps(
 ) -> tuple[jax.Array, jax.Array]:
     """Whether the update rule of each push alone keeps `com` (Alg. 1 step, DESIGN.md rules):
     (N,) bool for the EVT 1 band C_p and (N,) bool for +C_n. The commanded contact and direction
-    are the measured ones; the estimated normal is the outline's."""
+    are the measured ones; the estimated normal is the outline's. +C_n takes each push's own
+    angle from the normal, so it also holds the pushes made far off it."""
 
     def one(p: RealPushes):
         sense = observed_sense(p.dtheta, theta_pt)
         c_p = push_band(p.contact, p.direction, d_e, theta_e)
-        c_n = normal_band(p.contact, p.normal, delta, d_e, theta_e)
+        push_angle = jnp.arctan2(
+            geometry.cross(p.normal, p.direction), jnp.dot(p.normal, p.direction)
+        )
+        c_n = normal_band(p.contact, p.normal, delta, d_e, theta_e, push_angle)
         return observation_keeps_point(c_p, sense, com), observation_keeps_point(c_n, sense, com)
 
     return jax.vmap(one)(pushes)

@@ -251,17 +251,22 @@ def test_vote_tally_closed_form():
 def test_update_keeps_closed_form():
     """Along the normal at x = +20 mm: CCW keeps the centroid (left of the band), CW does not;
     with no rotation (|dtheta| <= theta_PT) the push is undecided and cuts nothing, through the
-    centroid or 20 mm beside it (evtjax.voting.observation_keeps_point)."""
+    centroid or 20 mm beside it (evtjax.voting.observation_keeps_point). A push at x = +20 mm
+    turned 40 deg counter-clockwise off the normal passes left of the centroid, so turning
+    clockwise as R_p says is possible: +C_n, taking the push's own angle, keeps the centroid
+    (a band about the normal alone would have cut it)."""
     spec = get_object("mit-rect1")
     y = float(spec.outline[:, 1].min())
-    contacts = np.array([[0.02, y], [0.02, y], [0.0, y], [0.02, y]])
-    directions = np.tile([0.0, 1.0], (4, 1))
-    dtheta = np.radians([5.0, -5.0, 0.2, 0.2])
+    contacts = np.array([[0.02, y], [0.02, y], [0.0, y], [0.02, y], [0.02, y]])
+    off = math.radians(40.0)
+    directions = np.array([[0.0, 1.0]] * 4 + [[-math.sin(off), math.cos(off)]])
+    dtheta = np.radians([5.0, -5.0, 0.2, 0.2, -5.0])
     pushes = _synthetic_pushes(spec, contacts, directions, dtheta)
     u = replay.update_file(pushes, 2e-3, math.radians(3.0), math.radians(1.0))
     for variant in ("C_p", "C_n"):
-        np.testing.assert_array_equal(u[variant], [True, False, True, True])
-    assert u["along_normal"].all() and u["translation"].tolist() == [False, False, True, True]
+        np.testing.assert_array_equal(u[variant], [True, False, True, True, True])
+    assert u["along_normal"].tolist() == [True] * 4 + [False]
+    assert u["translation"].tolist() == [False, False, True, True, False]
 
 
 # ---------------------------------------------------------------------------------------------
