@@ -97,8 +97,11 @@ class EstimateRecord:
     """Per trial and round (B, T, ...) numpy arrays, then the final state.
 
     pushed: whether the trial pushed in that round (False once it stopped). candidate: the
-    index of the chosen candidate. contact, direction: commanded; actual_contact, actual_direction: applied. area (m^2), estimate (m, the region's
-    centroid), error (m, to the true CoM) and contained are taken after the round's update.
+    index of the chosen candidate. contact, direction: commanded; actual_contact,
+    actual_direction: applied. sense: observed; predicted: the MVT's vote on the true
+    quantities; finger_contacts: the most separate finger contacts at once (both for reports).
+    area (m^2), estimate (m, the region's centroid), error (m, to the true CoM) and contained
+    are taken after the round's update.
     inconsistent: (B,) bool, an update would have emptied the region (the trial stopped there,
     with the region before it); inconsistent_at: (B,) int, the round (-1 if never).
     """
