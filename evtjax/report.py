@@ -675,7 +675,7 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
     (black arrows, numbered) towards the target (dashed)."""
     import matplotlib.pyplot as plt
 
-    from evtjax.translate import TranslateConfig
+    from evtjax.zmtep.planner import TranslateConfig
 
     fig, ax = plt.subplots(figsize=(6, 5.5))
     draw_outline(ax, spec)

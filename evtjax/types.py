@@ -276,7 +276,7 @@ class Configurations:
     delta: (P,) rad, the larger of the two normal bounds. spans: (P,) bool, both the left and the
         right limits positively span n_d. covers: (P,) bool, margin > 0. kept: (P,) bool, both
         sufficient conditions hold, the pair fits the stroke, and both fingers press into their
-        edges along n_d and reach them without hitting the object (translate.plan_configurations).
+        edges along n_d and reach them without hitting the object (zmtep.planner.plan_configurations).
     """
 
     contacts: jax.Array

@@ -711,10 +711,12 @@ def test_chunk_size_is_clipped_to_the_trials(tmp_path):
 
 
 def test_replay_reads_a_file_given_twice_once(tmp_path, capsys, monkeypatch):
-    import evtjax.replay
+    import evtjax.replay.report
 
     seen = []
-    monkeypatch.setattr(evtjax.replay, "read_file", lambda p: seen.append(Path(p)) or _stop())
+    monkeypatch.setattr(
+        evtjax.replay.report, "read_file", lambda p: seen.append(Path(p)) or _stop()
+    )
     path = tmp_path / "real_push_endpoints_abs_rect1_v10.json"
     path.write_text("{}")
     other = tmp_path / "sub"

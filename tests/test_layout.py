@@ -22,7 +22,7 @@ LAYERS = (
     ("region", "perception", "scene"),
     ("voting", "sim"),
     ("estimate",),
-    ("translate", "replay"),
+    ("zmtep", "replay"),
     ("experiments",),
     ("study",),
     ("report",),
@@ -45,6 +45,8 @@ STAGES = {
     ),
     "study": ("store", "loading", "runner"),
     "estimate": ("contacts", "algorithm1", "push_sources", "output", "baselines"),
+    "zmtep": ("planner", "execute"),
+    "replay": ("dataset", "analysis", "report", "sim_to_real"),
 }
 
 

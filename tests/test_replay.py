@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 import shapely
 
-from evtjax import replay
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.objects import get_object
+from evtjax.replay import analysis, dataset, sim_to_real
 
 RECORDING = "motion_surface=plywood_shape=hex_a=0_v=150_i=1.000_s=0.000_t=-0.349.json"
 TRI3 = "real_push_endpoints_abs_tri3_v10.json"
@@ -60,13 +60,13 @@ def data_dir() -> Path:
 
 
 @pytest.fixture(scope="module")
-def sample(data_dir) -> replay.ReplayFile:
-    return replay.read_file(data_dir / RECORDING)
+def sample(data_dir) -> dataset.ReplayFile:
+    return dataset.read_file(data_dir / RECORDING)
 
 
 @pytest.fixture(scope="module")
-def tri3(data_dir) -> replay.ReplayFile:
-    return replay.read_file(data_dir / TRI3)
+def tri3(data_dir) -> dataset.ReplayFile:
+    return dataset.read_file(data_dir / TRI3)
 
 
 def _angle_deg(v) -> float:
@@ -100,7 +100,7 @@ def test_sample_contact_is_the_corner_the_file_name_names(sample):
         np.argmin(np.linalg.norm(sample.spec.outline - [0.03025, 0.0524], axis=1))
     ]
     assert bool(p.corner[0])
-    assert np.linalg.norm(np.asarray(p.contact[0]) - vertex) < replay.CORNER_RADIUS_M
+    assert np.linalg.norm(np.asarray(p.contact[0]) - vertex) < dataset.CORNER_RADIUS_M
     side = sample.spec.outline[2] - sample.spec.outline[1]
     inward = np.array([-side[1], side[0]]) / np.linalg.norm(side)
     d = np.asarray(p.direction[0], dtype=float)
@@ -113,17 +113,19 @@ def test_sample_tip_starts_at_outline_plus_radius(sample):
     tip = np.asarray(sample.pushes.tip_start[0], dtype=float)
     reference = shapely.Polygon(sample.spec.outline).exterior.distance(shapely.Point(tip))
     assert abs(gap - reference) < KIT_TIP_TOL_M
-    assert abs(gap - replay.TIP_RADIUS_M) < GAP_TOL_M
+    assert abs(gap - dataset.TIP_RADIUS_M) < GAP_TOL_M
 
 
 def test_sample_sense_over_time(sample):
     """EVT 2 on the real recording: the clockwise sense the whole push ends with is there from the
     first 2 mm after the touch and never reverses."""
-    r = replay.rotation_over_time(sample)
+    r = analysis.rotation_over_time(sample)
     assert r["final_sense"] == r["initial_sense"] == -1
     assert r["sense_stayed_same"] and r["samples_against_final"] == 0
     assert r["touch_travel_mm"] <= r["decided_from_travel_mm"]
-    assert r["decided_from_travel_mm"] <= r["touch_travel_mm"] + replay.INITIAL_SENSE_TRAVEL_M * 1e3
+    assert (
+        r["decided_from_travel_mm"] <= r["touch_travel_mm"] + analysis.INITIAL_SENSE_TRAVEL_M * 1e3
+    )
     assert [row["travel_mm"] for row in r["timeline"]] == list(range(len(r["timeline"])))
     print(
         f"sample: touch at {r['touch_travel_mm']} mm, decided from {r['decided_from_travel_mm']} mm"
@@ -142,13 +144,13 @@ def _tri3_records(data_dir):
 
 def test_tri3_tip_starts_at_outline_plus_radius(tri3):
     gap = np.asarray(tri3.pushes.gap, dtype=float)
-    within = np.abs(gap - replay.TIP_RADIUS_M) < GAP_TOL_M
+    within = np.abs(gap - dataset.TIP_RADIUS_M) < GAP_TOL_M
     median = float(np.median(gap))
     print(
         f"tri3: {within.mean():.3f} of {len(gap)} pushes within 1 mm; median gap {median * 1e3:.2f} mm"
     )
     assert within.mean() >= TRI3_MIN_FRACTION
-    assert abs(median - replay.TIP_RADIUS_M) < MEDIAN_GAP_TOL_M
+    assert abs(median - dataset.TIP_RADIUS_M) < MEDIAN_GAP_TOL_M
     polygon = shapely.Polygon(tri3.spec.outline)
     tips = np.asarray(tri3.pushes.tip_start, dtype=float)
     reference = np.array([polygon.exterior.distance(shapely.Point(t)) for t in tips])
@@ -160,7 +162,7 @@ def test_tri3_needs_its_dataset_origin(tri3, data_dir):
     records, field = _tri3_records(data_dir)
     wrong = dataclasses.replace(tri3.spec, dataset_origin=None)
     n = len(records)
-    pushes = replay.pushes_in_object_frame(
+    pushes = dataset.pushes_in_object_frame(
         wrong,
         field("init_object_pose"),
         field("final_object_pose"),
@@ -170,7 +172,7 @@ def test_tri3_needs_its_dataset_origin(tri3, data_dir):
         np.zeros(n),
     )
     gap = np.asarray(pushes.gap, dtype=float)
-    assert np.mean(np.abs(gap - replay.TIP_RADIUS_M) < GAP_TOL_M) < 1 - TRI3_MIN_FRACTION
+    assert np.mean(np.abs(gap - dataset.TIP_RADIUS_M) < GAP_TOL_M) < 1 - TRI3_MIN_FRACTION
     assert np.linalg.norm(tri3.spec.dataset_origin - [0.0139, -0.0032]) < 0.2e-3  # README centroid
 
 
@@ -198,14 +200,14 @@ def test_frames_round_trip():
     rng = np.random.default_rng(7)
     pose = np.column_stack([rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20), rng.uniform(-4, 4, 20)])
     p_o = rng.uniform(-0.05, 0.05, (20, 2))
-    dataset = p_o - spec.dataset_origin
+    in_dataset = p_o - spec.dataset_origin
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     world = pose[:, :2] + np.column_stack(
-        [c * dataset[:, 0] - s * dataset[:, 1], s * dataset[:, 0] + c * dataset[:, 1]]
+        [c * in_dataset[:, 0] - s * in_dataset[:, 1], s * in_dataset[:, 0] + c * in_dataset[:, 1]]
     )
-    np.testing.assert_allclose(replay.world_to_object(spec, pose, world), p_o, atol=1e-12)
-    origin = replay.object_origin_in_world(spec, pose)
-    np.testing.assert_allclose(replay.world_to_object(spec, pose, origin), 0.0, atol=1e-12)
+    np.testing.assert_allclose(dataset.world_to_object(spec, pose, world), p_o, atol=1e-12)
+    origin = dataset.object_origin_in_world(spec, pose)
+    np.testing.assert_allclose(dataset.world_to_object(spec, pose, origin), 0.0, atol=1e-12)
 
 
 def _synthetic_pushes(spec, contacts_o, directions_o, dtheta):
@@ -215,12 +217,12 @@ def _synthetic_pushes(spec, contacts_o, directions_o, dtheta):
     pose = np.tile([0.3, -0.1, 2.0], (n, 1))
     c, s = math.cos(2.0), math.sin(2.0)
     rot = np.array([[c, -s], [s, c]])
-    tip_o = contacts_o + replay.TIP_RADIUS_M * np.array([0.0, -1.0])
+    tip_o = contacts_o + dataset.TIP_RADIUS_M * np.array([0.0, -1.0])
     to_world = lambda q: pose[:, :2] + (q - spec.dataset_origin) @ rot.T  # noqa: E731
     tip_start = to_world(tip_o)
     tip_end = to_world(tip_o + 0.05 * directions_o)
     final = pose + np.column_stack([np.zeros((n, 2)), dtheta])
-    return replay.pushes_in_object_frame(
+    return dataset.pushes_in_object_frame(
         spec, pose, final, tip_start, tip_end, dtheta, np.full(n, 0.01)
     )
 
@@ -237,7 +239,7 @@ def test_vote_tally_closed_form():
     directions = np.array([up, up, tilted, tilted, up, up])
     dtheta = np.radians([5.0, -5.0, 5.0, 0.5, -3.0, 4.0])
     pushes = _synthetic_pushes(spec, contacts, directions, dtheta)
-    result = replay.vote_file(pushes, mu_p=0.25)
+    result = analysis.vote_file(pushes, mu_p=0.25)
     np.testing.assert_array_equal(result.predicted, [1, 1, 1, 1, -1, 1])
     np.testing.assert_allclose(result.arm[:2], 0.02, atol=1e-5)
     expected_arm = 0.02 * math.cos(math.atan(0.25)) + y * math.sin(math.atan(0.25))
@@ -262,7 +264,7 @@ def test_update_keeps_closed_form():
     directions = np.array([[0.0, 1.0]] * 4 + [[-math.sin(off), math.cos(off)]])
     dtheta = np.radians([5.0, -5.0, 0.2, 0.2, -5.0])
     pushes = _synthetic_pushes(spec, contacts, directions, dtheta)
-    u = replay.update_file(pushes, 2e-3, math.radians(3.0), math.radians(1.0))
+    u = analysis.update_file(pushes, 2e-3, math.radians(3.0), math.radians(1.0))
     for variant in ("C_p", "C_n"):
         np.testing.assert_array_equal(u[variant], [True, False, True, True, True])
     assert u["along_normal"].tolist() == [True] * 4 + [False]
@@ -303,7 +305,7 @@ def test_recording_guards(tmp_path):
         tmp_path / name,
         {"tip_pose": tip_rows, "object_pose": obj_rows, "ft_wrench": force.tolist()},
     )
-    f = replay.read_file(path)
+    f = dataset.read_file(path)
     assert f.recording.repairs == {"out_of_order": 1, "duplicate_timestamps": 1, "yaw_glitches": 1}
     assert abs(float(f.pushes.dtheta[0]) - truth) < 1e-4
     assert np.all(np.diff(f.recording.t) > 0)
@@ -344,7 +346,7 @@ def test_bad_endpoint_files(tmp_path, name, edit, field):
         edit(payload)
     path = _write(tmp_path / name, payload)
     with pytest.raises(EvtjaxError) as err:
-        replay.read_file(path)
+        dataset.read_file(path)
     assert str(path) in str(err.value) and f": {field}: expected" in str(err.value)
 
 
@@ -353,13 +355,13 @@ def test_bad_recordings(tmp_path):
     name = "motion_surface=abs_shape=rect1_a=0_v=100_i=0.000_s=0.500_t=0.000.json"
     path = _write(tmp_path / name, {"tip_pose": tip.tolist(), "object_pose": obj.tolist()})
     with pytest.raises(EvtjaxError, match=r"ft_wrench: expected .*key missing"):
-        replay.read_file(path)
+        dataset.read_file(path)
     _write(
         path,
         {"tip_pose": tip[:, :3].tolist(), "object_pose": obj.tolist(), "ft_wrench": force.tolist()},
     )
     with pytest.raises(EvtjaxError, match=r"tip_pose: expected an array of shape \(R, 4\)"):
-        replay.read_file(path)
+        dataset.read_file(path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -403,8 +405,8 @@ def test_cli_rejects_bad_values(data_dir, capsys):
 
 
 def test_sim_sample_skips_corners_and_is_seeded(tri3):
-    a = replay.sim_sample(tri3, 5, np.random.default_rng(3))
-    b = replay.sim_sample(tri3, 5, np.random.default_rng(3))
+    a = sim_to_real.sim_sample(tri3, 5, np.random.default_rng(3))
+    b = sim_to_real.sim_sample(tri3, 5, np.random.default_rng(3))
     np.testing.assert_array_equal(a, b)
     assert len(set(a.tolist())) == 5 and not np.asarray(tri3.pushes.corner)[a].any()
 
@@ -412,8 +414,8 @@ def test_sim_sample_skips_corners_and_is_seeded(tri3):
 def test_simulate_real_two_pushes(tri3):
     """Two tri3 pushes, one pressure model, one friction pair: the simulation runs, nothing
     breaks, and the real side of the comparison is the file's."""
-    index = replay.sim_sample(tri3, 2, np.random.default_rng(0))
-    sim = replay.simulate_real(tri3, index, "pads", mu_p=(0.25,), mu_g=(0.3,), engine="mujoco")
+    index = sim_to_real.sim_sample(tri3, 2, np.random.default_rng(0))
+    sim = sim_to_real.simulate_real(tri3, index, "pads", mu_p=(0.25,), mu_g=(0.3,), engine="mujoco")
     assert sim["dtheta"].shape == (1, 2) and sim["displacement"].shape == (1, 2, 2)
     assert np.all(np.isfinite(sim["dtheta"])) and not sim["broken"].any()
     np.testing.assert_allclose(sim["dtheta_real"], np.asarray(tri3.pushes.dtheta)[index])

@@ -1,4 +1,4 @@
-"""evtjax.translate (issue 5): the modified ZMTEP's configurations against an independent shapely
+"""evtjax.zmtep (issue 5): the modified ZMTEP's configurations against an independent shapely
 computation, one- and two-push plans (Eq. 6), their execution with the two-finger pusher in
 native MuJoCo, a configuration that violates the tolerance condition, and the command line.
 
@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString, Point, Polygon
 
-from evtjax import translate
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.estimate.contacts import outline_contacts
 from evtjax.objects import get_object
 from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
+from evtjax.zmtep import execute, planner
 
 DELTA = math.radians(12.0)
 MU_P = 0.8
@@ -53,9 +53,9 @@ def setup():
     spec = get_object("rectangle")
     com = spec.mass_properties("A").com_xy
     ring = np.asarray(Point(com).buffer(REGION_RADIUS_M, quad_segs=2).exterior.coords)[:-1]
-    region = translate.PlanningRegion.from_outline(ring)
+    region = planner.PlanningRegion.from_outline(ring)
     contacts = outline_contacts(spec, 64, DELTA)
-    stable = translate.plan_configurations(spec, contacts, region, jax.random.key(0), mu_p=MU_P)
+    stable = planner.plan_configurations(spec, contacts, region, jax.random.key(0), mu_p=MU_P)
     return dict(spec=spec, com=com, region=region, contacts=contacts, stable=stable)
 
 
@@ -117,12 +117,12 @@ def _check_pair(p, n_l, n_r, nd, hull: Polygon, region: Polygon) -> dict:
 
 def test_configurations_meet_both_sufficient_conditions(setup):
     spec, region, contacts = setup["spec"], setup["region"], setup["contacts"]
-    config = translate.TranslateConfig()
-    pairs = translate.sample_pairs(jax.random.key(0), 64, config.n_pairs)
-    ok = translate.admissible_pairs(spec, contacts, pairs, config)
+    config = planner.TranslateConfig()
+    pairs = planner.sample_pairs(jax.random.key(0), 64, config.n_pairs)
+    ok = planner.admissible_pairs(spec, contacts, pairs, config)
     hull = Polygon(region.hull)
     padded = np.concatenate([hull.exterior.coords[:-1]] * 2)
-    out = translate.evaluate_pairs(
+    out = planner.evaluate_pairs(
         contacts,
         pairs,
         ok,
@@ -171,10 +171,10 @@ def test_configurations_meet_both_sufficient_conditions(setup):
 def test_friction_condition_is_eq5(setup):
     spec, region, contacts = setup["spec"], setup["region"], setup["contacts"]
     key = jax.random.key(0)
-    below = translate.plan_configurations(
+    below = planner.plan_configurations(
         spec, contacts, region, key, mu_p=math.tan(2 * DELTA) * 0.99
     )
-    above = translate.plan_configurations(
+    above = planner.plan_configurations(
         spec, contacts, region, key, mu_p=math.tan(2 * DELTA) * 1.01
     )
     assert not below.friction_ok.any() and above.friction_ok.all()
@@ -187,15 +187,15 @@ def test_plans_one_and_two_pushes(setup):
     # One push: a target along a stable direction gets the widest configuration within the
     # cosine threshold.
     k = int(np.argmax(c["width"]))
-    plan = translate.plan_translation(stable, 0.1 * d[k])
-    near = 1 - d @ d[k] <= translate.TranslateConfig().cosine_threshold
+    plan = planner.plan_translation(stable, 0.1 * d[k])
+    near = 1 - d @ d[k] <= planner.TranslateConfig().cosine_threshold
     assert len(plan.pushes) == 1
     assert plan.pushes[0].width == pytest.approx(c["width"][near].max())
     # Two pushes: the direction farthest from every stable one.
     angles = np.radians(np.arange(-180.0, 180.0, 0.5))
     cand = np.stack([np.cos(angles), np.sin(angles)], axis=1)
     target = 0.15 * cand[np.argmax((1 - cand @ d.T).min(axis=1))]
-    plan = translate.plan_translation(stable, target)
+    plan = planner.plan_translation(stable, target)
     assert len(plan.pushes) == 2
     reached = sum(s.distance * s.direction for s in plan.pushes)
     np.testing.assert_allclose(reached, target, atol=1e-9)
@@ -215,11 +215,11 @@ def test_plans_one_and_two_pushes(setup):
 def test_bad_targets_and_setups(setup):
     spec, region, contacts, stable = (setup[k] for k in ("spec", "region", "contacts", "stable"))
     with pytest.raises(EvtjaxError, match="non-zero length"):
-        translate.plan_translation(stable, [0.0, 0.0])
+        planner.plan_translation(stable, [0.0, 0.0])
     # Directions in one quadrant only: the opposite target is unreachable.
     a = stable.angles
     keep = (a > 0) & (a < math.pi / 2)
-    half = translate.StableSet(
+    half = planner.StableSet(
         {k: v[keep] for k, v in stable.configs.items()},
         stable.friction_ok[keep],
         stable.evaluated,
@@ -228,19 +228,19 @@ def test_bad_targets_and_setups(setup):
     )
     assert not half.spans_plane
     with pytest.raises(EvtjaxError, match="not reachable"):
-        translate.plan_translation(half, [-0.1, -0.1])
+        planner.plan_translation(half, [-0.1, -0.1])
     with pytest.raises(EvtjaxError, match="stroke of 20 mm"):
-        translate.plan_configurations(
+        planner.plan_configurations(
             spec,
             contacts,
             region,
             jax.random.key(0),
             mu_p=MU_P,
-            config=translate.TranslateConfig(max_stroke=20e-3),
+            config=planner.TranslateConfig(max_stroke=20e-3),
         )
-    whole = translate.PlanningRegion.from_outline(spec.hull)
+    whole = planner.PlanningRegion.from_outline(spec.hull)
     with pytest.raises(EvtjaxError, match="no stable configuration"):
-        translate.plan_configurations(spec, contacts, whole, jax.random.key(0), mu_p=MU_P)
+        planner.plan_configurations(spec, contacts, whole, jax.random.key(0), mu_p=MU_P)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -260,14 +260,14 @@ def test_planned_translations_reach_the_target(setup, jaw_scene):
     for distance in (0.1, 0.18):
         for speed in (0.03, 0.15):
             for direction in (one, two):
-                plans.append(translate.plan_translation(stable, distance * direction))
+                plans.append(planner.plan_translation(stable, distance * direction))
                 speeds.append(speed)
     n_pushes = np.array([len(p.pushes) for p in plans])
     assert set(n_pushes) == {1, 2}
     params = make_params(
         spec, len(plans), config="A", com=com, mu_p=MU_P, mu_g=MU_G, speed=np.array(speeds)
     )
-    result = translate.execute_plans(jaw_scene, params, plans, engine="mujoco")
+    result = execute.execute_plans(jaw_scene, params, plans, engine="mujoco")
     assert not result.broken.any()
     assert np.all(result.n_pushes <= 2) and np.all(result.touched[n_pushes == 2, 1])
     t_mm = result.translation_error * 1e3
@@ -313,15 +313,15 @@ def test_violating_configuration_rotates_more(setup, jaw_scene):
         if bad is not None:
             break
     assert bad is not None
-    push = translate.PlannedPush(p, d0, 0.06, float(c["width"][k]), 0.0, True)
-    violating = translate.PlannedPush(p, bad, 0.06, float(c["width"][k]), 0.0, True)
+    push = planner.PlannedPush(p, d0, 0.06, float(c["width"][k]), 0.0, True)
+    violating = planner.PlannedPush(p, bad, 0.06, float(c["width"][k]), 0.0, True)
     plans = [
-        translate.Plan(0.06 * d0, (push,)),
-        translate.Plan(0.06 * bad, (violating,)),
-        translate.Plan(0.06 * d0, (push,)),
+        planner.Plan(0.06 * d0, (push,)),
+        planner.Plan(0.06 * bad, (violating,)),
+        planner.Plan(0.06 * d0, (push,)),
     ]
     params = make_params(spec, 3, config="A", com=com, mu_p=MU_P, mu_g=MU_G, speed=0.03)
-    result = translate.execute_plans(
+    result = execute.execute_plans(
         jaw_scene, params, plans, asynchrony=np.array([0.0, 0.0, 3e-3]), engine="mujoco"
     )
     turn = np.degrees(np.abs(result.relative_rotation[:, 0]))
@@ -385,7 +385,7 @@ def test_cli_translate_json(setup, tmp_path, capsys):
 
 def test_error_table_counts_pushes_and_plans():
     nan = np.nan
-    result = translate.TranslationResult(
+    result = execute.TranslationResult(
         pose_end=np.zeros((3, 3)),
         translation_error=np.array([1e-3, 3e-3, 2e-3]),
         rotation_error=np.radians([1.0, -3.0, 2.0]),
@@ -396,7 +396,7 @@ def test_error_table_counts_pushes_and_plans():
         broken=np.zeros(3, bool),
         n_pushes=np.array([1, 2, 1]),
     )
-    rows = translate.error_table(["a", "a", "b"], result)
+    rows = execute.error_table(["a", "a", "b"], result)
     assert [r["category"] for r in rows] == ["a", "b"]
     a = rows[0]
     assert a["n_pushes"] == 3 and a["n_plans"] == 2

@@ -65,7 +65,8 @@ def add(sub) -> None:
 
 def run(args) -> None:
 
-    from evtjax.replay import format_report, replay_report, unique_paths
+    from evtjax.replay.dataset import unique_paths
+    from evtjax.replay.report import format_report, replay_report
 
     for path in args.paths:
         readable_file(path, "replay file")
@@ -85,7 +86,7 @@ def run(args) -> None:
         delta=math.radians(args.delta_deg),
     )
     if args.sim_sample:
-        from evtjax.replay import sim_to_real_report
+        from evtjax.replay.sim_to_real import sim_to_real_report
 
         report["sim_to_real"] = sim_to_real_report(args.paths, n_per_file=args.sim_sample)
     if args.json:
@@ -93,6 +94,6 @@ def run(args) -> None:
     else:
         print(format_report(report))
         if args.sim_sample:
-            from evtjax.replay import format_sim_report
+            from evtjax.replay.sim_to_real import format_sim_report
 
             print(format_sim_report(report["sim_to_real"]))

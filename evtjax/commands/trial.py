@@ -30,17 +30,17 @@ from evtjax.perception import Camera, perceive
 from evtjax.sim.engines import default_engine
 from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
-from evtjax.translate import (
+from evtjax.types import Contacts, RegionGrid
+from evtjax.zmtep.execute import execute_plans
+from evtjax.zmtep.planner import (
     Plan,
     PlanningRegion,
     StableSet,
     TranslateConfig,
-    execute_plans,
     plan_configurations,
     plan_translation,
     region_from_json,
 )
-from evtjax.types import Contacts, RegionGrid
 
 
 @dataclasses.dataclass(frozen=True)

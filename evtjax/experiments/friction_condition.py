@@ -10,7 +10,7 @@ from evtjax.experiments.base import Experiment, deg
 from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
-from evtjax.translate import Plan, configuration_push
+from evtjax.zmtep.planner import Plan, configuration_push
 
 
 def fields() -> dict[str, Field]:

@@ -10,7 +10,7 @@ from evtjax.experiments.base import Experiment
 from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study
-from evtjax.translate import plan_translation
+from evtjax.zmtep.planner import plan_translation
 
 
 def fields() -> dict[str, Field]:

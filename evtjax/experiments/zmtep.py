@@ -24,7 +24,8 @@ from evtjax.experiments.base import (
 from evtjax.objects import ObjectSpec
 from evtjax.perception import Camera, perceive
 from evtjax.schema import Field, Study, param_key
-from evtjax.translate import PlanningRegion, TranslateConfig, execute_plans, plan_configurations
+from evtjax.zmtep.execute import execute_plans
+from evtjax.zmtep.planner import PlanningRegion, TranslateConfig, plan_configurations
 
 
 def zmtep_fields() -> dict[str, Field]:
