@@ -22,6 +22,10 @@ import numpy as np
 # A point within this fraction of its segment's length from the segment's start is at the
 # vertex (see Outline.at).
 AT_VERTEX = 1e-9
+# Outline samples for counting a finger's separate contacts (Outline.samples): a 5 mm finger
+# within 0.2 mm of a straight edge covers about 2.8 mm of it, several samples, so a touching
+# stretch is never missed.
+CONTACT_SAMPLE_SPACING = 0.5e-3
 
 
 def _xp(*arrays):
@@ -151,3 +155,20 @@ class Outline:
         at_vertex = np.isclose(t, 0.0, atol=AT_VERTEX)
         n = np.where(at_vertex[:, None], inward[k] + inward[k - 1], inward[k])
         return p, n / np.linalg.norm(n, axis=1, keepdims=True), k
+
+    def samples(self, spacing: float = CONTACT_SAMPLE_SPACING) -> np.ndarray:
+        """(K, 2) m points along the outline, `spacing` apart in arc length, in order."""
+        point, _, _ = self.at(np.arange(0.0, self.perimeter, spacing))
+        return point
+
+
+def touching_stretches(centres, samples, radius: float, tol):
+    """(...) int32: how many separate stretches of an outline (samples (K, 2) in order around
+    it) a disk of `radius` at each of centres (..., 2) comes within `tol` of. Stretches are
+    separate when an untouched one lies between them, so a finger in a concave corner touches
+    two (both walls, not the corner) and one near a convex corner or a curve touches one."""
+    xp = _xp(centres, samples)
+    gap = xp.linalg.norm(samples - centres[..., None, :], axis=-1) - radius
+    near = gap <= tol
+    starts = xp.sum(near & ~xp.roll(near, 1, axis=-1), axis=-1)
+    return xp.where(xp.all(near, axis=-1), 1, starts).astype(xp.int32)

@@ -51,9 +51,6 @@ SAME_POINT_M = 1e-6
 # The single finger of the simulated pusher (scene.SceneConfig's default), for the geometry of
 # contact candidates.
 FINGER_RADIUS_M = 5e-3
-# Outline samples when looking for a second finger contact: finer than a finger's touching
-# stretch on a straight edge (about 2.8 mm for 5 mm and 0.2 mm).
-SECOND_CONTACT_SPACING_M = 0.5e-3
 
 # A vertex where the outline turns by more than this is a corner: contacts keep clear of it
 # (ObjectSpec.corners, admissible_arc) and a round tip there pushes along its own line (replay).
@@ -221,10 +218,9 @@ class ObjectSpec:
             ok &= np.minimum(gap, self.perimeter - gap).min(axis=1) >= corner_margin
         return grid[ok]
 
-    def outline_samples(self, spacing: float = SECOND_CONTACT_SPACING_M) -> np.ndarray:
-        """(K, 2) m points along the outline, `spacing` apart in arc length."""
-        point, _, _ = self.boundary.at(np.arange(0.0, self.perimeter, spacing))
-        return point
+    def outline_samples(self) -> np.ndarray:
+        """(K, 2) m points along the outline (geometry.Outline.samples)."""
+        return self.boundary.samples()
 
     def sample_com_in_hull(self, key: jax.Array, n: int) -> jax.Array:
         """(n, 2) m, CoM positions drawn uniformly inside the convex hull."""
@@ -285,10 +281,7 @@ def reaches_second_contact(
     Stretches are separate when an untouched one lies between them, so a convex corner or a
     curve near the contact counts once."""
     centre = np.asarray(points, float) - finger_radius * np.asarray(normals, float)
-    gap = np.linalg.norm(outline[None] - centre[:, None], axis=-1) - finger_radius
-    near = gap <= d_e + 1e-9
-    stretches = np.sum(near & ~np.roll(near, 1, axis=1), axis=1)
-    return np.where(near.all(axis=1), 1, stretches) > 1
+    return geometry.touching_stretches(centre, np.asarray(outline), finger_radius, d_e + 1e-9) > 1
 
 
 def sample_in_convex_polygon(key: jax.Array, vertices: jax.Array, n: int) -> jax.Array:

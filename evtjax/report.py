@@ -368,13 +368,8 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
     methods = [m for m in methods if f"{m}_lost_cause" in r]
     if not methods:
         return []
-    causes = [
-        "multi_contact",
-        "sense_against_mvt",
-        "normal_outside_bound",
-        "evt1_alpha",
-        "unexplained",
-    ]
+    from evtjax.experiments.com_estimation import LOSS_CAUSES as causes
+
     rows = []
     for method in methods:
         for category in sorted(set(r["category"])):

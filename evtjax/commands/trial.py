@@ -147,6 +147,21 @@ def _push_json(record, t: int) -> dict:
     }
 
 
+def trial_params(args, spec, blocks, com):
+    """(1,) PushParams of one command-line trial: mass and inertia of the lead-block
+    configuration `blocks` (None: the shell alone), the CoM `com`, and the flags' frictions and
+    speed."""
+    return make_params(
+        spec,
+        1,
+        config=blocks,
+        com=com,
+        mu_p=args.mu_p,
+        mu_g=args.mu_g,
+        speed=args.speed_mm_s * 1e-3,
+    )
+
+
 def run_single_estimate(args) -> SingleEstimate:
     """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial."""
     from evtjax.objects import get_object
@@ -171,15 +186,7 @@ def run_single_estimate(args) -> SingleEstimate:
         push_fn = mvt_push_fn(spec, coms, np.array([args.mu_p]))
     else:
         scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-        params = make_params(
-            spec,
-            1,
-            config=config_name,
-            com=coms,
-            mu_p=args.mu_p,
-            mu_g=args.mu_g,
-            speed=args.speed_mm_s * 1e-3,
-        )
+        params = trial_params(args, spec, config_name, coms)
         push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, args.engine)
 
     key_qp = jax.random.fold_in(key_pushes, 1)
@@ -249,15 +256,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     scene = build_scene(
         spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
     )
-    params = make_params(
-        spec,
-        1,
-        config=blocks,
-        com=com,
-        mu_p=args.mu_p,
-        mu_g=args.mu_g,
-        speed=args.speed_mm_s * 1e-3,
-    )
+    params = trial_params(args, spec, blocks, com)
     engine = default_engine() if args.engine in (None, "mvt") else args.engine
     result = execute_plans(
         scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config

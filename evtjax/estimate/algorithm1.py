@@ -216,9 +216,12 @@ def single_contact_candidates(spec: ObjectSpec, contacts: Contacts, d_e: float) 
     contact. The test uses the library outline; a perceived contour lies within a pixel of it."""
     p = np.asarray(contacts.p, float)
     n = np.asarray(contacts.n, float)
-    second = reaches_second_contact(
-        p.reshape(-1, 2), n.reshape(-1, 2), spec.outline_samples(), d_e=d_e
-    ).reshape(p.shape[:-1])
+    # A chunk's trials usually share one candidate set: test each distinct candidate once.
+    rows, inverse = np.unique(
+        np.concatenate([p, n], axis=-1).reshape(-1, 4), axis=0, return_inverse=True
+    )
+    second = reaches_second_contact(rows[:, :2], rows[:, 2:], spec.outline_samples(), d_e=d_e)
+    second = second[inverse.reshape(-1)].reshape(p.shape[:-1])
     return dataclasses.replace(contacts, valid=jnp.asarray(np.asarray(contacts.valid) & ~second))
 
 

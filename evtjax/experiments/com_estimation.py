@@ -217,6 +217,16 @@ def _run_com_estimation(
     return out
 
 
+# Why the true CoM was first cut away, in the order loss_causes checks them.
+LOSS_CAUSES = (
+    "multi_contact",
+    "sense_against_mvt",
+    "normal_outside_bound",
+    "evt1_alpha",
+    "unexplained",
+)
+
+
 def loss_causes(
     spec: ObjectSpec, rec, contacts, config, alpha: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

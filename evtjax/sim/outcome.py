@@ -29,12 +29,7 @@ class OutlineGeometry:
     perimeter: float
     support: jax.Array  # (S, 3) m points in the slider frame whose height is the ground gap
     support_radius: float
-    samples: jax.Array  # (K, 2) m points along the outline, CONTACT_SAMPLE_SPACING apart
-
-
-# Outline samples for counting separate finger contacts: a 5 mm finger within touch_tol of a
-# straight edge covers about 2.8 mm of it, several samples, so a touching stretch is never missed.
-CONTACT_SAMPLE_SPACING = 0.5e-3
+    samples: jax.Array  # (K, 2) m points along the outline (geometry.Outline.samples)
 
 
 def outline_geometry(scene: Scene) -> OutlineGeometry:
@@ -45,14 +40,13 @@ def outline_geometry(scene: Scene) -> OutlineGeometry:
     else:
         r = 0.0
         support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
-    samples, _, _ = b.at(np.arange(0.0, b.perimeter, CONTACT_SAMPLE_SPACING))
     return OutlineGeometry(
         jnp.asarray(scene.outline, jnp.float32),
         jnp.asarray(b.starts, jnp.float32),
         b.perimeter,
         jnp.asarray(support, jnp.float32),
         r,
-        jnp.asarray(samples, jnp.float32),
+        jnp.asarray(b.samples(), jnp.float32),
     )
 
 
@@ -103,18 +97,6 @@ def _ground_penetration(geom: OutlineGeometry, pos: jax.Array, rot: jax.Array) -
     """(T,) m, how deep the lowest support point is below the plane."""
     z = pos[:, None, 2] + jnp.einsum("tij,sj->tsi", rot, geom.support)[..., 2]
     return jnp.max(geom.support_radius - z, axis=1)
-
-
-def _separate_contacts(
-    geom: OutlineGeometry, finger: jax.Array, radius: float, tol: float
-) -> jax.Array:
-    """(T,) int32: how many separate stretches of the outline the finger (centres (T, 2) in O)
-    touches at each step. Two contacts are separate when an untouched stretch lies between them
-    (a finger in a concave corner touches both walls, not the corner)."""
-    gap = jnp.linalg.norm(geom.samples[None] - finger[:, None], axis=-1) - radius
-    touching = gap <= tol
-    starts = jnp.sum(touching & ~jnp.roll(touching, 1, axis=1), axis=1)
-    return jnp.where(jnp.all(touching, axis=1), 1, starts).astype(jnp.int32)
 
 
 def _rest(pos, yaw_u, dt, th) -> jax.Array:
@@ -168,7 +150,9 @@ def reduce_finger(
             at_rest=_rest(pos, yaw_u, dt, th),
             finger_lag=jnp.max(lag),
             finger_off_line=jnp.max(jnp.where(mov, off_line, 0.0)),
-            finger_contacts=jnp.max(_separate_contacts(geom, finger_o, radius, th.touch_tol)),
+            finger_contacts=jnp.max(
+                geometry.touching_stretches(finger_o, geom.samples, radius, th.touch_tol)
+            ),
         )
 
     return jax.lax.map(one, (qpos, start, direction, cmd_travel, moving), batch_size=16)
