@@ -169,6 +169,18 @@ def touching_stretches(centres, samples, radius: float, tol):
     two (both walls, not the corner) and one near a convex corner or a curve touches one."""
     xp = _xp(centres, samples)
     gap = xp.linalg.norm(samples - centres[..., None, :], axis=-1) - radius
-    near = gap <= tol
-    starts = xp.sum(near & ~xp.roll(near, 1, axis=-1), axis=-1)
-    return xp.where(xp.all(near, axis=-1), 1, starts).astype(xp.int32)
+    return count_runs(gap <= tol)
+
+
+def count_runs(near, cyclic: bool = True):
+    """(...) int32: how many separate runs of True the sequences near (..., K) hold; a cyclic
+    one that is all True holds one."""
+    xp = _xp(near)
+    if cyclic:
+        before = xp.roll(near, 1, axis=-1)
+    else:
+        before = xp.concatenate([xp.zeros_like(near[..., :1]), near[..., :-1]], axis=-1)
+    starts = xp.sum(near & ~before, axis=-1)
+    if cyclic:
+        starts = xp.where(xp.all(near, axis=-1), 1, starts)
+    return starts.astype(xp.int32)

@@ -33,7 +33,16 @@ LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
 # Inside a stage package the modules read top-down, like MJX's _src: each imports only the ones
 # listed before it (the package's __init__ imports none of them).
 STAGES = {
-    "sim": ("compiled", "config", "scene", "engines", "outcome", "push", "solver_study"),
+    "sim": (
+        "compiled",
+        "config",
+        "scene",
+        "engines",
+        "outcome",
+        "quasistatic",
+        "push",
+        "solver_study",
+    ),
     "experiments": (
         "base",
         "single_push",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from evtjax.errors import EvtjaxError
+
 
 @dataclasses.dataclass(frozen=True)
 class OutcomeThresholds:
@@ -33,6 +35,39 @@ class OutcomeThresholds:
     rest_spin: float = math.radians(1.0)
 
 
+LIMIT_SURFACES = ("exact", "ellipsoid")
+
+
+@dataclasses.dataclass(frozen=True)
+class QuasistaticConfig:
+    """How the quasi-static engine solves a push (sim.quasistatic).
+
+    limit_surface: "exact" (from the support points) or "ellipsoid" (Lynch et al. 1992).
+    step: m of finger travel per step; halving it changes dtheta by under 0.05 deg
+        (tests/test_quasistatic.py measures it).
+    smoothing: the exact surface's |v| is sqrt(|v|^2 + smoothing^2) (per unit finger speed), so
+        a centre of rotation on a support point has a gradient; it moves that centre by about
+        smoothing x the slider's size.
+    newton_iterations: per step and mode (warm-started from the previous step).
+    uniform_n: the `uniform` support grid is uniform_n x uniform_n over the bounding box.
+    """
+
+    limit_surface: str = "exact"
+    step: float = 1e-3
+    smoothing: float = 1e-3
+    newton_iterations: int = 2
+    uniform_n: int = 16
+
+    def __post_init__(self):
+        if self.limit_surface not in LIMIT_SURFACES:
+            raise EvtjaxError(
+                f"quasistatic: limit_surface: expected one of {LIMIT_SURFACES}, "
+                f"got {self.limit_surface!r}"
+            )
+        if not self.step > 0:
+            raise EvtjaxError(f"quasistatic: step: expected > 0 m, got {self.step}")
+
+
 @dataclasses.dataclass(frozen=True)
 class PushConfig:
     """How a push is run, besides the per-trial quantities.
@@ -54,3 +89,4 @@ class PushConfig:
     max_chunk: int = 1024
     native_chunk: int = 512
     thresholds: OutcomeThresholds = dataclasses.field(default_factory=OutcomeThresholds)
+    quasistatic: QuasistaticConfig = dataclasses.field(default_factory=QuasistaticConfig)

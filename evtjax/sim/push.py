@@ -28,6 +28,7 @@ import numpy as np
 from evtjax import geometry
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
+from evtjax.sim import engines, quasistatic
 from evtjax.sim.compiled import compiled_call
 from evtjax.sim.config import PushConfig
 from evtjax.sim.engines import default_engine, simulate, trial_models
@@ -36,6 +37,8 @@ from evtjax.sim.scene import Scene
 from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
 
 _REDUCERS: dict = {}  # compiled outcome reductions, by static arguments and input signature
+# Every physics engine: the MuJoCo rollouts (native, MJX) and the quasi-static model.
+ENGINES = (*engines.ENGINES, "quasistatic")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -220,8 +223,9 @@ def push(
     `direction_error`; the finger then starts `config.gap` before touching there (its centre
     offset by the finger radius along the outward normal), moves along the actual direction at
     `speed` for gap + distance, brakes, stops, and the state is simulated `settle_time` longer.
-    engine: "mujoco" or "mjx" (default `default_engine()`). n_steps: fix the rollout length
-    (default: enough for the slowest trial, rounded up to `config.step_bucket`).
+    engine: "mujoco", "mjx" or "quasistatic" (default `default_engine()`). n_steps: fix the
+    MuJoCo rollout length (default: enough for the slowest trial, rounded up to
+    `config.step_bucket`); the quasi-static engine steps `config.quasistatic.step` of travel.
     """
     if scene.config.pusher != "finger":
         raise EvtjaxError("push: expected a single-finger scene (SceneConfig(pusher='finger'))")
@@ -251,6 +255,21 @@ def push(
         travel=config.gap + distance,
         decel=config.decel_distance,
     )
+    if engine == "quasistatic":
+        reduced = quasistatic.run_finger(
+            scene,
+            host["com"],
+            host["mu_p"],
+            motion.start,
+            direction,
+            motion.travel,
+            config.quasistatic,
+            config.thresholds,
+        )
+        reduced.pop("sticking_steps")
+        return PushOutcome(
+            contact=jnp.asarray(contact), direction=jnp.asarray(direction), **reduced
+        )
     qpos, steps = _run(scene, host, motion, None, np.zeros((batch, 3)), engine, config, n_steps)
     dt = scene.config.solver.timestep
     t = dt * np.arange(1, steps + 1)

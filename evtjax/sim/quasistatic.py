@@ -1,0 +1,610 @@
+"""Quasi-static planar pushing in JAX: at every step the ground friction of the slider's motion (its
+limit surface) balances the finger's force, which lies inside the finger's friction cone while the
+contact sticks and on its edge while it slides (DESIGN.md "Physics").
+
+The slider rests on support points (the scene's pads, the outline's corners, or a uniform grid) with
+the least-norm non-negative loads that put the centre of pressure at the trial's CoM. Quasi-static
+motion is rate independent and scales with neither mass nor ground friction mu_g, so a twist is
+solved per unit of finger travel and forces are in units of mu_g m g. Limit surfaces:
+
+- "exact": the dissipation D(xi) = sum_i w_i |v_i(xi)| of the supports (|v| smoothed by
+  `QuasistaticConfig.smoothing` so a centre of rotation on a support point has a gradient); the
+  applied wrench that keeps a twist xi going is grad D(xi).
+- "ellipsoid": the approximation of Lynch et al. (1992): wrench = diag(1, 1, m_max^2) xi about the
+  CoM, with m_max = sum_i w_i |r_i| the exact surface's pure-rotation moment.
+
+One step: move the finger by `step` along its line, find the contact on the outline (nearest
+segment point, so vertices and curved polylines need no special case), solve the sticking twist
+(the one that moves the contact point with the finger and puts no moment about it), keep it when its
+force lies in the friction cone (the motion cone test), else solve the sliding twist on the violated
+cone edge; then move the slider along that twist (exponential map) by the travel that resolves the
+overlap. Twists are solved in the CoM frame scaled by the slider's size, so all unknowns are O(1).
+
+The two-finger jaw adds: both fingers sticking or one sliding without slip (a translation; its
+forces exist when the translation's wrench lies in the cone of the four cone-edge wrenches), one
+finger pushing while the other falls behind, and both sliding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from shapely.geometry import Point, Polygon
+
+from evtjax import geometry
+from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
+from evtjax.sim.config import OutcomeThresholds, QuasistaticConfig
+from evtjax.sim.scene import Scene
+
+_EXECUTABLES: dict = {}  # compiled rollouts, by static arguments and input signature
+
+
+# ---------------------------------------------------------------------------------------------
+# The slider: supports and their loads
+
+
+def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
+    """(S, 2) m, the support points in O for the scene's pressure model: the pad centres
+    (`pads`), the physics outline's vertices (`corners`: the prisms stand on their corners) or
+    the centres of a uniform_n x uniform_n grid over the bounding box that lie inside the outline
+    (`uniform`)."""
+    if scene.config.pressure == "pads":
+        return np.asarray(scene.pads, dtype=float)
+    if scene.config.pressure == "corners":
+        return np.asarray(scene.outline, dtype=float)
+    polygon = Polygon(scene.outline)
+    lo, hi = scene.outline.min(0), scene.outline.max(0)
+    cell = (hi - lo) / uniform_n
+    xs = lo[0] + cell[0] * (np.arange(uniform_n) + 0.5)
+    ys = lo[1] + cell[1] * (np.arange(uniform_n) + 0.5)
+    grid = np.array([(x, y) for y in ys for x in xs])
+    return grid[[polygon.contains(Point(p)) for p in grid]]
+
+
+def support_loads(points: jax.Array, com: jax.Array, iterations: int = 40) -> jax.Array:
+    """(S,) load fractions w >= 0 with sum w = 1 and sum w p = com, of least norm: the dual
+    (w = max(0, A^T y) for the three balance equations A w = b) solved by semismooth Newton with
+    a four-candidate step search. points: (S, 2) m; com: (2,) m. Equal loads when the CoM is
+    the points' mean. When the CoM is outside the points' hull no loads exist; `load_residual`
+    then stays large."""
+    mean = jnp.mean(points, axis=0)
+    scale = jnp.max(jnp.linalg.norm(points - mean, axis=1))
+    a = jnp.concatenate([jnp.ones((1, points.shape[0])), ((points - mean) / scale).T])
+    b = jnp.concatenate([jnp.ones(1), (com - mean) / scale])
+    # Levenberg damping that vanishes with the residual: with fewer than three supports
+    # active the Jacobian is singular, and near the solution the step must be Newton's.
+    eye = jnp.eye(3)
+
+    def dual(y):
+        w = jnp.maximum(0.0, a.T @ y)
+        return jnp.nan_to_num(0.5 * w @ w - b @ y, nan=jnp.inf)
+
+    def newton(y, _):
+        z = a.T @ y
+        active = (z > 0).astype(z.dtype)
+        residual = a @ jnp.maximum(0.0, z) - b
+        damping = (1e-7 + jnp.linalg.norm(residual)) * eye
+        step = jnp.linalg.solve((a * active) @ a.T + damping, residual)
+        candidates = y - jnp.array([1.0, 0.5, 0.25, 0.0625, 0.0])[:, None] * step
+        best = jnp.argmin(jax.vmap(dual)(candidates))
+        return candidates[best], None
+
+    y0 = jnp.linalg.solve(a @ a.T + 1e-7 * eye, b)
+    y, _ = jax.lax.scan(newton, y0, None, length=iterations)
+    return jnp.maximum(0.0, a.T @ y)
+
+
+def load_residual(points: jax.Array, loads: jax.Array, com: jax.Array) -> jax.Array:
+    """() m: how far the loads' centre of pressure is from the CoM, plus how far their sum is
+    from 1 (in m per unit of missing load, scaled by the points' size)."""
+    size = jnp.max(jnp.linalg.norm(points - jnp.mean(points, 0), axis=1))
+    return jnp.linalg.norm(loads @ points - com) + size * jnp.abs(jnp.sum(loads) - 1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Limit surfaces: the wrench that keeps a twist going, and its derivative
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["r", "w", "m2"],
+    meta_fields=["limit_surface", "smoothing"],
+)
+@dataclasses.dataclass(frozen=True)
+class Slider:
+    """One trial's slider in the scaled CoM frame (lengths divided by the slider's size L).
+
+    r: (S, 2) support points relative to the CoM, / L. w: (S,) load fractions.
+    m2: () the ellipsoid's squared pure-rotation moment, (sum_i w_i |r_i|)^2.
+    limit_surface: "exact" or "ellipsoid". smoothing: the exact surface's |v| smoothing.
+    """
+
+    r: jax.Array
+    w: jax.Array
+    m2: jax.Array
+    limit_surface: str
+    smoothing: float
+
+
+def resistance(slider: Slider, xi: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The wrench (3,) [fx, fy, moment about the CoM / L] a pusher must apply to keep the slider
+    moving with twist xi (3,) [vx, vy, omega L] at the CoM, in units of mu_g m g, and its
+    Jacobian (3, 3)."""
+    if slider.limit_surface == "ellipsoid":
+        k = jnp.stack([jnp.ones(()), jnp.ones(()), slider.m2])
+        return k * xi, jnp.diag(k)
+    r = slider.r
+    v = jnp.stack([xi[0] - xi[2] * r[:, 1], xi[1] + xi[2] * r[:, 0]], -1)  # (S, 2)
+    q = jnp.sum(v * v, -1) + slider.smoothing**2
+    speed = jnp.sqrt(q)
+    u = v / speed[:, None]
+    arm = geometry.cross(r, u)
+    wrench = slider.w @ jnp.stack([u[:, 0], u[:, 1], arm], -1)
+    # d u / d v = (q I - v v^T) / q^(3/2); d v / d xi = [[1, 0, -r_y], [0, 1, r_x]].
+    m = (q[:, None, None] * jnp.eye(2) - v[:, :, None] * v[:, None, :]) / (q * speed)[:, None, None]
+    jac_v = jnp.stack(
+        [
+            jnp.stack([jnp.ones_like(r[:, 0]), jnp.zeros_like(r[:, 0]), -r[:, 1]], -1),
+            jnp.stack([jnp.zeros_like(r[:, 0]), jnp.ones_like(r[:, 0]), r[:, 0]], -1),
+        ],
+        1,
+    )  # (S, 2, 3)
+    hessian = jnp.einsum("s,sai,sab,sbj->ij", slider.w, jac_v, m, jac_v)
+    return wrench, hessian
+
+
+def _point_jacobian(c: jax.Array) -> jax.Array:
+    """(2, 3): twist [vx, vy, omega L] at the CoM → velocity of the point c (2,) (scaled)."""
+    return jnp.array([[1.0, 0.0, -c[1]], [0.0, 1.0, c[0]]])
+
+
+def _force_wrench(c: jax.Array, force: jax.Array) -> jax.Array:
+    """(3,) the wrench of a force (2,) at point c (2,) (scaled CoM frame)."""
+    return jnp.array([force[0], force[1], geometry.cross(c, force)])
+
+
+def _edge(n: jax.Array, t: jax.Array, mu: jax.Array, side: jax.Array) -> jax.Array:
+    """(2,) unit force on the friction cone's edge on `side` (+1: towards t)."""
+    e = n + side * mu * t
+    return e / jnp.linalg.norm(e)
+
+
+def dissipation(slider: Slider, xi: jax.Array) -> jax.Array:
+    """() the power the ground friction takes from twist xi (3,), in units of mu_g m g x speed:
+    the exact surface's sum_i w_i |v_i| (smoothed), or the ellipsoid's sqrt(xi^T K xi)."""
+    if slider.limit_surface == "ellipsoid":
+        return jnp.sqrt(xi[0] ** 2 + xi[1] ** 2 + slider.m2 * xi[2] ** 2)
+    v = jnp.stack([xi[0] - xi[2] * slider.r[:, 1], xi[1] + xi[2] * slider.r[:, 0]], -1)
+    return slider.w @ jnp.sqrt(jnp.sum(v * v, -1) + slider.smoothing**2)
+
+
+# Newton step lengths tried per iteration; the one with the least dissipation is taken (0 keeps
+# the point, so an iteration never makes it worse).
+_STEP_LENGTHS = jnp.array([1.0, 0.5, 0.125, 0.0])
+
+
+def _minimize(slider, origin, basis, z, iterations):
+    """Minimises the dissipation over the affine set origin (3,) + basis (3, k) z, k = 1 or 2,
+    by Newton's method with a step-length search, from z (k,). The dissipation is convex, so
+    this is the twist the quasi-static balance picks on that set."""
+
+    def newton(z, _):
+        g, h = resistance(slider, origin + basis @ z)
+        grad, hess = basis.T @ g, basis.T @ h @ basis
+        if z.shape[0] == 1:
+            step = grad / jnp.maximum(hess[0], 1e-12)
+        else:
+            # Cramer's rule for the 2 x 2 system.
+            det = jnp.maximum(geometry.cross(hess[:, 0], hess[:, 1]), 1e-12)
+            step = jnp.stack([geometry.cross(grad, hess[:, 1]), geometry.cross(hess[:, 0], grad)])
+            step = step / det
+        # A trust radius: near a support point's kink the curvature is high and falls away.
+        step = step * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.linalg.norm(step), 1e-30))
+        candidates = z - _STEP_LENGTHS[:, None] * step
+        power = jax.vmap(lambda zz: dissipation(slider, origin + basis @ zz))(candidates)
+        return candidates[jnp.argmin(power)], None
+
+    z, _ = jax.lax.scan(newton, z, None, length=iterations)
+    return origin + basis @ z
+
+
+def _stiffness(slider: Slider) -> jax.Array:
+    """(3,) the ellipsoid's diagonal K (wrench = K xi)."""
+    return jnp.stack([jnp.ones(()), jnp.ones(()), slider.m2])
+
+
+def stick_twist(slider, c, v_p, t0, iterations):
+    """The sticking twist: the contact point c (2,) moves with the finger's velocity v_p (2,)
+    and the wrench puts no moment about c, i.e. the least dissipation on the line
+    xi = (v_p, 0) + t (c_y, -c_x, 1), from t0 (NaN: the ellipsoid's t, exact for the
+    ellipsoid). Returns xi (3,) and the contact force (2,) (units of mu_g m g)."""
+    base = jnp.array([v_p[0], v_p[1], 0.0])
+    about_c = jnp.array([c[1], -c[0], 1.0])
+    k = _stiffness(slider)
+    t_ellipsoid = -(about_c @ (k * base)) / (about_c @ (k * about_c))
+    if slider.limit_surface == "ellipsoid":
+        xi = base + t_ellipsoid * about_c
+    else:
+        t0 = jnp.where(jnp.isfinite(t0), t0, t_ellipsoid)
+        xi = _minimize(slider, base, about_c[:, None], t0[None], iterations)
+    g, _ = resistance(slider, xi)
+    return xi, g[:2]
+
+
+def slide_twist(slider, c, n, e, v_p, xi0, iterations):
+    """The sliding twist: its wrench is parallel to the wrench w_e of the unit force e (2,) at c
+    (2,), i.e. the least dissipation on the plane w_e . xi = 1 (from xi0 (3,) brought onto
+    that plane, or where it is not usable the ellipsoid's answer, exact for the ellipsoid).
+    Returns that twist (3,) (the next step's start) and it scaled so that the contact point's
+    normal velocity matches the finger's."""
+    w_e = _force_wrench(c, e)
+    k = _stiffness(slider)
+    xi = (w_e / k) / (w_e @ (w_e / k))
+    if slider.limit_surface == "exact":
+        on_plane = w_e @ xi0
+        usable = jnp.all(jnp.isfinite(xi0)) & (on_plane > 1e-6)
+        xi = jnp.where(usable, xi0 / jnp.where(usable, on_plane, 1.0), xi)
+        a1 = jnp.array([w_e[1], -w_e[0], 0.0])  # w_e x z: never zero, since e is not
+        a1 = a1 / jnp.linalg.norm(a1)
+        a2 = jnp.cross(w_e, a1)
+        basis = jnp.stack([a1, a2 / jnp.linalg.norm(a2)], 1)
+        origin = w_e / (w_e @ w_e)
+        xi = _minimize(slider, origin, basis, basis.T @ (xi - origin), iterations)
+    normal_speed = n @ _point_jacobian(c) @ xi
+    return xi, xi * (n @ v_p) / jnp.maximum(normal_speed, 1e-9)
+
+
+def finger_twist(slider, c, n, v_p, mu, warm, iterations):
+    """The slider's twist (3,) for one finger contact at c (2,) with inward normal n (2,), finger
+    velocity v_p (2,) (all scaled CoM frame) and friction mu: sticking when its force lies in the
+    cone (the motion cone test), else sliding on the violated edge. warm: the last solutions
+    (dict t, slide), NaN where there are none; returns the new ones and whether it sticks."""
+    t_dir = geometry.left_normal(n)
+    xi_stick, force = stick_twist(slider, c, v_p, warm["t"], iterations)
+    fn, ft = force @ n, force @ t_dir
+    sticks = (fn > 0) & (jnp.abs(ft) <= mu * fn)
+    e = _edge(n, t_dir, mu, jnp.where(ft >= 0, 1.0, -1.0))
+    plane, xi_slide = slide_twist(slider, c, n, e, v_p, warm["slide"], iterations)
+    return jnp.where(sticks, xi_stick, xi_slide), dict(t=xi_stick[2], slide=plane), sticks
+
+
+# ---------------------------------------------------------------------------------------------
+# Contact geometry and slider motion
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["vertices", "edges", "inv_length2", "starts", "lengths"],
+    meta_fields=["perimeter", "window"],
+)
+@dataclasses.dataclass(frozen=True)
+class _Outline:
+    """The physics outline for contact search (device side; static per scene).
+
+    vertices, edges: (V, 2) m, each segment's start and its vector to the next vertex.
+    inv_length2: (V,) 1/m^2. starts, lengths: (V,) m, arc length at each vertex, segment lengths.
+    window: segments searched on each side of the last contact's (0: all of them). A step
+    moves the finger at most 1-2 mm along the outline, under one curved segment.
+    """
+
+    vertices: jax.Array
+    edges: jax.Array
+    inv_length2: jax.Array
+    starts: jax.Array
+    lengths: jax.Array
+    perimeter: float
+    window: int
+
+
+_WINDOW = 4
+
+
+def _outline(scene: Scene) -> _Outline:
+    b = geometry.Outline(scene.outline)
+    edges = np.roll(scene.outline, -1, axis=0) - scene.outline
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    window = _WINDOW if len(scene.outline) > 2 * _WINDOW + 1 else 0
+    return _Outline(
+        f32(scene.outline),
+        f32(edges),
+        f32(1.0 / np.sum(edges**2, axis=1)),
+        f32(b.starts),
+        f32(b.lengths),
+        b.perimeter,
+        window,
+    )
+
+
+def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: float, tol: float):
+    """A round finger (centre (2,) in O, outside the outline) against the outline, searched
+    around segment k_prev: the nearest outline point (2,), the inward normal there (2,) (from
+    the finger centre to it, so vertices need no special case), the overlap radius - distance
+    (m, > 0 when pushing), its arc length, how many separate stretches of the searched
+    segments lie within tol, and the nearest segment's index."""
+    n_seg = outline.vertices.shape[0]
+    if outline.window:
+        idx = jnp.mod(k_prev + jnp.arange(-outline.window, outline.window + 1), n_seg)
+    else:
+        idx = jnp.arange(n_seg)
+    a, ab = outline.vertices[idx], outline.edges[idx]
+    rel = finger - a
+    t = jnp.clip(jnp.sum(rel * ab, -1) * outline.inv_length2[idx], 0.0, 1.0)
+    off = rel - t[:, None] * ab
+    d2 = jnp.sum(off * off, -1)
+    j = jnp.argmin(d2)
+    k = idx[j]
+    point = a[j] + t[j] * ab[j]
+    dist = jnp.sqrt(d2[j])
+    normal = (point - finger) / jnp.maximum(dist, 1e-12)
+    arc = outline.starts[k] + t[j] * outline.lengths[k]
+    stretches = geometry.count_runs(d2 <= (radius + tol) ** 2, cyclic=not outline.window)
+    return point, normal, radius - dist, arc, stretches, k
+
+
+def _move(pose: jax.Array, xi_o: jax.Array, tau: jax.Array) -> jax.Array:
+    """Pose (3,) [x, y, theta] after moving along the body twist xi_o (3,) [v_O in O, omega]
+    (per unit travel) for a travel tau: the exponential map (a rotation about the centre of
+    rotation, exact for a constant twist)."""
+    phi = tau * xi_o[2]
+    small = jnp.abs(phi) < 1e-6
+    phi_safe = jnp.where(small, 1.0, phi)
+    sinc = jnp.where(small, 1.0 - phi**2 / 6, jnp.sin(phi_safe) / phi_safe)
+    cosc = jnp.where(small, phi / 2, (1.0 - jnp.cos(phi_safe)) / phi_safe)
+    v = tau * xi_o[:2]
+    d_o = jnp.array([sinc * v[0] - cosc * v[1], cosc * v[0] + sinc * v[1]])
+    return jnp.concatenate([pose[:2] + geometry.rotate(d_o, pose[2]), pose[2:] + phi])
+
+
+def _to_body(xi: jax.Array, com: jax.Array, size: float) -> jax.Array:
+    """A scaled CoM-frame twist (3,) → the body twist of O (3,) [v of O's origin in O, omega]."""
+    omega = xi[2] / size
+    return jnp.array([xi[0] + omega * com[1], xi[1] - omega * com[0], omega])
+
+
+def _finger_stage(slider, outline, com, size, mu, pose, finger_w, u_w, warm, radius, qs, th):
+    """The finger at world position finger_w (2,) moving along u_w (2,) against the slider at
+    pose (3,): the body twist (3,) per unit travel, the overlap (m), the approach (normal
+    speed per unit travel), the warm state (solutions and contact segment) and the contact
+    record."""
+    finger_o = geometry.rotate(finger_w - pose[:2], -pose[2])
+    point, n, overlap, arc, stretches, k = _contact(
+        outline, finger_o, warm["k"], radius, th.touch_tol
+    )
+    v_p = geometry.rotate(u_w, -pose[2])
+    c = (point - com) / size
+    xi, solved, sticks = finger_twist(slider, c, n, v_p, mu, warm, qs.newton_iterations)
+    record = dict(gap=-overlap, arc=arc, stretches=stretches, sticks=sticks & (overlap > 0))
+    return _to_body(xi, com, size), overlap, n @ v_p, dict(solved, k=k), record
+
+
+def _travel(overlap, approach, limit):
+    """How far to move along a twist so the overlap closes (0 when not pushing)."""
+    pushing = (overlap > 0) & (approach > 1e-6)
+    return jnp.where(pushing, jnp.minimum(overlap / jnp.maximum(approach, 1e-6), limit), 0.0)
+
+
+def _finger_step(slider, outline, com, size, mu, pose, f0, f1, u_w, warm, radius, qs, th):
+    """One step of the finger from world position f0 to f1 (2,): the midpoint rule. The overlap
+    at the midpoint is closed along the twist there (an Euler half step), the twist at that
+    half-way state then moves the slider from `pose` over the whole step. A residual overlap
+    is closed by the next step's first stage, so penetration never accumulates."""
+    stage = functools.partial(_finger_stage, slider, outline, com, size, mu)
+    mid = 0.5 * (f0 + f1)
+    half = 0.5 * jnp.linalg.norm(f1 - f0)
+    xi1, overlap1, approach1, warm1, record = stage(pose, mid, u_w, warm, radius, qs, th)
+    pose_half = _move(pose, xi1, _travel(overlap1, approach1, 2 * qs.step))
+    xi2, _, approach2, warm2, _ = stage(pose_half, mid, u_w, warm1, radius, qs, th)
+    reach = overlap1 + half * jnp.maximum(approach1, 0.0)  # the overlap the step ends with
+    new_pose = _move(pose, xi2, _travel(reach, approach2, 3 * qs.step))
+    # Solutions carry over only while in contact; a new contact starts from the ellipsoid.
+    keep = overlap1 > 0
+    warm = dict(
+        t=jnp.where(keep, warm2["t"], jnp.nan),
+        slide=jnp.where(keep, warm2["slide"], jnp.nan),
+        k=warm2["k"],
+    )
+    return new_pose, record, warm
+
+
+# ---------------------------------------------------------------------------------------------
+# Rollouts
+
+
+def _slider(points, com, size, qs: QuasistaticConfig) -> tuple[Slider, jax.Array]:
+    loads = support_loads(points, com)
+    r = (points - com) / size
+    m_max = loads @ jnp.linalg.norm(r, axis=1)
+    slider = Slider(r, loads, m_max**2, qs.limit_surface, qs.smoothing)
+    return slider, load_residual(points, loads, com)
+
+
+def _cold(k) -> dict:
+    return dict(t=jnp.full((), jnp.nan), slide=jnp.full(3, jnp.nan), k=k)
+
+
+def finger_rollout(
+    points, com, mu_p, start, direction, travel, segment, outline, *, size, radius, n_steps, qs, th
+):
+    """Outcomes of B single-finger pushes (the fields of types.PushOutcome the physics decides),
+    the slider starting at the canonical pose. points: (S, 2) m supports; com: (B, 2) m;
+    mu_p: (B,); start: (B, 2) m finger centre at t = 0; direction: (B, 2) unit; travel: (B,) m;
+    segment: (B,) int32, the outline segment of the contact (where the search starts)."""
+    TRACE_COUNTS["quasistatic_finger"] += 1
+
+    def one(com, mu, p0, u, total, k0):
+        slider, residual = _slider(points, com, size, qs)
+
+        def step(carry, k):
+            pose, warm, st = carry
+            s0 = jnp.minimum(k * qs.step, total)
+            s = jnp.minimum((k + 1) * qs.step, total)
+            moving = (k + 1) * qs.step <= total + 0.5 * qs.step
+            pose_new, rec, warm = _finger_step(
+                slider,
+                outline,
+                com,
+                size,
+                mu,
+                pose,
+                p0 + s0 * u,
+                p0 + s * u,
+                u,
+                warm,
+                radius,
+                qs,
+                th,
+            )
+            return (pose_new, warm, _track(st, rec, s, moving, pose, pose_new, th)), None
+
+        (pose, _, st), _ = jax.lax.scan(
+            step, (jnp.zeros(3), _cold(k0), _untouched()), jnp.arange(n_steps)
+        )
+        return _finger_outcome(pose, st, residual, size, outline.perimeter, th)
+
+    return jax.vmap(one)(com, mu_p, start, direction, travel, segment)
+
+
+def contact_twist(points, com, contact, normal, direction, mu_p, *, size, qs):
+    """The slider's body twist (B, 3) [v of O's origin in O, omega] per unit finger travel and
+    whether the contact sticks (B,), for a finger touching at contact (B, 2) m with inward normal
+    (B, 2) and moving along direction (B, 2), from a cold start: the first step of a push.
+    points: (S, 2) m supports; com: (B, 2) m; mu_p: (B,)."""
+
+    def one(com, c, n, u, mu):
+        slider, _ = _slider(points, com, size, qs)
+        warm = _cold(jnp.zeros((), jnp.int32))
+        xi, _, sticks = finger_twist(slider, (c - com) / size, n, u, mu, warm, qs.newton_iterations)
+        return _to_body(xi, com, size), sticks
+
+    return jax.vmap(one)(com, contact, normal, direction, mu_p)
+
+
+def first_twist(scene, com, contact, normal, direction, mu_p, qs: QuasistaticConfig):
+    """Host entry for `contact_twist` on a scene's supports (numpy in, numpy out)."""
+    points = support_points(scene, qs.uniform_n)
+    return _twist_on(points, com, contact, normal, direction, mu_p, qs)
+
+
+def _twist_on(points, com, contact, normal, direction, mu_p, qs):
+    size = float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
+    args = tuple(jnp.asarray(x, jnp.float32) for x in (points, com, contact, normal, direction))
+    args = (*args, jnp.asarray(mu_p, jnp.float32))
+    xi, sticks = compiled_call(
+        _EXECUTABLES, "quasistatic_twist", contact_twist, dict(size=size, qs=qs), args
+    )
+    return np.asarray(xi), np.asarray(sticks)
+
+
+def _untouched() -> dict:
+    """The contact history of a push before the finger touches."""
+    zero = jnp.zeros(())
+    return dict(
+        touched=jnp.zeros((), bool),
+        s_first=zero,
+        theta_first=zero,
+        arc_first=zero,
+        arc_last=zero,
+        sense_turn=zero,
+        sense_set=jnp.zeros((), bool),
+        last_touch=jnp.full((), -jnp.inf),
+        lost=jnp.zeros((), bool),
+        overlap=jnp.full((), -jnp.inf),
+        stretches=jnp.zeros((), jnp.int32),
+        stuck=jnp.zeros((), jnp.int32),
+    )
+
+
+def _track(st, rec, s, moving, pose, pose_new, th) -> dict:
+    """The contact history after a step at finger travel s (m) that moved the slider from pose to
+    pose_new, with the step's contact record (the outcome definitions of DESIGN.md "Physics")."""
+    contact = rec["gap"] <= th.touch_tol
+    first = contact & ~st["touched"]
+    touched = st["touched"] | contact
+    s_first = jnp.where(first, s, st["s_first"])
+    theta_first = jnp.where(first, pose[2], st["theta_first"])
+    window = touched & ~st["sense_set"] & (s >= s_first + th.sense_travel)
+    last_touch = jnp.where(rec["gap"] <= th.lost_tol, s, st["last_touch"])
+    return dict(
+        touched=touched,
+        s_first=s_first,
+        theta_first=theta_first,
+        arc_first=jnp.where(first, rec["arc"], st["arc_first"]),
+        arc_last=jnp.where(contact, rec["arc"], st["arc_last"]),
+        sense_turn=jnp.where(window, pose_new[2] - theta_first, st["sense_turn"]),
+        sense_set=st["sense_set"] | window,
+        last_touch=last_touch,
+        lost=st["lost"] | (touched & moving & (s - last_touch > th.lost_travel)),
+        overlap=jnp.maximum(st["overlap"], -rec["gap"]),
+        stretches=jnp.maximum(st["stretches"], rec["stretches"]),
+        stuck=st["stuck"] + rec["sticks"].astype(jnp.int32),
+    )
+
+
+def _finger_outcome(pose, st, residual, size, perimeter, th) -> dict:
+    """The PushOutcome fields from the final pose (3,) and the contact history."""
+    turn = jnp.where(st["sense_set"], st["sense_turn"], pose[2] - st["theta_first"])
+    sense = jnp.where(st["touched"] & (jnp.abs(turn) >= th.sense_min), jnp.sign(turn), 0.0)
+    slid = st["arc_last"] - st["arc_first"]
+    slid = jnp.mod(slid + perimeter / 2, perimeter) - perimeter / 2
+    penetration = jnp.maximum(st["overlap"], 0.0)  # the overlap a step closes, under one step
+    broken = (
+        ~jnp.all(jnp.isfinite(pose))
+        | (penetration > th.broken_penetration)
+        | (residual > 1e-3 * size)  # no loads put the centre of pressure at this CoM
+    )
+    return dict(
+        dtheta=pose[2],
+        displacement=pose[:2],
+        initial_sense=sense.astype(jnp.int32),
+        slid=jnp.where(st["touched"], slid, 0.0),
+        touched=st["touched"],
+        contact_lost=st["lost"] | ~st["touched"],
+        max_penetration=penetration,
+        broken=broken,
+        at_rest=jnp.ones((), bool),  # quasi-static: nothing moves once the finger stops
+        finger_lag=jnp.zeros(()),
+        finger_off_line=jnp.zeros(()),
+        finger_contacts=st["stretches"],
+        sticking_steps=st["stuck"],
+    )
+
+
+def run_finger(
+    scene: Scene,
+    com: np.ndarray,
+    mu_p: np.ndarray,
+    start: np.ndarray,
+    direction: np.ndarray,
+    travel: np.ndarray,
+    qs: QuasistaticConfig,
+    th: OutcomeThresholds,
+) -> dict:
+    """Host entry: B single-finger pushes on the quasi-static engine (arrays numpy, SI, in O);
+    compiled once per scene geometry, batch size, step count and configuration."""
+    points = support_points(scene, qs.uniform_n)
+    segment = geometry.nearest_segment(scene.outline, start)[0]
+    n_steps = int(np.ceil(float(np.max(travel)) / qs.step)) + 1
+    size = float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    args = (
+        f32(points),
+        f32(com),
+        f32(mu_p),
+        f32(start),
+        f32(direction),
+        f32(travel),
+        jnp.asarray(segment, jnp.int32),
+        _outline(scene),
+    )
+    static = dict(
+        size=size,
+        radius=scene.config.finger_radius,
+        n_steps=n_steps,
+        qs=qs,
+        th=th,
+    )
+    return compiled_call(_EXECUTABLES, "quasistatic_finger", finger_rollout, static, args)
