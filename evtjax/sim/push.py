@@ -300,6 +300,11 @@ def push(
 
 def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
     """Builds the per-trial models, initial states and controls, and simulates."""
+    if scene.config.pressure == "uniform":
+        raise EvtjaxError(
+            "pressure: 'uniform' is the quasi-static engine's support model; the MuJoCo "
+            "engines take 'pads' or 'corners'"
+        )
     solver = scene.config.solver
     steps = n_steps or _steps_for(motion, solver.timestep, config)
     if steps * solver.timestep < float(motion.stop_time.max()):
@@ -346,7 +351,7 @@ def push_jaw(
     outside), finger 1 is rigidly offset so that it touches after `asynchrony` more travel, and
     the pair moves along n_d (in O at the initial pose) for gap + distance. The jaw opening
     (finger offset across n_d) must not exceed `scene.config.max_stroke`.
-    n_frames: how many poses over time the outcome keeps (K).
+    n_frames: how many poses over time the outcome keeps (K). engine: as for `push`.
     """
     if scene.config.pusher != "jaw":
         raise EvtjaxError("push_jaw: expected a parallel-jaw scene (SceneConfig(pusher='jaw'))")
@@ -382,6 +387,21 @@ def push_jaw(
     start = pose0[:, :2] + world(touch[:, 0] - gap[:, None] * d_obj)
     finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)
     motion = _Motion(start, direction, host["speed"], gap + distance, config.decel_distance)
+    if engine == "quasistatic":
+        reduced = quasistatic.run_jaw(
+            scene,
+            host["com"],
+            host["mu_p"],
+            pose0,
+            start,
+            direction,
+            finger_offsets,
+            motion.travel,
+            n_frames,
+            config.quasistatic,
+            config.thresholds,
+        )
+        return JawOutcome(**reduced)
     qpos, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
     args = (

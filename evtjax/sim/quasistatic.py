@@ -235,25 +235,30 @@ def stick_twist(slider, c, v_p, t0, iterations):
     return xi, g[:2]
 
 
-def slide_twist(slider, c, n, e, v_p, xi0, iterations):
-    """The sliding twist: its wrench is parallel to the wrench w_e of the unit force e (2,) at c
-    (2,), i.e. the least dissipation on the plane w_e . xi = 1 (from xi0 (3,) brought onto
-    that plane, or where it is not usable the ellipsoid's answer, exact for the ellipsoid).
-    Returns that twist (3,) (the next step's start) and it scaled so that the contact point's
-    normal velocity matches the finger's."""
-    w_e = _force_wrench(c, e)
+def plane_twist(slider, w, xi0, iterations):
+    """The twist (3,) whose wrench is parallel to w (3,): the least dissipation on the plane
+    w . xi = 1, from xi0 (3,) brought onto that plane or, where it is not usable, from the
+    ellipsoid's answer (exact for the ellipsoid)."""
     k = _stiffness(slider)
-    xi = (w_e / k) / (w_e @ (w_e / k))
+    xi = (w / k) / (w @ (w / k))
     if slider.limit_surface == "exact":
-        on_plane = w_e @ xi0
+        on_plane = w @ xi0
         usable = jnp.all(jnp.isfinite(xi0)) & (on_plane > 1e-6)
         xi = jnp.where(usable, xi0 / jnp.where(usable, on_plane, 1.0), xi)
-        a1 = jnp.array([w_e[1], -w_e[0], 0.0])  # w_e x z: never zero, since e is not
+        a1 = jnp.array([w[1], -w[0], 0.0])  # w x z: never zero, since a force's w is not
         a1 = a1 / jnp.linalg.norm(a1)
-        a2 = jnp.cross(w_e, a1)
+        a2 = jnp.cross(w, a1)
         basis = jnp.stack([a1, a2 / jnp.linalg.norm(a2)], 1)
-        origin = w_e / (w_e @ w_e)
+        origin = w / (w @ w)
         xi = _minimize(slider, origin, basis, basis.T @ (xi - origin), iterations)
+    return xi
+
+
+def slide_twist(slider, c, n, e, v_p, xi0, iterations):
+    """The sliding twist: its wrench is parallel to the wrench of the unit force e (2,) at c (2,)
+    (`plane_twist`), scaled so that the contact point's normal velocity matches the finger's.
+    Returns the unscaled twist (3,) (the next step's start) and the scaled one."""
+    xi = plane_twist(slider, _force_wrench(c, e), xi0, iterations)
     normal_speed = n @ _point_jacobian(c) @ xi
     return xi, xi * (n @ v_p) / jnp.maximum(normal_speed, 1e-9)
 
@@ -608,3 +613,252 @@ def run_finger(
         th=th,
     )
     return compiled_call(_EXECUTABLES, "quasistatic_finger", finger_rollout, static, args)
+
+
+# ---------------------------------------------------------------------------------------------
+# The two-finger jaw
+
+
+def _in_cone(g: jax.Array, generators: jax.Array) -> jax.Array:
+    """Whether the wrench g (3,) is a non-negative combination of generators (4, 3): then three
+    of them hold it (Caratheodory)."""
+    ok = jnp.zeros((), bool)
+    for triple in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+        m = generators[jnp.array(triple)].T
+        det = jnp.linalg.det(m)
+        lam = jnp.linalg.solve(m + 1e-9 * jnp.eye(3), g)
+        ok = ok | ((jnp.abs(det) > 1e-9) & jnp.all(lam >= -1e-6 * jnp.linalg.norm(g)))
+    return ok
+
+
+def both_slide_twist(slider, c, n, e, v_p, iterations, bisections: int = 16):
+    """Both contacts sliding: the wrench is (1 - b) w_0 + b w_1 of the two edge forces e (2, 2)
+    at c (2, 2), b in [0, 1] found by bisection so that one scale of its twist meets both
+    contacts' normal velocities (n (2, 2), finger velocity v_p (2,)). Returns the twist (3,)
+    and whether such a b exists."""
+    w = jnp.stack([_force_wrench(c[0], e[0]), _force_wrench(c[1], e[1])])
+    rows = jnp.stack([n[0] @ _point_jacobian(c[0]), n[1] @ _point_jacobian(c[1])])
+    approach = n @ v_p
+
+    cold = jnp.full(3, jnp.nan)  # b moves far between evaluations: start each from the ellipsoid
+
+    def mismatch(b):
+        xi = plane_twist(slider, (1 - b) * w[0] + b * w[1], cold, iterations + 2)
+        speed = rows @ xi
+        return speed[0] * approach[1] - speed[1] * approach[0], xi
+
+    f0, xi0 = mismatch(0.0)
+    f1, _ = mismatch(1.0)
+
+    def bisect(carry, _):
+        lo, hi, f_lo, _ = carry
+        mid = 0.5 * (lo + hi)
+        f_mid, xi = mismatch(mid)
+        same = jnp.sign(f_mid) == jnp.sign(f_lo)
+        lo, hi = jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+        return (lo, hi, jnp.where(same, f_mid, f_lo), xi), None
+
+    (_, _, _, xi), _ = jax.lax.scan(bisect, (0.0, 1.0, f0, xi0), None, length=bisections)
+    speed = rows @ xi
+    scale = approach[0] / jnp.maximum(speed[0], 1e-9)
+    exists = (jnp.sign(f0) != jnp.sign(f1)) & (speed[0] > 1e-9) & (scale > 0)
+    return xi * scale, exists
+
+
+def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
+    """The slider's twist (3,) under the jaw's two fingers (contacts c (2, 2), inward normals
+    n (2, 2), common velocity v_p (2,), all scaled CoM frame; over (2,): which push). With both:
+    a translation with the jaw when its wrench lies in the cone of the four edge wrenches
+    (both stick, or one slides without slip), else one finger pushing while the other falls
+    behind, else both sliding (on the sides the translation's force leans to)."""
+    t_dir = geometry.left_normal(n)
+    singles, warms = [], []
+    for k in range(2):
+        own = dict(t=warm["t"][k], slide=warm["slide"][k])
+        xi, solved, _ = finger_twist(slider, c[k], n[k], v_p, mu, own, iterations)
+        singles.append(xi)
+        warms.append(solved)
+    rows = jnp.stack([n[k] @ _point_jacobian(c[k]) for k in range(2)])
+    approach = n @ v_p
+    behind = [rows[1 - k] @ singles[k] >= approach[1 - k] - 1e-4 for k in range(2)]
+    translation = jnp.array([v_p[0], v_p[1], 0.0])
+    g, _ = resistance(slider, translation)
+    edges = jnp.stack([_edge(n[k], t_dir[k], mu, side) for k in range(2) for side in (1.0, -1.0)])
+    generators = jnp.stack([_force_wrench(c[k // 2], edges[k]) for k in range(4)])
+    sides = jnp.where(jnp.sum(t_dir * g[:2], -1) >= 0, 1.0, -1.0)
+    e = jnp.stack([_edge(n[k], t_dir[k], mu, sides[k]) for k in range(2)])
+    xi_both, both_slide = both_slide_twist(slider, c, n, e, v_p, iterations)
+    deeper = jnp.where(approach[0] >= approach[1], singles[0], singles[1])
+    xi_two = jnp.where(
+        _in_cone(g, generators),
+        translation,
+        jnp.where(
+            behind[0],
+            singles[0],
+            jnp.where(behind[1], singles[1], jnp.where(both_slide, xi_both, deeper)),
+        ),
+    )
+    xi = jnp.where(over[0] & over[1], xi_two, jnp.where(over[0], singles[0], singles[1]))
+    warm = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *warms)
+    return xi, rows @ xi, warm
+
+
+def _jaw_stage(slider, outline, com, size, mu, pose, fingers_w, u_w, warm, radius, qs, th):
+    """The jaw's fingers at world positions fingers_w (2, 2) moving along u_w (2,) against the
+    slider at pose (3,): the body twist (3,), the overlaps (2,), the approaches and closing
+    speeds (2,) per unit travel, the warm state and the contact records."""
+    fingers_o = geometry.rotate(fingers_w - pose[:2], -pose[2])
+    found = [_contact(outline, fingers_o[k], warm["k"][k], radius, th.touch_tol) for k in range(2)]
+    point, n, overlap, _, _, seg = (jnp.stack(x) for x in zip(*found, strict=True))
+    v_p = geometry.rotate(u_w, -pose[2])
+    approach = n @ v_p
+    # A finger that reaches the outline within this step takes part: deciding on the overlap
+    # alone would push with one finger for a step, turn the slider and then with the other.
+    over = (overlap > -qs.step * approach) & (approach > 1e-6)
+    xi, closing, solved = jaw_twist(
+        slider, (point - com) / size, n, v_p, mu, over, warm, qs.newton_iterations
+    )
+    return _to_body(xi, com, size), overlap, approach, closing, dict(solved, k=seg)
+
+
+def _close(overlap, closing, limit):
+    """How far to move along a twist so that every pushing finger's overlap closes."""
+    need = jnp.where((overlap > 0) & (closing > 1e-6), overlap / jnp.maximum(closing, 1e-6), 0.0)
+    return jnp.minimum(jnp.max(need), limit)
+
+
+def _jaw_step(slider, outline, com, size, mu, pose, body0, body1, offsets, u_w, warm, r, qs, th):
+    """One step of the jaw's body from world position body0 to body1 (2,), by the midpoint rule
+    of `_finger_step`."""
+    stage = functools.partial(_jaw_stage, slider, outline, com, size, mu)
+    mid = 0.5 * (body0 + body1) + offsets
+    half = 0.5 * jnp.linalg.norm(body1 - body0)
+    xi1, overlap1, approach1, closing1, warm1 = stage(pose, mid, u_w, warm, r, qs, th)
+    pose_half = _move(pose, xi1, _close(overlap1, closing1, 2 * qs.step))
+    xi2, _, _, closing2, warm2 = stage(pose_half, mid, u_w, warm1, r, qs, th)
+    reach = overlap1 + half * jnp.maximum(approach1, 0.0)
+    new_pose = _move(pose, xi2, _close(reach, closing2, 3 * qs.step))
+    keep = overlap1 > 0
+    warm = dict(
+        t=jnp.where(keep, warm2["t"], jnp.nan),
+        slide=jnp.where(keep[:, None], warm2["slide"], jnp.nan),
+        k=warm2["k"],
+    )
+    return new_pose, overlap1, warm
+
+
+def jaw_rollout(
+    points,
+    com,
+    mu_p,
+    pose0,
+    start,
+    direction,
+    offsets,
+    travel,
+    segments,
+    outline,
+    *,
+    size,
+    radius,
+    n_steps,
+    frames,
+    qs,
+    th,
+):
+    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). points: (S, 2) m;
+    com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the slider's world pose; start: (B, 2) m the
+    jaw body (finger 0) at t = 0; direction: (B, 2) unit, world; offsets: (B, 2, 2) m, each
+    finger from the body, world; travel: (B,) m; segments: (B, 2) int32 search starts."""
+    TRACE_COUNTS["quasistatic_jaw"] += 1
+
+    def one(com, mu, p0, b0, u, off, total, seg0):
+        slider, residual = _slider(points, com, size, qs)
+
+        def step(carry, k):
+            pose, warm, st = carry
+            s0 = jnp.minimum(k * qs.step, total)
+            s = jnp.minimum((k + 1) * qs.step, total)
+            pose_new, overlap, warm = _jaw_step(
+                slider,
+                outline,
+                com,
+                size,
+                mu,
+                pose,
+                b0 + s0 * u,
+                b0 + s * u,
+                off,
+                u,
+                warm,
+                radius,
+                qs,
+                th,
+            )
+            contact = -overlap <= th.touch_tol
+            first = contact & ~st["touched"]
+            st = dict(
+                touched=st["touched"] | contact,
+                touch_travel=jnp.where(first, s, st["touch_travel"]),
+                overlap=jnp.maximum(st["overlap"], jnp.max(overlap)),
+            )
+            return (pose_new, warm, st), (pose_new, s)
+
+        warm0 = dict(t=jnp.full(2, jnp.nan), slide=jnp.full((2, 3), jnp.nan), k=seg0)
+        st0 = dict(
+            touched=jnp.zeros(2, bool), touch_travel=jnp.zeros(2), overlap=jnp.full((), -jnp.inf)
+        )
+        (pose, _, st), (poses, s) = jax.lax.scan(step, (p0, warm0, st0), jnp.arange(n_steps))
+        penetration = jnp.maximum(st["overlap"], 0.0)
+        idx = jnp.array(frames)
+        return dict(
+            pose_start=p0,
+            pose_end=pose,
+            poses=poses[idx],
+            travel=s[idx],
+            dtheta=pose[2] - p0[2],
+            displacement=pose[:2] - p0[:2],
+            touched=st["touched"],
+            touch_travel=st["touch_travel"],
+            max_penetration=penetration,
+            broken=~jnp.all(jnp.isfinite(poses))
+            | (penetration > th.broken_penetration)
+            | (residual > 1e-3 * size),
+            at_rest=jnp.ones((), bool),
+        )
+
+    return jax.vmap(one)(com, mu_p, pose0, start, direction, offsets, travel, segments)
+
+
+def run_jaw(scene, com, mu_p, pose0, start, direction, offsets, travel, n_frames, qs, th) -> dict:
+    """Host entry: B parallel-jaw pushes on the quasi-static engine (numpy, SI; world frame
+    as in sim.push.push_jaw)."""
+    points = support_points(scene, qs.uniform_n)
+    n_steps = int(np.ceil(float(np.max(travel)) / qs.step)) + 1
+    frames = tuple(int(f) for f in np.unique(np.linspace(0, n_steps - 1, n_frames).round()))
+    size = float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
+    fingers = start[:, None, :] + offsets  # world, at t = 0
+    local = geometry.rotate(fingers - pose0[:, None, :2], -pose0[:, None, 2])
+    segments = geometry.nearest_segment(scene.outline, local.reshape(-1, 2))[0].reshape(-1, 2)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    args = (
+        f32(points),
+        f32(com),
+        f32(mu_p),
+        f32(pose0),
+        f32(start),
+        f32(direction),
+        f32(offsets),
+        f32(travel),
+        jnp.asarray(segments, jnp.int32),
+        _outline(scene),
+    )
+    static = dict(
+        size=size,
+        radius=scene.config.finger_radius,
+        n_steps=n_steps,
+        frames=frames,
+        qs=qs,
+        th=th,
+    )
+    return compiled_call(_EXECUTABLES, "quasistatic_jaw", jaw_rollout, static, args)
