@@ -42,6 +42,7 @@ STAGES = {
         "quasistatic",
         "push",
         "solver_study",
+        "engine_study",
     ),
     "experiments": (
         "base",

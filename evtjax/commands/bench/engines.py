@@ -1,0 +1,73 @@
+"""Engine agreement: the same single-finger pushes on native MuJoCo and the quasi-static engine.
+
+Ten objects (pads), contacts uniform away from corners, directions within --max-angle-deg of the
+normal, mu_p U[0.1, 1], CoMs uniform in the hull 3 mm inside its rim (sim.engine_study). Prints,
+per limit surface, how often the initial senses and the signs of dtheta agree, the |dtheta|
+difference, and where the senses differ, which engine the MVT sides with.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def add_arguments(parser) -> None:
+    from evtjax.commands.flags import count, seed
+
+    parser.add_argument(
+        "--pushes-per-object",
+        type=count("pushes per object", 1, 100000),
+        default=200,
+        help="pushes on each of the ten objects, 1-100000 (default 200: 2000 in all)",
+    )
+    parser.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
+    parser.add_argument(
+        "--max-angle-deg",
+        type=float,
+        default=40.0,
+        help="push directions within this of the normal (default 40)",
+    )
+
+
+def run(args) -> None:
+    from evtjax.sim.engine_study import engine_agreement
+
+    def progress(done, total, name):
+        print(f"  {done}/{total} {name}", file=sys.stderr, flush=True)
+
+    if not 0.0 <= args.max_angle_deg < 90.0:
+        from evtjax.errors import EvtjaxError
+
+        raise EvtjaxError(
+            f"--max-angle-deg: expected a number in [0, 90), got {args.max_angle_deg:g}"
+        )
+    out = engine_agreement(
+        n_per_object=args.pushes_per_object,
+        seed=args.seed,
+        max_angle_deg=args.max_angle_deg,
+        progress_fn=progress,
+    )
+    if args.json:
+        print(json.dumps(out))
+        return
+    print(f"engine agreement, native MuJoCo vs quasi-static, {out['pushes']} pushes (pads)")
+    print(
+        "  limit surface  compared  sense agree  dtheta sign agree  |ddtheta| deg med/p90  "
+        "senses differ: MVT with native / quasi-static"
+    )
+    for ls in ("exact", "ellipsoid"):
+        r = out[ls]
+        print(
+            f"  {ls:<13} {r['compared']:>9}  {r['sense_agree']:>5} "
+            f"({100 * r['sense_agree'] / max(r['compared'], 1):5.1f}%)  "
+            f"{r['dtheta_sign_agree']:>5}/{r['dtheta_sign_compared']:<5}      "
+            f"{r['dtheta_diff_deg_median']:6.2f} / {r['dtheta_diff_deg_p90']:6.2f}       "
+            f"{r['sense_disagree']:>4}: {r['disagree_native_with_mvt']} / "
+            f"{r['disagree_quasistatic_with_mvt']}"
+        )
+    print(
+        f"  broken: native {out['exact']['native_broken']}, "
+        f"quasi-static {out['exact']['quasistatic_broken']} (exact), "
+        f"{out['ellipsoid']['quasistatic_broken']} (ellipsoid)"
+    )
