@@ -645,7 +645,7 @@ def both_slide_twist(slider, c, n, e, v_p, iterations, bisections: int = 16):
     def mismatch(b):
         xi = plane_twist(slider, (1 - b) * w[0] + b * w[1], cold, iterations + 2)
         speed = rows @ xi
-        return speed[0] * approach[1] - speed[1] * approach[0], xi
+        return geometry.cross(speed, approach), xi  # zero when one scale meets both
 
     f0, xi0 = mismatch(0.0)
     f1, _ = mismatch(1.0)
