@@ -137,23 +137,22 @@ def resistance(slider: Slider, xi: jax.Array) -> tuple[jax.Array, jax.Array]:
     if slider.limit_surface == "ellipsoid":
         k = jnp.stack([jnp.ones(()), jnp.ones(()), slider.m2])
         return k * xi, jnp.diag(k)
-    r = slider.r
-    v = jnp.stack([xi[0] - xi[2] * r[:, 1], xi[1] + xi[2] * r[:, 0]], -1)  # (S, 2)
-    q = jnp.sum(v * v, -1) + slider.smoothing**2
+    rx, ry = slider.r[:, 0], slider.r[:, 1]
+    vx, vy = xi[0] - xi[2] * ry, xi[1] + xi[2] * rx  # (S,) each support's velocity
+    q = vx * vx + vy * vy + slider.smoothing**2
     speed = jnp.sqrt(q)
-    u = v / speed[:, None]
-    arm = geometry.cross(r, u)
-    wrench = slider.w @ jnp.stack([u[:, 0], u[:, 1], arm], -1)
-    # d u / d v = (q I - v v^T) / q^(3/2); d v / d xi = [[1, 0, -r_y], [0, 1, r_x]].
-    m = (q[:, None, None] * jnp.eye(2) - v[:, :, None] * v[:, None, :]) / (q * speed)[:, None, None]
-    jac_v = jnp.stack(
-        [
-            jnp.stack([jnp.ones_like(r[:, 0]), jnp.zeros_like(r[:, 0]), -r[:, 1]], -1),
-            jnp.stack([jnp.zeros_like(r[:, 0]), jnp.ones_like(r[:, 0]), r[:, 0]], -1),
-        ],
-        1,
-    )  # (S, 2, 3)
-    hessian = jnp.einsum("s,sai,sab,sbj->ij", slider.w, jac_v, m, jac_v)
+    ux, uy = vx / speed, vy / speed
+    w = slider.w
+    wrench = jnp.stack([w @ ux, w @ uy, w @ (rx * uy - ry * ux)])
+    # d u / d v = M = (q I - v v^T) / q^(3/2) and d v / d xi = [[1, 0, -r_y], [0, 1, r_x]], so
+    # the Jacobian is sum_i w_i J_i^T M_i J_i, written out entry by entry (cheap under vmap).
+    cube = q * speed
+    mxx, mxy, myy = (q - vx * vx) / cube, -vx * vy / cube, (q - vy * vy) / cube
+    h02 = w @ (mxy * rx - mxx * ry)
+    h12 = w @ (myy * rx - mxy * ry)
+    h22 = w @ (mxx * ry * ry - 2 * mxy * rx * ry + myy * rx * rx)
+    h00, h01, h11 = w @ mxx, w @ mxy, w @ myy
+    hessian = jnp.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
     return wrench, hessian
 
 
@@ -178,8 +177,9 @@ def dissipation(slider: Slider, xi: jax.Array) -> jax.Array:
     the exact surface's sum_i w_i |v_i| (smoothed), or the ellipsoid's sqrt(xi^T K xi)."""
     if slider.limit_surface == "ellipsoid":
         return jnp.sqrt(xi[0] ** 2 + xi[1] ** 2 + slider.m2 * xi[2] ** 2)
-    v = jnp.stack([xi[0] - xi[2] * slider.r[:, 1], xi[1] + xi[2] * slider.r[:, 0]], -1)
-    return slider.w @ jnp.sqrt(jnp.sum(v * v, -1) + slider.smoothing**2)
+    vx = xi[0] - xi[2] * slider.r[:, 1]
+    vy = xi[1] + xi[2] * slider.r[:, 0]
+    return slider.w @ jnp.sqrt(vx * vx + vy * vy + slider.smoothing**2)
 
 
 # Newton step lengths tried per iteration; the one with the least dissipation is taken (0 keeps
@@ -612,7 +612,7 @@ def run_finger(
         qs=qs,
         th=th,
     )
-    return compiled_call(_EXECUTABLES, "quasistatic_finger", finger_rollout, static, args)
+    return _on_all_devices("quasistatic_finger", finger_rollout, static, args, batched=range(1, 7))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -861,4 +861,26 @@ def run_jaw(scene, com, mu_p, pose0, start, direction, offsets, travel, n_frames
         qs=qs,
         th=th,
     )
-    return compiled_call(_EXECUTABLES, "quasistatic_jaw", jaw_rollout, static, args)
+    return _on_all_devices("quasistatic_jaw", jaw_rollout, static, args, batched=range(1, 9))
+
+
+def _on_all_devices(name, fn, static, args, batched):
+    """fn(*args, **static) compiled once per signature, the arguments at positions `batched`
+    (B, ...) split over all local devices (on a CPU, its cores where the command asked XLA
+    for one device each), the batch padded to a multiple of the device count by repeating
+    its last trial."""
+    devices = jax.local_devices()
+    batch = int(args[batched[0]].shape[0])
+    if len(devices) == 1:
+        return compiled_call(_EXECUTABLES, name, fn, static, args)
+    padded = len(devices) * -(-batch // len(devices))
+    idx = np.minimum(np.arange(padded), batch - 1)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    placed = tuple(
+        jax.device_put(a[idx], split) if i in batched else jax.device_put(a, whole)
+        for i, a in enumerate(args)
+    )
+    out = compiled_call(_EXECUTABLES, name, fn, static, placed)
+    return {k: v[:batch] for k, v in out.items()}
