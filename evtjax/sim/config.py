@@ -53,7 +53,7 @@ class QuasistaticConfig:
     """
 
     limit_surface: str = "exact"
-    step: float = 1e-3
+    step: float = 5e-4
     smoothing: float = 1e-3
     newton_iterations: int = 2
     uniform_n: int = 16
