@@ -326,10 +326,12 @@ def _outline(scene: Scene) -> _Outline:
 
 def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: float, tol: float):
     """A round finger (centre (2,) in O, outside the outline) against the outline, searched
-    around segment k_prev: the nearest outline point (2,), the inward normal there (2,) (from
-    the finger centre to it, so vertices need no special case), the overlap radius - distance
-    (m, > 0 when pushing), its arc length, how many separate stretches of the searched
-    segments lie within tol, and the nearest segment's index."""
+    around segment k_prev. Its two nearest walls: the nearest outline point and the nearest
+    one at least half a radius from it (a second wall in a concave corner): points (2, 2), the
+    inward normals there (2, 2) (from the finger centre to them, so vertices need no special
+    case), the overlaps radius - distance (2,) m (> 0 when pushing; -inf where there is no
+    second wall). Then the first point's arc length, how many separate stretches of the
+    searched segments lie within tol, and the nearest segment's index."""
     n_seg = outline.vertices.shape[0]
     if outline.window:
         idx = jnp.mod(k_prev + jnp.arange(-outline.window, outline.window + 1), n_seg)
@@ -338,16 +340,20 @@ def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: fl
     a, ab = outline.vertices[idx], outline.edges[idx]
     rel = finger - a
     t = jnp.clip(jnp.sum(rel * ab, -1) * outline.inv_length2[idx], 0.0, 1.0)
-    off = rel - t[:, None] * ab
+    nearest = a + t[:, None] * ab  # (W, 2) each segment's nearest point
+    off = finger - nearest
     d2 = jnp.sum(off * off, -1)
     j = jnp.argmin(d2)
     k = idx[j]
-    point = a[j] + t[j] * ab[j]
-    dist = jnp.sqrt(d2[j])
-    normal = (point - finger) / jnp.maximum(dist, 1e-12)
+    far = jnp.sum((nearest - nearest[j]) ** 2, -1) > (0.5 * radius) ** 2
+    j2 = jnp.argmin(jnp.where(far, d2, jnp.inf))
+    points = jnp.stack([nearest[j], nearest[j2]])
+    dist = jnp.sqrt(jnp.stack([d2[j], d2[j2]]))
+    normals = (points - finger) / jnp.maximum(dist, 1e-12)[:, None]
+    overlaps = jnp.stack([radius - dist[0], jnp.where(jnp.any(far), radius - dist[1], -jnp.inf)])
     arc = outline.starts[k] + t[j] * outline.lengths[k]
     stretches = geometry.count_runs(d2 <= (radius + tol) ** 2, cyclic=not outline.window)
-    return point, normal, radius - dist, arc, stretches, k
+    return points, normals, overlaps, arc, stretches, k
 
 
 def _move(pose: jax.Array, xi_o: jax.Array, tau: jax.Array) -> jax.Array:
@@ -370,49 +376,48 @@ def _to_body(xi: jax.Array, com: jax.Array, size: float) -> jax.Array:
     return jnp.array([xi[0] + omega * com[1], xi[1] - omega * com[0], omega])
 
 
-def _finger_stage(slider, outline, com, size, mu, pose, finger_w, u_w, warm, radius, qs, th):
+def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, *, radius, qs, th):
     """The finger at world position finger_w (2,) moving along u_w (2,) against the slider at
-    pose (3,): the body twist (3,) per unit travel, the overlap (m), the approach (normal
-    speed per unit travel), the warm state (solutions and contact segment) and the contact
-    record."""
+    pose (3,): its two nearest walls (scaled CoM frame: contacts (2, 2), normals (2, 2)),
+    overlaps (2,) m, approaches (2,) (normal speed per unit travel), whether the second wall
+    takes part, the finger velocity in O (2,), the nearest segment and the contact record."""
     finger_o = geometry.rotate(finger_w - pose[:2], -pose[2])
-    point, n, overlap, arc, stretches, k = _contact(
-        outline, finger_o, warm["k"], radius, th.touch_tol
-    )
+    point, n, overlap, arc, stretches, k = _contact(outline, finger_o, k_prev, radius, th.touch_tol)
     v_p = geometry.rotate(u_w, -pose[2])
-    c = (point - com) / size
-    xi, solved, sticks = finger_twist(slider, c, n, v_p, mu, warm, qs.newton_iterations)
-    record = dict(gap=-overlap, arc=arc, stretches=stretches, sticks=sticks & (overlap > 0))
-    return _to_body(xi, com, size), overlap, n @ v_p, dict(solved, k=k), record
+    approach = n @ v_p
+    # A second wall takes part when it overlaps about as deeply as the first. On a convex
+    # stretch the next-nearest point (half a radius or more along the outline) sits at least
+    # r/8 less deep, so it never does; in a concave corner both walls close in together.
+    second = (overlap[1] > 0) & (overlap[1] > overlap[0] - radius / 16) & (approach[1] > 1e-6)
+    record = dict(gap=-overlap[0], arc=arc, stretches=stretches)
+    return (point - com) / size, n, overlap, approach, second, v_p, k, record
 
 
-def _travel(overlap, approach, limit):
-    """How far to move along a twist so the overlap closes (0 when not pushing)."""
-    pushing = (overlap > 0) & (approach > 1e-6)
-    return jnp.where(pushing, jnp.minimum(overlap / jnp.maximum(approach, 1e-6), limit), 0.0)
+def _finger_solve(slider, c, n, v_p, mu, warm, second, *, iterations, walls):
+    """The twist (3,) (scaled CoM frame) for one finger on its first wall (walls=1), or, where
+    `second`, on both walls at once as a rigid two-point pusher (`jaw_twist`) (walls=2); the
+    closing speeds (2,) of the two walls, the warm state, and whether the first wall sticks."""
+    xi, warm_new, sticks = finger_twist(slider, c[0], n[0], v_p, mu, warm, iterations)
+    closing = jnp.stack([n[0] @ v_p, n[1] @ _point_jacobian(c[1]) @ xi])
+    if walls == 2:
+        pair = dict(
+            t=jnp.stack([warm["t"], jnp.nan]),
+            slide=jnp.stack([warm["slide"], jnp.full(3, jnp.nan)]),
+        )
+        xi_two, closing_two, _ = jaw_twist(
+            slider, c, n, v_p, mu, jnp.array([True, True]), pair, iterations
+        )
+        xi = jnp.where(second, xi_two, xi)
+        closing = jnp.where(second, closing_two, closing)
+        sticks = sticks & ~second
+    return xi, closing, warm_new, sticks
 
 
-def _finger_step(slider, outline, com, size, mu, pose, f0, f1, u_w, warm, radius, qs, th):
-    """One step of the finger from world position f0 to f1 (2,): the midpoint rule. The overlap
-    at the midpoint is closed along the twist there (an Euler half step), the twist at that
-    half-way state then moves the slider from `pose` over the whole step. A residual overlap
-    is closed by the next step's first stage, so penetration never accumulates."""
-    stage = functools.partial(_finger_stage, slider, outline, com, size, mu)
-    mid = 0.5 * (f0 + f1)
-    half = 0.5 * jnp.linalg.norm(f1 - f0)
-    xi1, overlap1, approach1, warm1, record = stage(pose, mid, u_w, warm, radius, qs, th)
-    pose_half = _move(pose, xi1, _travel(overlap1, approach1, 2 * qs.step))
-    xi2, _, approach2, warm2, _ = stage(pose_half, mid, u_w, warm1, radius, qs, th)
-    reach = overlap1 + half * jnp.maximum(approach1, 0.0)  # the overlap the step ends with
-    new_pose = _move(pose, xi2, _travel(reach, approach2, 3 * qs.step))
-    # Solutions carry over only while in contact; a new contact starts from the ellipsoid.
-    keep = overlap1 > 0
-    warm = dict(
-        t=jnp.where(keep, warm2["t"], jnp.nan),
-        slide=jnp.where(keep, warm2["slide"], jnp.nan),
-        k=warm2["k"],
-    )
-    return new_pose, record, warm
+def _close(overlap, closing, limit):
+    """How far to move along a twist so that every pushing contact's overlap closes (0 when
+    none pushes)."""
+    need = jnp.where((overlap > 0) & (closing > 1e-6), overlap / jnp.maximum(closing, 1e-6), 0.0)
+    return jnp.minimum(jnp.max(need), limit)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -437,40 +442,66 @@ def finger_rollout(
     """Outcomes of B single-finger pushes (the fields of types.PushOutcome the physics decides),
     the slider starting at the canonical pose. points: (S, 2) m supports; com: (B, 2) m;
     mu_p: (B,); start: (B, 2) m finger centre at t = 0; direction: (B, 2) unit; travel: (B,) m;
-    segment: (B,) int32, the outline segment of the contact (where the search starts)."""
+    segment: (B,) int32, the outline segment of the contact (where the search starts).
+
+    The steps run over the whole batch (scan outside, vmap inside), so that the two-wall
+    solve, which a finger in a concave corner needs, runs only at steps where some trial has
+    a second wall (a batch-level lax.cond)."""
     TRACE_COUNTS["quasistatic_finger"] += 1
+    batch = com.shape[0]
+    sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs))(com)
+    geometry_at = jax.vmap(
+        functools.partial(_finger_geometry, outline, radius=radius, qs=qs, th=th),
+        in_axes=(0, None, 0, 0, 0, 0),
+    )
+    move = jax.vmap(_move)
+    body = jax.vmap(_to_body, in_axes=(0, 0, None))
+    close = jax.vmap(_close, in_axes=(0, 0, None))
+    one = jax.vmap(functools.partial(_finger_solve, iterations=qs.newton_iterations, walls=1))
+    two = jax.vmap(functools.partial(_finger_solve, iterations=qs.newton_iterations, walls=2))
 
-    def one(com, mu, p0, u, total, k0):
-        slider, residual = _slider(points, com, size, qs)
-
-        def step(carry, k):
-            pose, warm, st = carry
-            s0 = jnp.minimum(k * qs.step, total)
-            s = jnp.minimum((k + 1) * qs.step, total)
-            moving = (k + 1) * qs.step <= total + 0.5 * qs.step
-            pose_new, rec, warm = _finger_step(
-                slider,
-                outline,
-                com,
-                size,
-                mu,
-                pose,
-                p0 + s0 * u,
-                p0 + s * u,
-                u,
-                warm,
-                radius,
-                qs,
-                th,
-            )
-            return (pose_new, warm, _track(st, rec, s, moving, pose, pose_new, th)), None
-
-        (pose, _, st), _ = jax.lax.scan(
-            step, (jnp.zeros(3), _cold(k0), _untouched()), jnp.arange(n_steps)
+    def stage(pose, finger_w, warm):
+        c, n, overlap, approach, second, v_p, k, record = geometry_at(
+            com, size, pose, finger_w, direction, warm["k"]
         )
-        return _finger_outcome(pose, st, residual, size, outline.perimeter, th)
+        args = (sliders, c, n, v_p, mu_p, dict(t=warm["t"], slide=warm["slide"]), second)
+        xi, closing, solved, sticks = jax.lax.cond(
+            jnp.any(second), lambda a: two(*a), lambda a: one(*a), args
+        )
+        record = dict(record, sticks=sticks & (overlap[:, 0] > 0))
+        return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
 
-    return jax.vmap(one)(com, mu_p, start, direction, travel, segment)
+    def step(carry, k):
+        pose, warm, st = carry
+        s0 = jnp.minimum(k * qs.step, travel)
+        s = jnp.minimum((k + 1) * qs.step, travel)
+        moving = (k + 1) * qs.step <= travel + 0.5 * qs.step
+        # The midpoint rule: the overlap at the step's middle is closed along the twist there
+        # (an Euler half step); the twist at that half-way state then moves the slider from
+        # `pose` over the whole step. A residual overlap is closed by the next step's first
+        # stage, so penetration never accumulates.
+        mid = start + (0.5 * (s0 + s))[:, None] * direction
+        half = 0.5 * (s - s0)
+        xi1, overlap1, approach1, closing1, warm1, record = stage(pose, mid, warm)
+        pose_half = move(pose, xi1, close(overlap1, closing1, 2 * qs.step))
+        xi2, _, _, closing2, warm2, _ = stage(pose_half, mid, warm1)
+        reach = overlap1 + half[:, None] * jnp.maximum(approach1, 0.0)
+        pose_new = move(pose, xi2, close(reach, closing2, 3 * qs.step))
+        keep = overlap1[:, 0] > 0  # solutions carry over only while in contact
+        warm = dict(
+            t=jnp.where(keep, warm2["t"], jnp.nan),
+            slide=jnp.where(keep[:, None], warm2["slide"], jnp.nan),
+            k=warm2["k"],
+        )
+        track = jax.vmap(functools.partial(_track, th=th))
+        return (pose_new, warm, track(st, record, s, moving, pose, pose_new)), None
+
+    warm0 = jax.vmap(_cold)(segment)
+    st0 = jax.vmap(lambda _: _untouched())(jnp.arange(batch))
+    carry0 = (jnp.zeros((batch, 3)), warm0, st0)
+    (pose, _, st), _ = jax.lax.scan(step, carry0, jnp.arange(n_steps))
+    outcome = functools.partial(_finger_outcome, size=size, perimeter=outline.perimeter, th=th)
+    return jax.vmap(outcome)(pose, st, residual)
 
 
 def contact_twist(points, com, contact, normal, direction, mu_p, *, size, qs):
@@ -710,6 +741,7 @@ def _jaw_stage(slider, outline, com, size, mu, pose, fingers_w, u_w, warm, radiu
     fingers_o = geometry.rotate(fingers_w - pose[:2], -pose[2])
     found = [_contact(outline, fingers_o[k], warm["k"][k], radius, th.touch_tol) for k in range(2)]
     point, n, overlap, _, _, seg = (jnp.stack(x) for x in zip(*found, strict=True))
+    point, n, overlap = point[:, 0], n[:, 0], overlap[:, 0]  # each finger's first wall
     v_p = geometry.rotate(u_w, -pose[2])
     approach = n @ v_p
     # A finger that reaches the outline within this step takes part: deciding on the overlap
@@ -719,12 +751,6 @@ def _jaw_stage(slider, outline, com, size, mu, pose, fingers_w, u_w, warm, radiu
         slider, (point - com) / size, n, v_p, mu, over, warm, qs.newton_iterations
     )
     return _to_body(xi, com, size), overlap, approach, closing, dict(solved, k=seg)
-
-
-def _close(overlap, closing, limit):
-    """How far to move along a twist so that every pushing finger's overlap closes."""
-    need = jnp.where((overlap > 0) & (closing > 1e-6), overlap / jnp.maximum(closing, 1e-6), 0.0)
-    return jnp.minimum(jnp.max(need), limit)
 
 
 def _jaw_step(slider, outline, com, size, mu, pose, body0, body1, offsets, u_w, warm, r, qs, th):
