@@ -69,6 +69,12 @@ class Study:
         return [k for k, v in self.values.items() if isinstance(v, tuple) and v[0] == "grid"]
 
 
+def column_name(field: str) -> str:
+    """The results column of a study field, also its key among a chunk's sampled parameters:
+    "true.mu_p" → "true_mu_p". The one rule that ties the two names."""
+    return field.replace(".", "_")
+
+
 def param_key(chunk_key: jax.Array, name: str) -> jax.Array:
     """A key of its own for every drawn quantity, stable across runs and Python versions."""
     return jax.random.fold_in(chunk_key, zlib.crc32(name.encode()))

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 from evtjax.errors import EvtjaxError, input_error
+from evtjax.sim.config import MU_G, MU_P
 
 # Ranges of the command line's numbers (README, "Commands"); the studies' fields use the same.
 FRICTION_RANGE = (0.0, 5.0)  # (lo, hi]: a friction coefficient
@@ -211,8 +212,18 @@ def add_estimate_flags(p) -> None:
         default="evt",
         help="evt: Algorithm 1 with +C_n; evt1: with C_p",
     )
-    p.add_argument("--mu-p", type=friction, default=0.8, help="true pusher-object friction, (0, 5]")
-    p.add_argument("--mu-g", type=friction, default=0.4, help="true object-ground friction, (0, 5]")
+    p.add_argument(
+        "--mu-p",
+        type=friction,
+        default=MU_P,
+        help=f"true pusher-object friction, (0, 5] ({MU_P:g})",
+    )
+    p.add_argument(
+        "--mu-g",
+        type=friction,
+        default=MU_G,
+        help=f"true object-ground friction, (0, 5] ({MU_G:g})",
+    )
     p.add_argument(
         "--d-e-mm", type=d_e_mm, default=2.0, help="assumed contact error bound, [0, 50] mm"
     )

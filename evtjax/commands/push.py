@@ -13,6 +13,7 @@ from evtjax.commands.flags import (
     speed_mm_s,
     true_com,
 )
+from evtjax.sim.config import MU_G, MU_P
 
 
 def add(sub) -> None:
@@ -40,10 +41,10 @@ def add(sub) -> None:
         "--config", help="lead-block configuration for mass and inertia (default: the shell alone)"
     )
     p.add_argument(
-        "--mu-p", type=friction, default=0.4, help="pusher-object friction, (0, 5] (0.4)"
+        "--mu-p", type=friction, default=MU_P, help=f"pusher-object friction, (0, 5] ({MU_P:g})"
     )
     p.add_argument(
-        "--mu-g", type=friction, default=0.4, help="object-ground friction, (0, 5] (0.4)"
+        "--mu-g", type=friction, default=MU_G, help=f"object-ground friction, (0, 5] ({MU_G:g})"
     )
     p.add_argument(
         "--speed-mm-s", type=speed_mm_s, default=50.0, help="finger speed, [1, 1000] mm/s (50)"

@@ -16,6 +16,11 @@ from evtjax.commands.flags import (
     readable_file,
     theta_e_deg,
 )
+from evtjax.sim.config import MU_P
+
+# The MIT data's pusher is a steel tip on steel objects: mu_p = 0.25 +- 0.1 (Zhou; README
+# "Friction"), not the simulator's default.
+MIT_MU_P = 0.25
 
 
 def add(sub) -> None:
@@ -32,9 +37,10 @@ def add(sub) -> None:
     p.add_argument(
         "--mu-p",
         type=number("an assumed friction coefficient mu_p", *FRICTION_RANGE, lo_open=True),
-        default=0.25,
-        help="assumed pusher-object friction for the vote, (0, 5] (default 0.25, on purpose not "
-        "estimate's 0.8: the MIT data's pusher is a steel tip on steel objects)",
+        default=MIT_MU_P,
+        help=f"assumed pusher-object friction for the vote, (0, 5] (default {MIT_MU_P:g}, on "
+        f"purpose not the {MU_P:g} of estimate, translate and push: the MIT data's pusher is a "
+        "steel tip on steel objects)",
     )
     p.add_argument(
         "--d-e-mm", type=d_e_mm, default=2.0, help="contact bound d_e, [0, 50] mm (default 2)"

@@ -33,7 +33,12 @@ class Experiment:
     conditions: tuple[str, ...] = ()
 
 
-def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
+def physics_fields(
+    engines: tuple[str, ...], *, mu_p, com: str, distance_mm: float
+) -> dict[str, Field]:
+    """The push and the true quantities. The defaults experiments differ in (the true friction,
+    where the true CoMs come from, the push length) are arguments: each experiment declares its
+    own, with the reason, beside its other fields."""
     return {
         "physics.engine": Field(
             "choice",
@@ -46,17 +51,15 @@ def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
             "choice", "pads", "ground pressure model", choices=("pads", "corners")
         ),
         "physics.speed_mm_s": Field("dist", 50.0, "finger speed", lo=1.0, hi=500.0),
-        "physics.distance_mm": Field("number", 50.0, "push length", lo=1.0, hi=300.0),
-        "true.mu_p": Field(
-            "dist", {"uniform": [0.05, 1.0]}, "true pusher-object friction", lo=0.0, hi=5.0
-        ),
+        "physics.distance_mm": Field("number", distance_mm, "push length", lo=1.0, hi=300.0),
+        "true.mu_p": Field("dist", mu_p, "true pusher-object friction", lo=0.0, hi=5.0),
         "true.mu_g": Field("dist", 0.4, "true object-ground friction", lo=0.0, hi=5.0),
         "true.com_margin_mm": Field(
             "number", 3.0, "CoMs drawn in the hull keep this far from its rim", lo=0.0, hi=50.0
         ),
         "true.com": Field(
             "choice",
-            "hull",
+            com,
             "CoM source: uniform in the hull, or the lead-block configurations in turn",
             choices=("hull", "blocks"),
         ),

@@ -30,18 +30,18 @@ from evtjax.experiments.base import (
 )
 from evtjax.objects import ObjectSpec, load_library
 from evtjax.perception import Camera, perceive
-from evtjax.schema import Field, Study, param_key
+from evtjax.schema import Field, Study, column_name, param_key
 
 ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
 
 
 def fields() -> dict[str, Field]:
-    fields = physics_fields(engine_choices())
-    fields["true.com"] = Field(
-        "choice", "blocks", fields["true.com"].help, choices=("hull", "blocks")
-    )
     return {
-        **fields,
+        # Low and high friction (Fig. 13 splits at mu_p 0.5); the CoMs of the paper's lead-block
+        # configurations.
+        **physics_fields(
+            engine_choices(), mu_p={"uniform": [0.05, 1.0]}, com="blocks", distance_mm=50.0
+        ),
         **ERROR_FIELDS,
         "algorithm.methods": Field(
             "choices",
@@ -71,6 +71,8 @@ def fields() -> dict[str, Field]:
             choices=("perception", "exact"),
         ),
         "normals.px_per_mm": Field("number", 2.0, "camera scale", lo=0.25, hi=20.0),
+        # Exact normals have no error: their bound is only a margin (the ZMTEP experiments'
+        # 3 deg is the size of the error they draw).
         "normals.delta_deg": Field("number", 0.5, "bound given to exact normals", lo=0.0, hi=30.0),
     }
 
@@ -287,5 +289,5 @@ EXPERIMENT = Experiment(
     fields=fields(),
     run_chunk=_run_com_estimation,
     validate=validate_block_objects,
-    conditions=("object", "category", "true_mu_p"),
+    conditions=("object", "category", column_name("true.mu_p")),
 )

@@ -14,15 +14,14 @@ from evtjax.zmtep.planner import Plan, configuration_push
 
 
 def fields() -> dict[str, Field]:
-    fields = zmtep_fields()
-    fields["true.mu_p"] = Field(
-        "dist", {"uniform": [0.05, 0.45]}, "true pusher-object friction", lo=0.0, hi=5.0
-    )
-    fields["physics.distance_mm"] = Field("number", 100.0, "push length", lo=1.0, hi=300.0)
-    fields["success.max_rotation_deg"] = Field(
-        "number", 2.0, "a push with |rotation| up to this translated", lo=0.0, hi=90.0
-    )
-    return fields
+    return {
+        # Frictions whose alpha (3 to 24 deg) spans Eq. 5's threshold 2 delta for the synthetic
+        # normals' 3 deg; long pushes, so that a slow turn shows in the rotation.
+        **zmtep_fields(mu_p={"uniform": [0.05, 0.45]}, distance_mm=100.0),
+        "success.max_rotation_deg": Field(
+            "number", 2.0, "a push with |rotation| up to this translated", lo=0.0, hi=90.0
+        ),
+    }
 
 
 def _run_friction_condition(

@@ -30,7 +30,12 @@ from evtjax.sim.push import push as sim_push
 
 def fields() -> dict[str, Field]:
     return {
-        **physics_fields(engine_choices()),
+        # Frictions from far below to far above the normal bounds, so that alpha sweeps across
+        # delta +- theta_e (the report bins the failures by delta - alpha); CoMs anywhere in the
+        # hull, not only the lead-block ones.
+        **physics_fields(
+            engine_choices(), mu_p={"uniform": [0.05, 1.0]}, com="hull", distance_mm=50.0
+        ),
         **ERROR_FIELDS,
         "assumed.delta_deg": Field(
             "dist", 3.0, "perceived contact normal error bound (half angle)", lo=0.0, hi=45.0

@@ -15,7 +15,9 @@ from evtjax.zmtep.planner import plan_translation
 
 def fields() -> dict[str, Field]:
     return {
-        **zmtep_fields(),
+        # Table I's setting: friction high enough that Eq. 5 (alpha >= 2 delta) holds for the
+        # synthetic normals' bound, so the plans' pushes translate.
+        **zmtep_fields(mu_p=0.8, distance_mm=50.0),
         "target.direction_deg": Field(
             "dist",
             {"grid": [0, 40, 80, 120, 160, 200, 240, 280, 320]},

@@ -28,14 +28,11 @@ from evtjax.zmtep.execute import execute_plans
 from evtjax.zmtep.planner import PlanningRegion, TranslateConfig, plan_configurations
 
 
-def zmtep_fields() -> dict[str, Field]:
-    fields = physics_fields(("mujoco", "mjx"))
-    fields["true.com"] = Field(
-        "choice", "blocks", fields["true.com"].help, choices=("hull", "blocks")
-    )
-    fields["true.mu_p"] = Field("dist", 0.8, "true pusher-object friction", lo=0.0, hi=5.0)
+def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
+    """The fields both ZMTEP experiments take; each passes its own true friction and push
+    length."""
     return {
-        **fields,
+        **physics_fields(("mujoco", "mjx"), mu_p=mu_p, com="blocks", distance_mm=distance_mm),
         "region.radius_mm": Field(
             "number",
             5.0,
@@ -52,6 +49,8 @@ def zmtep_fields() -> dict[str, Field]:
             "Eq. 1, once per chunk",
             choices=("synthetic", "perception"),
         ),
+        # The size of the error synthetic normals are drawn with (com_estimation's 0.5 deg is
+        # only a margin on exact normals).
         "normals.delta_deg": Field("number", 3.0, "synthetic normal bound", lo=0.0, hi=30.0),
         "normals.px_per_mm": Field("number", 2.0, "camera scale (perception)", lo=0.25, hi=20.0),
         "planner.limits": Field(

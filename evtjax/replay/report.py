@@ -43,11 +43,7 @@ def _push_row(replay: ReplayFile, i: int) -> dict:
 
 
 def replay_report(
-    paths: list[str | Path],
-    mu_p: float = 0.25,
-    d_e: float = 2e-3,
-    theta_e: float = math.radians(3.0),
-    delta: float = math.radians(1.0),
+    paths: list[str | Path], *, mu_p: float, d_e: float, theta_e: float, delta: float
 ) -> dict:
     """Parts 1 and 2 and the recording analysis over `paths`, together and per file.
 

@@ -5,6 +5,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
+# The true frictions of a push where its caller names none: sim.push.make_params and the --mu-p
+# and --mu-g flags of `evtjax estimate`, `translate` and `push`. (`evtjax replay` assumes a mu_p
+# of its own for the MIT data; the studies' experiments declare theirs with their fields.)
+MU_P = 0.4  # pusher-object
+MU_G = 0.4  # object-ground
+
 
 @dataclasses.dataclass(frozen=True)
 class OutcomeThresholds:

@@ -29,7 +29,7 @@ from evtjax import geometry
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
 from evtjax.sim.compiled import compiled_call
-from evtjax.sim.config import PushConfig
+from evtjax.sim.config import MU_G, MU_P, PushConfig
 from evtjax.sim.engines import default_engine, simulate, trial_models
 from evtjax.sim.outcome import outline_geometry, reduce_finger, reduce_jaw
 from evtjax.sim.scene import Scene
@@ -48,8 +48,8 @@ def make_params(
     *,
     config: str | None = None,
     com=None,
-    mu_p=0.4,
-    mu_g=0.4,
+    mu_p=MU_P,
+    mu_g=MU_G,
     speed=0.05,
 ) -> PushParams:
     """(B,)-batched true parameters: mass, inertia and CoM height from

@@ -22,7 +22,7 @@ import numpy as np
 from evtjax.errors import input_error
 from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
-from evtjax.schema import Study, chunk_key, param_key
+from evtjax.schema import Study, chunk_key, column_name, param_key
 from evtjax.study.store import (
     CHUNK_DIR,
     MANIFEST,
@@ -53,7 +53,7 @@ def sample_params(study: Study, chunk: int) -> dict[str, np.ndarray]:
     for name, value in study.values.items():
         if not (isinstance(value, tuple) and value and value[0] in ("const", "uniform", "grid")):
             continue
-        column = name.replace(".", "_")
+        column = column_name(name)
         if value[0] == "const":
             out[column] = np.full(study.chunk_size, value[1])
         elif value[0] == "uniform":
