@@ -12,7 +12,7 @@ import shapely
 
 from evtjax import region
 from evtjax.estimate import baselines
-from evtjax.estimate.algorithm1 import EstimateConfig
+from evtjax.estimate.algorithm1 import EstimateConfig, run_algorithm1
 from evtjax.estimate.contacts import outline_contacts
 from evtjax.estimate.push_sources import physics_push_fn
 from evtjax.objects import get_object
@@ -227,8 +227,13 @@ def test_qp_uniform_recovers_the_com_on_pads_pushes(simulated, case):
 def test_qp_evt_recovers_the_com_within_the_region(simulated, case):
     spec, contacts, coms, push_fn = simulated[case]
     grid = region.make_grid([spec.hull], n=128)[0]
-    record, qp = baselines.run_qp_evt(
-        spec, grid, contacts, coms, push_fn, jax.random.key(2), EstimateConfig(pushes=8)
+    # Algorithm 1, then QP-EVT on its pushes and regions (as com_estimation wires them).
+    config = EstimateConfig(pushes=8)
+    key_alg, key_support = jax.random.split(jax.random.key(2))
+    history = baselines.RegionHistory()
+    record = run_algorithm1(spec, grid, contacts, coms, push_fn, key_alg, config, history)
+    qp = baselines.qp_evt(
+        record, history.stacked(config.pushes), grid, spec, coms, key_support, baselines.QPConfig()
     )
     assert (qp.error[:, -1] < RECOVER_TOL).all(), qp.error[:, -1]
     final = jax.tree.map(lambda x: x[0], record.regions)

@@ -696,13 +696,13 @@ def test_bom_study_file_is_accepted(tmp_path):
 
 
 def test_chunk_size_is_clipped_to_the_trials(tmp_path):
-    from evtjax.study.loading import load_study
+    from evtjax.study.loading import load_studies
 
     path = tmp_path / "big.toml"
     path.write_text(
         TINY.replace("trials = 4", "trials = 1").replace("chunk_size = 2", "chunk_size = 1000000")
     )
-    study = load_study(path)
+    (study,) = load_studies(path)
     assert study.chunk_size == 1 and study.chunk_size_requested == 1_000_000
     out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out), "--quiet", "--no-report"]) == 0

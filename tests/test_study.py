@@ -15,7 +15,7 @@ import pytest
 
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
-from evtjax.study.loading import load_studies, load_study
+from evtjax.study.loading import load_studies
 from evtjax.study.runner import run_study
 from evtjax.study.store import MANIFEST, RESULTS, read_results
 
@@ -49,6 +49,12 @@ def study_file(tmp_path) -> Path:
 
 def results_bytes(out: Path) -> bytes:
     return (out / RESULTS).read_bytes()
+
+
+def load_study(path: Path):
+    """The one study of a file that is not a suite (as `evtjax run` reads it)."""
+    (study,) = load_studies(path)
+    return study
 
 
 def test_tiny_study_runs_and_reports(study_file, tmp_path):
@@ -544,9 +550,9 @@ def test_second_run_into_a_locked_directory_is_refused(fault_study, tmp_path, ca
     out = tmp_path / "run"
     script = (
         "import sys, time\n"
-        "from evtjax.study.loading import load_study\n"
+        "from evtjax.study.loading import load_studies\n"
         "from evtjax.study.runner import run_study\n"
-        "run_study(load_study(sys.argv[1]), sys.argv[2],\n"
+        "run_study(load_studies(sys.argv[1])[0], sys.argv[2],\n"
         "          on_chunk=lambda chunk: time.sleep(1.0))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
@@ -591,9 +597,9 @@ def test_sigkill_mid_run_releases_the_lock_and_the_next_run_repairs(fault_study,
     out = tmp_path / "run"
     script = (
         "import sys, time\n"
-        "from evtjax.study.loading import load_study\n"
+        "from evtjax.study.loading import load_studies\n"
         "from evtjax.study.runner import run_study\n"
-        "run_study(load_study(sys.argv[1]), sys.argv[2],\n"
+        "run_study(load_studies(sys.argv[1])[0], sys.argv[2],\n"
         "          on_chunk=lambda chunk: time.sleep(30))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))

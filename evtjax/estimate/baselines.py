@@ -34,7 +34,7 @@ import numpy as np
 
 from evtjax import geometry, region
 from evtjax.errors import EvtjaxError
-from evtjax.estimate.algorithm1 import EstimateConfig, EstimateRecord, PushFn, run_algorithm1
+from evtjax.estimate.algorithm1 import EstimateRecord, PushFn
 from evtjax.objects import ObjectSpec
 from evtjax.types import Contacts, Region, RegionGrid
 
@@ -469,22 +469,3 @@ def qp_evt(
         broken=record.broken,
     )
     return _record(solved, support, com, pushes, (batch, k))
-
-
-def run_qp_evt(
-    spec: ObjectSpec,
-    grid: RegionGrid,
-    contacts: Contacts,
-    com: np.ndarray,
-    push_fn: PushFn,
-    key: jax.Array,
-    config: EstimateConfig | None = None,
-    qp_config: QPConfig = QPConfig(),
-) -> tuple[EstimateRecord, QPRecord]:
-    """Algorithm 1 and QP-EVT on its pushes, for B trials: (EVT-CoM's record, QP-EVT's)."""
-    config = config or EstimateConfig()
-    key_alg, key_support = jax.random.split(key)
-    history = RegionHistory()
-    record = run_algorithm1(spec, grid, contacts, com, push_fn, key_alg, config, history)
-    regions = history.stacked(config.pushes)
-    return record, qp_evt(record, regions, grid, spec, com, key_support, qp_config)

@@ -79,14 +79,6 @@ def load_studies(path: str | Path) -> list[Study]:
     return studies
 
 
-def load_study(path: str | Path) -> Study:
-    """The one study of a file that is not a suite."""
-    studies = load_studies(path)
-    if len(studies) != 1:
-        raise EvtjaxError(f"{path}: holds {len(studies)} parts; run it with `evtjax run`")
-    return studies[0]
-
-
 def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
     top = {}
     for key, field in TOP_LEVEL.items():
