@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import matplotlib
@@ -10,7 +12,22 @@ matplotlib.use("Agg")  # reports are written to files, never shown
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from evtjax.objects import ObjectSpec  # noqa: E402
+from evtjax import region as region_ops  # noqa: E402
+from evtjax.experiments.com_estimation import LOSS_CAUSES  # noqa: E402
+from evtjax.objects import ObjectSpec, load_library  # noqa: E402
+from evtjax.stats import mean_std, rate  # noqa: E402
+from evtjax.study.store import (  # noqa: E402
+    MANIFEST,
+    SUITE,
+    _atomic_write_bytes,
+    check_existing_dir,
+    locked,
+    read_manifest,
+    read_results,
+    read_suite_index,
+    verify_store,
+)
+from evtjax.zmtep.planner import TranslateConfig  # noqa: E402
 
 CONFIG_COLOURS = {"A": "tab:green", "B": "tab:orange", "C": "tab:purple"}
 
@@ -87,8 +104,6 @@ def plot_object(spec: ObjectSpec, path: Path) -> None:
 
 def rate_cell(events: np.ndarray) -> str:
     """'k/n = p% (95% CI lo–hi%)'; never a bare 0%."""
-    from evtjax.stats import rate
-
     return str(rate(events)) if len(events) else "—"
 
 
@@ -106,8 +121,6 @@ def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
     damaged chunk is refused, naming the file), so the trial count is never wrong. For a suite,
     each part's report is rewritten unless it is in `fresh_parts` (just written by the caller).
     """
-    from evtjax.study.store import MANIFEST, SUITE, check_existing_dir, locked
-
     out_dir = check_existing_dir(Path(out_dir), "study directory")
     with locked(out_dir, create=False):
         if not (out_dir / MANIFEST).exists() and (out_dir / SUITE).exists():
@@ -116,8 +129,6 @@ def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
 
 
 def _write_study_report(out_dir: Path) -> Path:
-    from evtjax.study.store import read_results, verify_store
-
     manifest = verify_store(out_dir)
     results = read_results(out_dir)
     n = len(results["trial"])
@@ -153,8 +164,6 @@ def _write_study_report(out_dir: Path) -> Path:
 
 
 def _write_text(path: Path, text: str) -> Path:
-    from evtjax.study.store import _atomic_write_bytes
-
     _atomic_write_bytes(path, text.encode())
     return path
 
@@ -162,10 +171,6 @@ def _write_text(path: Path, text: str) -> Path:
 def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
     """The parts in the order of DIR/suite.json; a part not started yet, or without a finished
     chunk, gets a line saying so instead of refusing the whole report."""
-    import re
-
-    from evtjax.study.store import MANIFEST, read_manifest, read_suite_index
-
     names = read_suite_index(out_dir)
     parts = [out_dir / n for n in names]
     lines = [f"# Suite `{out_dir.name}`: {len(parts)} studies", ""]
@@ -254,8 +259,6 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     width = 2.0
     bins = _bins(dma, width)
     rows, xs, band_rates, evt1_rates = [], [], [], []
-    from evtjax.stats import rate
-
     for b in np.unique(bins):
         m = bins == b
         rows.append(
@@ -314,8 +317,6 @@ def evt2_lines(r: dict) -> list[str]:
     edges, pushes inside and outside the friction cone, per mu_p range."""
     if not np.isfinite(r["dtheta_deg"]).any():
         return []  # the ideal MVT engine has no motion to compare
-    from evtjax.objects import load_library
-
     library = load_library()
     straight = np.array(
         [library[o].edges[e].straight for o, e in zip(r["object"], r["edge"], strict=True)]
@@ -368,8 +369,6 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
     methods = [m for m in methods if f"{m}_lost_cause" in r]
     if not methods:
         return []
-    from evtjax.experiments.com_estimation import LOSS_CAUSES as causes
-
     rows = []
     for method in methods:
         for category in sorted(set(r["category"])):
@@ -381,7 +380,7 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
                     method,
                     category.replace("_", " "),
                     int(np.sum(cause != "")),
-                    *[int(np.sum(cause == c)) for c in causes],
+                    *[int(np.sum(cause == c)) for c in LOSS_CAUSES],
                     f"{int(r[f'{method}_multi_contact_pushes'][m].sum())}/{int(pushes)}",
                     f"{int(r[f'{method}_undecided_pushes'][m].sum())}/{int(pushes)}",
                 ]
@@ -400,7 +399,7 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
                 "method",
                 "category",
                 "trials lost",
-                *[c.replace("_", " ") for c in causes],
+                *[c.replace("_", " ") for c in LOSS_CAUSES],
                 "multi-contact pushes",
                 "undecided pushes",
             ],
@@ -412,11 +411,6 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
 def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Fig. 12 (error against pushes), Fig. 13 (final error per category and friction), Fig. 14
     (region overlays), and containment of the true CoM."""
-    import json
-
-    from evtjax.objects import load_library
-    from evtjax.stats import mean_std
-
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     methods = _methods(r)
     friction = np.where(r["true_mu_p"] >= 0.5, "high (mu_p >= 0.5)", "low (mu_p < 0.5)")
@@ -522,8 +516,6 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
 def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Table I (errors relative to the pusher and against the target, per category) and the
     translation/rotation joint plot (Fig. 17)."""
-    from evtjax.stats import mean_std
-
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     planned = r["planned"].astype(bool)
     lines = [
@@ -579,8 +571,6 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
 def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Pure-translation success of single ZMTEP pushes against alpha / delta (Eq. 5: alpha >= 2
     delta is sufficient)."""
-    from evtjax.stats import rate
-
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     m = r["planned"].astype(bool)
     ratio, ok = r["alpha_over_delta"][m], r["translated"][m].astype(bool)
@@ -628,8 +618,6 @@ REPORT_SECTIONS = {
 def plot_estimate(result, path: Path) -> None:
     """Like the paper's Fig. 9: the object, the CoM region after each push (darker = later), the
     pushes (commanded, arrows) and the true and estimated CoM."""
-    from evtjax import region as region_ops
-
     spec, grid, record = result.spec, result.grid, result.record
     fig, ax = plt.subplots(figsize=(6, 5.5))
     draw_outline(ax, spec)
@@ -668,10 +656,6 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
     """Like Fig. 16: the object, the CoM region, up to `max_directions` stable directions (at
     the region's centroid) with their configurations' contacts in the same colour, and the plan
     (black arrows, numbered) towards the target (dashed)."""
-    import matplotlib.pyplot as plt
-
-    from evtjax.zmtep.planner import TranslateConfig
-
     fig, ax = plt.subplots(figsize=(6, 5.5))
     draw_outline(ax, spec)
     region = np.vstack([stable.region.vertices, stable.region.vertices[:1]]) * 1e3

@@ -19,6 +19,7 @@ import math
 import os
 import platform
 import re
+import shutil
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from importlib import metadata
@@ -26,6 +27,8 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.schema import Study
@@ -78,8 +81,6 @@ def _sha256(path: Path) -> str:
 
 def _write_table(path: Path, table) -> dict:
     """Writes a pyarrow table atomically; returns its manifest record (file, rows, sha256)."""
-    import pyarrow.parquet as pq
-
     tmp = _tmp_name(path)
     try:
         pq.write_table(table, tmp)
@@ -92,8 +93,6 @@ def _write_table(path: Path, table) -> dict:
 
 
 def _write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -> dict:
-    import pyarrow as pa
-
     table = pa.table({k: np.asarray(v) for k, v in columns.items()})
     table = table.replace_schema_metadata({META_STUDY: study_hash, META_CHUNK: str(chunk)})
     return _write_table(chunk_file(out_dir, chunk), table)
@@ -102,9 +101,6 @@ def _write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -
 def _write_results(out_dir: Path, manifest: dict) -> dict | None:
     """results.parquet from the manifest's chunks (already verified), in chunk order, so its
     bytes do not depend on the order in which chunks finished. No chunk: no results file."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     path = out_dir / RESULTS
     done = manifest["chunks_done"]
     if not done:
@@ -119,8 +115,6 @@ def _write_results(out_dir: Path, manifest: dict) -> dict | None:
 def read_results(out_dir: Path) -> dict[str, np.ndarray]:
     """results.parquet as columns of numpy arrays, after checking it against the manifest (a
     stale one is rebuilt when the directory can be written, refused otherwise)."""
-    import pyarrow.parquet as pq
-
     out_dir = Path(out_dir)
     manifest = verify_store(out_dir)
     path = out_dir / RESULTS
@@ -444,9 +438,6 @@ def _chunk_problem(
 def _chunk_owner(path: Path) -> tuple[str | None, int | None] | None:
     """(study sha256, chunk index) from a chunk file's footer, (None, None) for a parquet file
     without them, None for a file that is not readable parquet."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     try:
         meta = pq.read_schema(path).metadata or {}
     except (pa.ArrowException, OSError):
@@ -612,8 +603,6 @@ def merge_runs(dirs: list[Path], out_dir: Path) -> dict:
 
     Every source is checked against its manifest before anything is written; each copied chunk
     is checked against its checksum again before it is recorded. Holds out_dir's lock."""
-    import shutil
-
     manifests = [(Path(d), verify_store(Path(d), results=False)) for d in dirs]
     first_dir, first = manifests[0]
     for d, m in manifests[1:]:
