@@ -213,6 +213,17 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     cut_band = ~r["kept_band"].astype(bool)
     cut_evt1 = ~r["kept_evt1"].astype(bool)
+    return [
+        *_cut_per_category_lines(r, cut_band, cut_evt1),
+        *_failure_against_delta_minus_alpha(r, cut_band, cut_evt1, out_dir),
+        *_sense_against_mvt_lines(r),
+        *evt2_lines(r),
+    ]
+
+
+def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray) -> list[str]:
+    """How often each update cut the true CoM away, per category and (for C_p) alpha range,
+    and among the pushes that touched more than once."""
     alpha, dma = r["alpha_deg"], r["delta_minus_alpha_deg"]
     delta = dma + alpha
     provable = r["evt1_provable"].astype(bool)
@@ -254,10 +265,15 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
             f"{rate_cell(multi)}; CoM cut among them: band {rate_cell(cut_band[multi])}, "
             f"EVT 1 {rate_cell(cut_evt1[multi])}.",
         ]
-    lines += [""]
+    return lines + [""]
 
+
+def _failure_against_delta_minus_alpha(
+    r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray, out_dir: Path
+) -> list[str]:
+    """The failure rates in 2 deg bins of delta - alpha: a table and its figure."""
     width = 2.0
-    bins = _bins(dma, width)
+    bins = _bins(r["delta_minus_alpha_deg"], width)
     rows, xs, band_rates, evt1_rates = [], [], [], []
     for b in np.unique(bins):
         m = bins == b
@@ -272,7 +288,7 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
         xs.append(b + width / 2)
         band_rates.append(rate(cut_band[m]))
         evt1_rates.append(rate(cut_evt1[m]))
-    lines += ["## Failure rate against delta − alpha (degrees)", ""]
+    lines = ["## Failure rate against delta − alpha (degrees)", ""]
     lines += markdown_table(["delta − alpha (deg)", "trials", "band (+C_n)", "EVT 1 (C_p)"], rows)
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for rates, label, shift in ((band_rates, "band +C_n", -0.15), (evt1_rates, "EVT 1 C_p", 0.15)):
@@ -287,13 +303,17 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     fig.tight_layout()
     fig.savefig(out_dir / "failure_vs_delta_minus_alpha.png", dpi=110)
     plt.close(fig)
-    lines += ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
+    return lines + ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
 
+
+def _sense_against_mvt_lines(r: dict) -> list[str]:
+    """How often the observed sense agrees with the MVT's vote on the true quantities, pushes
+    inside and outside the friction cone."""
     agree = r["sense"] == r["mvt_sense"]
     decided = r["sense"] != 0
     inside = r["push_inside_cone"].astype(bool)
-    lines += ["## Observed sense against the MVT's prediction (true friction, normal, contact)", ""]
-    lines += markdown_table(
+    lines = ["## Observed sense against the MVT's prediction (true friction, normal, contact)", ""]
+    return lines + markdown_table(
         ["push direction", "decided pushes", "agree with the MVT"],
         [
             [
@@ -308,8 +328,6 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
             ],
         ],
     )
-    lines += evt2_lines(r)
-    return lines
 
 
 def evt2_lines(r: dict) -> list[str]:
@@ -413,6 +431,17 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
     (region overlays), and containment of the true CoM."""
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     methods = _methods(r)
+    return [
+        *_final_error_lines(r, methods),
+        *_loss_cause_lines(r, methods),
+        *_error_against_pushes(r, methods, out_dir),
+        *_final_regions(r, methods, out_dir),
+    ]
+
+
+def _final_error_lines(r: dict, methods: list[str]) -> list[str]:
+    """Per method, category and friction level: the final error, containment of the true CoM
+    and the pushes spent (Fig. 13)."""
     friction = np.where(r["true_mu_p"] >= 0.5, "high (mu_p >= 0.5)", "low (mu_p < 0.5)")
     lines = ["## Final estimation error and containment of the true CoM", ""]
     rows = []
@@ -440,7 +469,7 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
                         f"{np.mean(r[f'{method}_n_pushes'][m]):.1f}",
                     ]
                 )
-    lines += markdown_table(
+    return lines + markdown_table(
         [
             "method",
             "category",
@@ -454,8 +483,10 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
         ],
         rows,
     )
-    lines += _loss_cause_lines(r, methods)
 
+
+def _error_against_pushes(r: dict, methods: list[str], out_dir: Path) -> list[str]:
+    """Fig. 12: the mean error (± std over trials) after each number of pushes, per method."""
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for method in methods:
         steps = sorted(int(k.rsplit("_", 1)[1]) for k in r if k.startswith(f"{method}_error_mm_"))
@@ -471,18 +502,22 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_pushes.png", dpi=110)
     plt.close(fig)
-    lines += [
+    return [
         "## Error against the number of pushes (Fig. 12)",
         "",
         "![error vs pushes](error_vs_pushes.png)",
         "",
     ]
 
+
+def _final_regions(r: dict, methods: list[str], out_dir: Path) -> list[str]:
+    """Fig. 14: the final regions of the first method that keeps them, first three trials per
+    object, with the true CoMs; nothing when no method keeps a region."""
     library = load_library()
     objects = sorted(set(r["object"]))
     method = next((m for m in methods if f"{m}_region_mm" in r), None)
     if method is None:
-        return lines
+        return []
     cols = min(5, len(objects))
     rows_n = int(np.ceil(len(objects) / cols))
     fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.2 * rows_n), squeeze=False)
@@ -504,13 +539,12 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
     fig.tight_layout()
     fig.savefig(out_dir / "regions.png", dpi=100)
     plt.close(fig)
-    lines += [
+    return [
         f"## Final CoM regions ({method}, first three trials per object; dots: true CoM; Fig. 14)",
         "",
         "![regions](regions.png)",
         "",
     ]
-    return lines
 
 
 def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:

@@ -1,7 +1,7 @@
 """The house itself: imports point down a list of layers and never circle (imports inside
-functions count), each geometric operation is defined once (in evtjax/geometry.py), and a plain
-`pip install .` (a wheel, not the source tree) finds its assets, lists the objects and runs a
-study from another directory."""
+functions count), each geometric operation is defined once (in evtjax/geometry.py), functions are
+short enough to read at once, and a plain `pip install .` (a wheel, not the source tree) finds
+its assets, lists the objects and runs a study from another directory."""
 
 from __future__ import annotations
 
@@ -199,6 +199,30 @@ def test_each_geometric_operation_is_defined_once():
     assert not twice, twice
     assert all(p[0].startswith("evtjax/geometry.py") for p in where.values()), where
     assert not inline, f"cross products written out instead of geometry.cross: {inline}"
+
+
+# A function should read at once: at most this many lines from `def` to its last line.
+MAX_FUNCTION_LINES = 80
+# Longer ones allowed, "path:name" -> why it reads better long. None at present.
+LONG_FUNCTIONS: dict[str, str] = {}
+
+
+def test_functions_are_short_enough_to_read_at_once():
+    long = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES:
+                    long[f"{rel}:{node.name}"] = lines
+    unlisted = {name: n for name, n in long.items() if name not in LONG_FUNCTIONS}
+    assert not unlisted, (
+        f"functions over {MAX_FUNCTION_LINES} lines (split them, or list them in LONG_FUNCTIONS "
+        f"with the reason): {unlisted}"
+    )
+    stale = sorted(set(LONG_FUNCTIONS) - set(long))
+    assert not stale, f"listed in LONG_FUNCTIONS but no longer over the limit: {stale}"
 
 
 TINY_STUDY = """

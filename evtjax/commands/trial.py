@@ -235,16 +235,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     spec = get_object(args.object)
     com, blocks = true_com(spec, args.com_mm, args.blocks)
     key_perception, key_pairs = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 5))
-    if args.region_from is not None:
-        region = region_from_json(args.region_from, spec)
-        source = str(args.region_from)
-        contacts = contact_candidates(args, spec, key_perception)
-    else:
-        estimate = run_single_estimate(args)
-        region = PlanningRegion.from_outline(
-            np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
-        )
-        contacts, source = estimate.contacts, "estimate"
+    region, source, contacts = _planning_region(args, spec, key_perception)
     config = TranslateConfig(
         limits=args.limits,
         n_pairs=args.pairs,
@@ -261,7 +252,6 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     result = execute_plans(
         scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config
     )
-    n = len(plan.pushes)
     summary = {
         "object": spec.name,
         "target_mm": json_mm(target),
@@ -271,22 +261,45 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "n_configurations": len(stable),
         "n_directions": len(stable.directions(config.direction_bin)),
         "spans_plane": stable.spans_plane,
-        "plan": [
-            {
-                "contacts_mm": json_mm(p.contacts),
-                "direction_deg": json_deg(p.direction),
-                "distance_mm": round(p.distance * 1e3, 3),
-                "width_mm": round(p.width * 1e3, 3),
-                "margin_mm": round(p.margin * 1e3, 3),
-                "friction_condition_ok": p.friction_ok,
-            }
-            for p in plan.pushes
-        ],
-        "n_pushes": n,
+        "plan": [_plan_push_json(p) for p in plan.pushes],
+        "n_pushes": len(plan.pushes),
         "friction_condition_ok": all(p.friction_ok for p in plan.pushes),
         "engine": engine,
         "speed_mm_s": args.speed_mm_s,
         "asynchrony_mm": args.asynchrony_mm,
+        **_execution_json(result, len(plan.pushes)),
+    }
+    return summary, spec, stable, plan
+
+
+def _planning_region(args, spec: ObjectSpec, key: jax.Array):
+    """The CoM region the plan starts from (read from --region-from, or estimated first with
+    `estimate`'s flags), where it came from, and the contact candidates."""
+    if args.region_from is not None:
+        region = region_from_json(args.region_from, spec)
+        return region, str(args.region_from), contact_candidates(args, spec, key)
+    estimate = run_single_estimate(args)
+    region = PlanningRegion.from_outline(
+        np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
+    )
+    return region, "estimate", estimate.contacts
+
+
+def _plan_push_json(push) -> dict:
+    """One planned push of the summary."""
+    return {
+        "contacts_mm": json_mm(push.contacts),
+        "direction_deg": json_deg(push.direction),
+        "distance_mm": round(push.distance * 1e3, 3),
+        "width_mm": round(push.width * 1e3, 3),
+        "margin_mm": round(push.margin * 1e3, 3),
+        "friction_condition_ok": push.friction_ok,
+    }
+
+
+def _execution_json(result, n: int) -> dict:
+    """What executing the plan's n pushes did (trial 0 of the execution record)."""
+    return {
         "final_pose_mm_deg": [
             *json_mm(result.pose_end[0, :2]),
             round(math.degrees(result.pose_end[0, 2]), 3),
@@ -301,4 +314,3 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         ],
         "broken": bool(result.broken[0]),
     }
-    return summary, spec, stable, plan

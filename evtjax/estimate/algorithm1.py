@@ -225,6 +225,28 @@ def single_contact_candidates(spec: ObjectSpec, contacts: Contacts, d_e: float) 
     return dataclasses.replace(contacts, valid=jnp.asarray(np.asarray(contacts.valid) & ~second))
 
 
+# The per-round fields of EstimateRecord, (B, T, ...): name, trailing shape, dtype.
+ROUND_FIELDS = (
+    ("pushed", (), bool),
+    ("candidate", (), np.int32),
+    ("contact", (2,), float),
+    ("direction", (2,), float),
+    ("actual_contact", (2,), float),
+    ("actual_direction", (2,), float),
+    ("dtheta", (), float),
+    ("sense", (), np.int32),
+    ("predicted", (), np.int32),
+    ("finger_contacts", (), np.int32),
+    ("broken", (), bool),
+    ("displacement", (2,), float),
+    ("score", (), float),
+    ("area", (), float),
+    ("estimate", (2,), float),
+    ("error", (), float),
+    ("contained", (), bool),
+)
+
+
 def run_algorithm1(
     spec: ObjectSpec,
     grid: RegionGrid,
@@ -244,106 +266,52 @@ def run_algorithm1(
     """
     com = np.asarray(com, dtype=np.float32)
     batch = com.shape[0]
-    t_max = config.pushes
     contacts = single_contact_candidates(spec, contacts, config.d_e)
     regions = initial_regions(grid, spec, batch)
-    args = (config.variant, config.d_e, config.theta_e)
+    rule = (config.variant, config.d_e, config.theta_e)
     weights = jnp.asarray(config.weights, jnp.float32)
     area0, _, error0, _ = region_stats(grid, regions, com)
-
     rec = {
-        name: np.zeros((batch, t_max, *shape), dtype)
-        for name, shape, dtype in [
-            ("pushed", (), bool),
-            ("candidate", (), np.int32),
-            ("contact", (2,), float),
-            ("direction", (2,), float),
-            ("actual_contact", (2,), float),
-            ("actual_direction", (2,), float),
-            ("dtheta", (), float),
-            ("sense", (), np.int32),
-            ("predicted", (), np.int32),
-            ("finger_contacts", (), np.int32),
-            ("broken", (), bool),
-            ("displacement", (2,), float),
-            ("score", (), float),
-            ("area", (), float),
-            ("estimate", (2,), float),
-            ("error", (), float),
-            ("contained", (), bool),
-        ]
+        name: np.zeros((batch, config.pushes, *shape), dtype) for name, shape, dtype in ROUND_FIELDS
     }
     stopped = np.zeros(batch, bool)
     inconsistent_at = np.full(batch, -1)
     rows = np.arange(batch)
     p_all, n_all = np.asarray(contacts.p), np.asarray(contacts.n)
     valid = np.asarray(contacts.valid, bool).copy()
-    for t in range(t_max):
+    for t in range(config.pushes):
         contacts = dataclasses.replace(contacts, valid=jnp.asarray(valid))
         best, score, worst_keep = choose_pushes(
-            grid,
-            regions,
-            contacts,
-            config.variant,
-            config.d_e,
-            config.theta_e,
-            weights,
-            config.stop_fraction,
+            grid, regions, contacts, *rule, weights, config.stop_fraction
         )
         best = np.asarray(best)
         stopped |= (np.asarray(worst_keep) >= config.stop_fraction) | ~valid.any(axis=1)
         active = ~stopped
-        key_offset, key_direction = jax.random.split(jax.random.fold_in(key, t))
-        scale = config.applied_scale
-        offset = (
-            scale
-            * config.d_e
-            * np.asarray(jax.random.uniform(key_offset, (batch,), minval=-1, maxval=1))
-        )
-        turn = (
-            scale
-            * config.theta_e
-            * np.asarray(jax.random.uniform(key_direction, (batch,), minval=-1, maxval=1))
-        )
         contact, direction = p_all[rows, best], n_all[rows, best]
-        result = push_fn(contact, direction, offset, turn)
-        apply = active & ~np.asarray(result.broken, bool)
-        regions, emptied = apply_updates(
-            grid,
-            regions,
-            contacts,
-            jnp.asarray(best),
-            jnp.asarray(result.sense),
-            jnp.asarray(apply),
-            *args,
+        result = push_fn(contact, direction, *_execution_errors(key, t, batch, config))
+        regions, emptied, applied = _update_regions(
+            grid, regions, contacts, best, result, active, config
         )
-        emptied = np.asarray(emptied)
         inconsistent_at[emptied] = t
         stopped |= emptied
         # An undecided push cut nothing: the same candidate would be chosen again.
-        undecided = apply & (np.asarray(result.sense) == voting.TRANSLATION)
+        undecided = applied & (np.asarray(result.sense) == voting.TRANSLATION)
         valid[rows[undecided], best[undecided]] = False
         area, centre, error, inside = (np.asarray(x) for x in region_stats(grid, regions, com))
-        for name, value in [
-            ("pushed", active),
-            ("candidate", best),
-            ("contact", contact),
-            ("direction", direction),
-            ("actual_contact", result.contact),
-            ("actual_direction", result.direction),
-            ("dtheta", result.dtheta),
-            ("sense", result.sense),
-            ("predicted", result.predicted),
-            ("finger_contacts", result.finger_contacts),
-            ("broken", result.broken),
-            ("displacement", result.displacement),
-            ("score", np.asarray(score)),
-            ("area", area),
-            ("estimate", centre),
-            ("error", error),
-            ("contained", inside),
-        ]:
-            rec[name][:, t] = value
+        _record_round(
+            rec,
+            t,
+            result,
+            pushed=active,
+            candidate=best,
+            contact=contact,
+            direction=direction,
+            score=np.asarray(score),
+            area=area,
+            estimate=centre,
+            error=error,
+            contained=inside,
+        )
         if on_round is not None:
             on_round(t, regions)
         if stopped.all():
@@ -358,3 +326,56 @@ def run_algorithm1(
         inconsistent_at=inconsistent_at,
         regions=regions,
     )
+
+
+def _execution_errors(key: jax.Array, t: int, batch: int, config: EstimateConfig):
+    """Round t's applied errors (B,): contact offsets (m) and direction turns (rad), uniform
+    within `applied_scale` times the assumed bounds, drawn from fold_in(key, t)."""
+    key_offset, key_direction = jax.random.split(jax.random.fold_in(key, t))
+    scale = config.applied_scale
+    offset = (
+        scale
+        * config.d_e
+        * np.asarray(jax.random.uniform(key_offset, (batch,), minval=-1, maxval=1))
+    )
+    turn = (
+        scale
+        * config.theta_e
+        * np.asarray(jax.random.uniform(key_direction, (batch,), minval=-1, maxval=1))
+    )
+    return offset, turn
+
+
+def _update_regions(grid, regions, contacts, best, result: PushResult, active, config):
+    """The regions after the round's observed senses, for the trials that pushed and whose
+    rollout is not broken; (B,) whether the update would have emptied the region (then it stays
+    as it was) and (B,) which trials were updated."""
+    applied = active & ~np.asarray(result.broken, bool)
+    regions, emptied = apply_updates(
+        grid,
+        regions,
+        contacts,
+        jnp.asarray(best),
+        jnp.asarray(result.sense),
+        jnp.asarray(applied),
+        config.variant,
+        config.d_e,
+        config.theta_e,
+    )
+    return regions, np.asarray(emptied), applied
+
+
+def _record_round(rec: dict, t: int, result: PushResult, **chosen) -> None:
+    """Round t into the record: what push_fn returned and the chosen / computed fields."""
+    observed = {
+        "actual_contact": result.contact,
+        "actual_direction": result.direction,
+        "dtheta": result.dtheta,
+        "sense": result.sense,
+        "predicted": result.predicted,
+        "finger_contacts": result.finger_contacts,
+        "broken": result.broken,
+        "displacement": result.displacement,
+    }
+    for name, value in (observed | chosen).items():
+        rec[name][:, t] = value

@@ -139,9 +139,8 @@ def _run_com_estimation(
     }
 
     methods = v["algorithm.methods"]
-    pushes = v["algorithm.pushes"]
     qp_config = baselines.QPConfig(
-        pushes=pushes,
+        pushes=v["algorithm.pushes"],
         distance=v["physics.distance_mm"] * 1e-3,
         d_e=v["assumed.d_e_mm"] * 1e-3,
         theta_e=math.radians(v["assumed.theta_e_deg"]),
@@ -150,16 +149,8 @@ def _run_com_estimation(
     # reuses EVT-CoM's pushes); the QP baselines add their own columns.
     runs = [m for m in ("evt", "evt1") if m in methods or (m == "evt" and "qp-evt" in methods)]
     for method in runs:
-        cfg = EstimateConfig(
-            variant="evt1" if method == "evt1" else "band",
-            pushes=pushes,
-            distance=v["physics.distance_mm"] * 1e-3,
-            d_e=v["assumed.d_e_mm"] * 1e-3,
-            theta_e=math.radians(v["assumed.theta_e_deg"]),
-            theta_pt=math.radians(v["assumed.theta_pt_deg"]),
-            stop_fraction=v["algorithm.stop_fraction"],
-            applied_scale=v["assumed.applied_scale"],
-        )
+        cfg = _estimate_config(study, method)
+        with_qp = method == "evt" and "qp-evt" in methods
         history = baselines.RegionHistory()
         rec = run_algorithm1(
             spec,
@@ -169,45 +160,27 @@ def _run_com_estimation(
             push_fn,
             param_key(key, f"pushes/{method}"),
             cfg,
-            on_round=history if method == "evt" and "qp-evt" in methods else None,
+            on_round=history if with_qp else None,
         )
-        if method == "evt" and "qp-evt" in methods:
+        if with_qp:
             qp = baselines.qp_evt(
-                rec, history.stacked(pushes), grid, spec, com, param_key(key, "qp-evt"), qp_config
+                rec,
+                history.stacked(cfg.pushes),
+                grid,
+                spec,
+                com,
+                param_key(key, "qp-evt"),
+                qp_config,
             )
             _qp_columns(out, "qp_evt", qp, rec.initial_error)
             out["qp_evt_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
-        if method not in methods:
-            continue
-        out[f"{method}_initial_error_mm"] = rec.initial_error * 1e3
-        for t in range(cfg.pushes):
-            out[f"{method}_error_mm_{t + 1}"] = rec.error[:, t] * 1e3
-            out[f"{method}_area_mm2_{t + 1}"] = rec.area[:, t] * 1e6
-            out[f"{method}_contained_{t + 1}"] = rec.contained[:, t]
-        out[f"{method}_error_mm"] = rec.error[:, -1] * 1e3
-        out[f"{method}_area_mm2"] = rec.area[:, -1] * 1e6
-        out[f"{method}_contained"] = rec.contained[:, -1]
-        out[f"{method}_ever_lost"] = ~rec.contained.all(axis=1)
-        out[f"{method}_n_pushes"] = rec.n_pushes
-        out[f"{method}_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
-        out[f"{method}_inconsistent"] = rec.inconsistent
-        out[f"{method}_inconsistent_at"] = rec.inconsistent_at + 1  # push number, 0: never
-        out[f"{method}_undecided_pushes"] = (rec.pushed & (rec.sense == 0)).sum(axis=1)
-        out[f"{method}_multi_contact_pushes"] = (rec.pushed & (rec.finger_contacts > 1)).sum(1)
-        lost_at, cause = loss_causes(spec, rec, batched, cfg, np.arctan(params["true_mu_p"]))
-        out[f"{method}_lost_at"] = lost_at
-        out[f"{method}_lost_cause"] = cause
-        out[f"{method}_region_mm"] = np.array(
-            [
-                json.dumps(region_outline_mm(grid, jax.tree.map(lambda x, i=i: x[i], rec.regions)))
-                for i in range(n)
-            ]
-        )
+        if method in methods:
+            alpha = np.arctan(params["true_mu_p"])
+            _algorithm1_columns(out, method, rec, loss_causes(spec, rec, batched, cfg, alpha), grid)
     if "qp-uniform" in methods:
         qp = baselines.run_qp_uniform(
             spec, batched, com, push_fn, param_key(key, "qp-uniform"), qp_config
         )
-
         _, _, error0, _ = region_stats(
             grid, initial_regions(grid, spec, n), jnp.asarray(com, jnp.float32)
         )
@@ -217,6 +190,48 @@ def _run_com_estimation(
     for method in methods:
         out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
+
+
+def _estimate_config(study: Study, method: str) -> EstimateConfig:
+    """Algorithm 1's settings from the study: the +C_n rule for evt, C_p for evt1."""
+    v = study.values
+    return EstimateConfig(
+        variant="evt1" if method == "evt1" else "band",
+        pushes=v["algorithm.pushes"],
+        distance=v["physics.distance_mm"] * 1e-3,
+        d_e=v["assumed.d_e_mm"] * 1e-3,
+        theta_e=math.radians(v["assumed.theta_e_deg"]),
+        theta_pt=math.radians(v["assumed.theta_pt_deg"]),
+        stop_fraction=v["algorithm.stop_fraction"],
+        applied_scale=v["assumed.applied_scale"],
+    )
+
+
+def _algorithm1_columns(out: dict, method: str, rec, losses, grid) -> None:
+    """A method's columns: error, area and containment after each push and at the end, how the
+    pushes went, where and why the true CoM was first lost, and the final region (JSON, mm)."""
+    out[f"{method}_initial_error_mm"] = rec.initial_error * 1e3
+    for t in range(rec.error.shape[1]):
+        out[f"{method}_error_mm_{t + 1}"] = rec.error[:, t] * 1e3
+        out[f"{method}_area_mm2_{t + 1}"] = rec.area[:, t] * 1e6
+        out[f"{method}_contained_{t + 1}"] = rec.contained[:, t]
+    out[f"{method}_error_mm"] = rec.error[:, -1] * 1e3
+    out[f"{method}_area_mm2"] = rec.area[:, -1] * 1e6
+    out[f"{method}_contained"] = rec.contained[:, -1]
+    out[f"{method}_ever_lost"] = ~rec.contained.all(axis=1)
+    out[f"{method}_n_pushes"] = rec.n_pushes
+    out[f"{method}_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
+    out[f"{method}_inconsistent"] = rec.inconsistent
+    out[f"{method}_inconsistent_at"] = rec.inconsistent_at + 1  # push number, 0: never
+    out[f"{method}_undecided_pushes"] = (rec.pushed & (rec.sense == 0)).sum(axis=1)
+    out[f"{method}_multi_contact_pushes"] = (rec.pushed & (rec.finger_contacts > 1)).sum(1)
+    out[f"{method}_lost_at"], out[f"{method}_lost_cause"] = losses
+    out[f"{method}_region_mm"] = np.array(
+        [
+            json.dumps(region_outline_mm(grid, jax.tree.map(lambda x, i=i: x[i], rec.regions)))
+            for i in range(len(rec.n_pushes))
+        ]
+    )
 
 
 # Why the true CoM was first cut away, in the order loss_causes checks them.

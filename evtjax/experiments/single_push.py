@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -115,9 +116,46 @@ def _votes_and_rules(
     return predicted, kept_band, kept_evt1
 
 
+@dataclasses.dataclass(frozen=True)
+class _Draws:
+    """A chunk's drawn trials, (n, ...) numpy: the true contact, inward normal and edge id, the
+    true CoM and its block configuration, the estimated normal, the commanded push direction,
+    the applied contact offset (m) and direction error (rad), and the rule's quantities: alpha
+    and delta (rad), the push angle from the estimate (rad), and the bounds d_e (m), theta_e
+    (rad)."""
+
+    contact: np.ndarray
+    normal_true: np.ndarray
+    edge: np.ndarray
+    com: np.ndarray
+    config: np.ndarray
+    est: np.ndarray
+    commanded: np.ndarray
+    offset: np.ndarray
+    direction_error: np.ndarray
+    alpha: np.ndarray
+    delta: np.ndarray
+    push_angle: np.ndarray
+    d_e: float
+    theta_e: float
+
+
 def _run_single_push(
     study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
 ) -> dict:
+    draws = _draw(study, spec, params, key, trials)
+    if study.values["physics.engine"] == "mvt":
+        actual_contact, actual_direction, sense, out = _mvt_outcome(spec, draws)
+    else:
+        actual_contact, actual_direction, sense, out = _simulated_outcome(
+            study, spec, params, draws
+        )
+    out.update(_rule_columns(params, draws, actual_contact, actual_direction, sense))
+    return out
+
+
+def _draw(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray):
+    """The chunk's contacts, CoMs, estimated normals and execution errors, each from its own key."""
     v = study.values
     n = study.chunk_size
     contact, normal_true, edge = sample_contacts(
@@ -148,98 +186,122 @@ def _run_single_push(
     d_e = v["assumed.d_e_mm"] * 1e-3
     theta_e = math.radians(v["assumed.theta_e_deg"])
     scale = v["assumed.applied_scale"]
-    offset = scale * d_e * unit("contact_offset")
-    direction_error = scale * theta_e * unit("direction_error")
-    alpha = np.arctan(params["true_mu_p"])
     push_angle = np.radians(params["physics_push_angle_deg"])
-    commanded = np.asarray(geometry.rotate(jnp.asarray(est), push_angle))
+    return _Draws(
+        contact=contact,
+        normal_true=normal_true,
+        edge=edge,
+        com=com,
+        config=config,
+        est=est,
+        commanded=np.asarray(geometry.rotate(jnp.asarray(est), push_angle)),
+        offset=scale * d_e * unit("contact_offset"),
+        direction_error=scale * theta_e * unit("direction_error"),
+        alpha=np.arctan(params["true_mu_p"]),
+        delta=delta,
+        push_angle=push_angle,
+        d_e=d_e,
+        theta_e=theta_e,
+    )
 
-    engine = v["physics.engine"]
-    out: dict[str, np.ndarray] = {}
-    if engine == "mvt":
-        boundary = spec.boundary
-        s, _ = boundary.project(contact)
-        actual_contact, _, _ = boundary.at(s + offset)
-        actual_direction = np.asarray(geometry.rotate(jnp.asarray(commanded), direction_error))
-        sense = np.asarray(
-            jax.vmap(voting.mvt_vote)(alpha, normal_true, actual_contact, actual_direction, com)
-        )
-        out.update(
-            dtheta_deg=np.full(n, np.nan),
-            initial_sense=sense,
-            broken=np.zeros(n, bool),
-            contact_lost=np.zeros(n, bool),
-            slid_mm=np.zeros(n),
-            finger_contacts=np.ones(n, np.int32),
-        )
-    else:
-        scene = cached_scene(spec, v["physics.pressure"])
-        physics_params = trial_physics_params(study, spec, params, com, config)
-        pushes = finger_pushes(
-            contact,
-            commanded,
-            distance=v["physics.distance_mm"] * 1e-3,
-            contact_offset=offset,
-            direction_error=direction_error,
-        )
-        outcome = sim_push(scene, physics_params, pushes, engine=engine)
-        actual_contact = np.asarray(outcome.contact, dtype=float)
-        actual_direction = np.asarray(outcome.direction, dtype=float)
-        dtheta = np.asarray(outcome.dtheta, dtype=float)
-        sense = np.asarray(voting.observed_sense(dtheta, math.radians(v["assumed.theta_pt_deg"])))
-        out.update(
-            dtheta_deg=deg(dtheta),
-            initial_sense=np.asarray(outcome.initial_sense),
-            broken=np.asarray(outcome.broken),
-            contact_lost=np.asarray(outcome.contact_lost),
-            slid_mm=np.asarray(outcome.slid) * 1e3,
-            finger_contacts=np.asarray(outcome.finger_contacts, np.int32),
-        )
 
+def _mvt_outcome(spec: ObjectSpec, d: _Draws):
+    """The MVT itself decides (ideal quasi-static pushing, no motion): the actual contact and
+    direction, the sense, and the outcome columns."""
+    n = len(d.contact)
+    boundary = spec.boundary
+    s, _ = boundary.project(d.contact)
+    actual_contact, _, _ = boundary.at(s + d.offset)
+    actual_direction = np.asarray(geometry.rotate(jnp.asarray(d.commanded), d.direction_error))
+    sense = np.asarray(
+        jax.vmap(voting.mvt_vote)(d.alpha, d.normal_true, actual_contact, actual_direction, d.com)
+    )
+    columns = dict(
+        dtheta_deg=np.full(n, np.nan),
+        initial_sense=sense,
+        broken=np.zeros(n, bool),
+        contact_lost=np.zeros(n, bool),
+        slid_mm=np.zeros(n),
+        finger_contacts=np.ones(n, np.int32),
+    )
+    return actual_contact, actual_direction, sense, columns
+
+
+def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
+    """The pushes simulated with the trials' true quantities: the actual contact and direction,
+    the observed sense (beyond theta_PT), and the outcome columns."""
+    v = study.values
+    scene = cached_scene(spec, v["physics.pressure"])
+    physics_params = trial_physics_params(study, spec, params, d.com, d.config)
+    pushes = finger_pushes(
+        d.contact,
+        d.commanded,
+        distance=v["physics.distance_mm"] * 1e-3,
+        contact_offset=d.offset,
+        direction_error=d.direction_error,
+    )
+    outcome = sim_push(scene, physics_params, pushes, engine=v["physics.engine"])
+    actual_contact = np.asarray(outcome.contact, dtype=float)
+    actual_direction = np.asarray(outcome.direction, dtype=float)
+    dtheta = np.asarray(outcome.dtheta, dtype=float)
+    sense = np.asarray(voting.observed_sense(dtheta, math.radians(v["assumed.theta_pt_deg"])))
+    columns = dict(
+        dtheta_deg=deg(dtheta),
+        initial_sense=np.asarray(outcome.initial_sense),
+        broken=np.asarray(outcome.broken),
+        contact_lost=np.asarray(outcome.contact_lost),
+        slid_mm=np.asarray(outcome.slid) * 1e3,
+        finger_contacts=np.asarray(outcome.finger_contacts, np.int32),
+    )
+    return actual_contact, actual_direction, sense, columns
+
+
+def _rule_columns(params: dict, d: _Draws, actual_contact, actual_direction, sense) -> dict:
+    """What was drawn and applied, the MVT's vote on the true quantities, and whether each
+    update rule kept the true CoM for the observed sense."""
     predicted, kept_band, kept_evt1 = _votes_and_rules(
-        alpha,
-        normal_true,
+        d.alpha,
+        d.normal_true,
         actual_contact,
         actual_direction,
-        com,
-        est,
-        delta,
-        d_e,
-        theta_e,
+        d.com,
+        d.est,
+        d.delta,
+        d.d_e,
+        d.theta_e,
         sense,
-        contact,
-        commanded,
-        push_angle,
+        d.contact,
+        d.commanded,
+        d.push_angle,
     )
     push_offset = np.arctan2(
-        geometry.cross(normal_true, actual_direction), np.sum(normal_true * actual_direction, 1)
+        geometry.cross(d.normal_true, actual_direction), np.sum(d.normal_true * actual_direction, 1)
     )
-    out.update(
-        edge=edge,
-        block_config=config,
-        com_x_mm=com[:, 0] * 1e3,
-        com_y_mm=com[:, 1] * 1e3,
-        contact_x_mm=contact[:, 0] * 1e3,
-        contact_y_mm=contact[:, 1] * 1e3,
-        normal_true_deg=deg(geometry.angle_of(normal_true)),
-        normal_est_deg=deg(geometry.angle_of(est)),
+    return dict(
+        edge=d.edge,
+        block_config=d.config,
+        com_x_mm=d.com[:, 0] * 1e3,
+        com_y_mm=d.com[:, 1] * 1e3,
+        contact_x_mm=d.contact[:, 0] * 1e3,
+        contact_y_mm=d.contact[:, 1] * 1e3,
+        normal_true_deg=deg(geometry.angle_of(d.normal_true)),
+        normal_est_deg=deg(geometry.angle_of(d.est)),
         actual_contact_x_mm=actual_contact[:, 0] * 1e3,
         actual_contact_y_mm=actual_contact[:, 1] * 1e3,
         actual_direction_deg=deg(geometry.angle_of(actual_direction)),
-        contact_offset_mm=offset * 1e3,
-        direction_error_deg=deg(direction_error),
-        alpha_deg=deg(alpha),
-        delta_minus_alpha_deg=params["assumed_delta_deg"] - deg(alpha),
-        push_inside_cone=np.abs(push_offset) <= alpha,
+        contact_offset_mm=d.offset * 1e3,
+        direction_error_deg=deg(d.direction_error),
+        alpha_deg=deg(d.alpha),
+        delta_minus_alpha_deg=params["assumed_delta_deg"] - deg(d.alpha),
+        push_inside_cone=np.abs(push_offset) <= d.alpha,
         sense=sense,
         mvt_sense=np.asarray(predicted),
         kept_band=np.asarray(kept_band),
         kept_evt1=np.asarray(kept_evt1),
-        evt1_provable=alpha > delta + theta_e,
+        evt1_provable=d.alpha > d.delta + d.theta_e,
         # C_p stays sound down to alpha >= delta - theta_e (DESIGN.md "The CoM region").
-        evt1_sound=alpha >= delta - theta_e,
+        evt1_sound=d.alpha >= d.delta - d.theta_e,
     )
-    return out
 
 
 EXPERIMENT = Experiment(

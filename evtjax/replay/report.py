@@ -42,6 +42,10 @@ def _push_row(replay: ReplayFile, i: int) -> dict:
     }
 
 
+VARIANTS = ("C_p", "C_n")
+SUBSETS = ("along_normal", "all")
+
+
 def replay_report(
     paths: list[str | Path], *, mu_p: float, d_e: float, theta_e: float, delta: float
 ) -> dict:
@@ -60,7 +64,7 @@ def replay_report(
             raise input_error("replay", name, "a finite number >= 0", value)
     paths, repeats = unique_paths(paths)
     files, votes, disagreements, recordings = {}, [], [], {}
-    keeps = {v: {s: [] for s in ("along_normal", "all")} for v in ("C_p", "C_n")}
+    keeps = {v: {s: [] for s in SUBSETS} for v in VARIANTS}
     update_failures = []
     for path in paths:
         replay = read_file(path)
@@ -68,35 +72,12 @@ def replay_report(
         update = update_file(replay.pushes, d_e, theta_e, delta)
         counts = result.counts()
         votes.append(counts)
-        per_update = {}
-        for variant in ("C_p", "C_n"):
-            per_update[variant] = {}
-            for subset in ("along_normal", "all"):
+        for variant in VARIANTS:
+            for subset in SUBSETS:
                 keeps[variant][subset].append((update[variant], update[subset]))
-                per_update[variant][subset] = containment(update[variant], update[subset])
-        for i in np.flatnonzero(result.decided & ~result.agree):
-            disagreements.append(
-                _push_row(replay, i)
-                | {
-                    "inside_cone": bool(result.inside_cone[i]),
-                    "predicted": int(result.predicted[i]),
-                    "observed": int(result.observed[i]),
-                    "moment_arm_mm": round(float(result.arm[i]) * 1e3, 2),
-                }
-            )
-        for variant in ("C_p", "C_n"):
-            for i in np.flatnonzero(update["along_normal"] & ~update[variant]):
-                update_failures.append(_push_row(replay, i) | {"variant": variant})
-        files[str(path)] = {
-            "kind": replay.kind,
-            "object": replay.spec.name,
-            "surface": replay.surface,
-            "n_pushes": replay.n,
-            "median_tip_gap_mm": round(float(np.median(np.asarray(replay.pushes.gap))) * 1e3, 2),
-            "median_speed_mm_s": round(float(np.median(np.asarray(replay.pushes.speed))) * 1e3, 1),
-            "vote": counts,
-            "update": per_update,
-        }
+        disagreements += _disagreements(replay, result)
+        update_failures += _update_failures(replay, update)
+        files[str(path)] = _file_summary(replay, counts, update)
         if replay.recording is not None:
             recordings[str(path)] = rotation_over_time(replay)
     update_total = {
@@ -105,22 +86,12 @@ def replay_report(
                 np.concatenate([k for k, _ in keeps[variant][subset]]),
                 np.concatenate([m for _, m in keeps[variant][subset]]),
             )
-            for subset in ("along_normal", "all")
+            for subset in SUBSETS
         }
-        for variant in ("C_p", "C_n")
+        for variant in VARIANTS
     }
     return {
-        "parameters": {
-            "mu_p": mu_p,
-            "alpha_deg": round(math.degrees(math.atan(mu_p)), 3),
-            "d_e_mm": round(d_e * 1e3, 4),
-            "theta_e_deg": round(math.degrees(theta_e), 4),
-            "delta_deg": round(math.degrees(delta), 4),
-            "theta_pt_deg": round(math.degrees(SMALL_ROTATION_RAD), 4),
-            "corner_radius_mm": CORNER_RADIUS_M * 1e3,
-            "tip_radius_mm": TIP_RADIUS_M * 1e3,
-            "com": "area centroid (origin of O)",
-        },
+        "parameters": _parameters(mu_p, d_e, theta_e, delta),
         "vote": _sum_counts(votes),
         "disagreements": disagreements,
         "update": update_total,
@@ -128,6 +99,61 @@ def replay_report(
         "recording": recordings,
         "files": files,
         "duplicate_paths_ignored": [str(p) for p in repeats],
+    }
+
+
+def _parameters(mu_p: float, d_e: float, theta_e: float, delta: float) -> dict:
+    """The report's assumptions, in mm and degrees."""
+    return {
+        "mu_p": mu_p,
+        "alpha_deg": round(math.degrees(math.atan(mu_p)), 3),
+        "d_e_mm": round(d_e * 1e3, 4),
+        "theta_e_deg": round(math.degrees(theta_e), 4),
+        "delta_deg": round(math.degrees(delta), 4),
+        "theta_pt_deg": round(math.degrees(SMALL_ROTATION_RAD), 4),
+        "corner_radius_mm": CORNER_RADIUS_M * 1e3,
+        "tip_radius_mm": TIP_RADIUS_M * 1e3,
+        "com": "area centroid (origin of O)",
+    }
+
+
+def _disagreements(replay: ReplayFile, result) -> list[dict]:
+    """The file's decided pushes whose observed sense is not the MVT's vote."""
+    return [
+        _push_row(replay, i)
+        | {
+            "inside_cone": bool(result.inside_cone[i]),
+            "predicted": int(result.predicted[i]),
+            "observed": int(result.observed[i]),
+            "moment_arm_mm": round(float(result.arm[i]) * 1e3, 2),
+        }
+        for i in np.flatnonzero(result.decided & ~result.agree)
+    ]
+
+
+def _update_failures(replay: ReplayFile, update: dict) -> list[dict]:
+    """The file's pushes along the normal whose update cut the centroid away, per variant."""
+    return [
+        _push_row(replay, i) | {"variant": variant}
+        for variant in VARIANTS
+        for i in np.flatnonzero(update["along_normal"] & ~update[variant])
+    ]
+
+
+def _file_summary(replay: ReplayFile, counts: dict, update: dict) -> dict:
+    """One file's entry of the report: what it is, its vote counts and update containment."""
+    return {
+        "kind": replay.kind,
+        "object": replay.spec.name,
+        "surface": replay.surface,
+        "n_pushes": replay.n,
+        "median_tip_gap_mm": round(float(np.median(np.asarray(replay.pushes.gap))) * 1e3, 2),
+        "median_speed_mm_s": round(float(np.median(np.asarray(replay.pushes.speed))) * 1e3, 1),
+        "vote": counts,
+        "update": {
+            variant: {subset: containment(update[variant], update[subset]) for subset in SUBSETS}
+            for variant in VARIANTS
+        },
     }
 
 

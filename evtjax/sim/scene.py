@@ -321,8 +321,6 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     CoM is later edited per trial (probe notes, pitfall 1).
     """
     config = config or SceneConfig()
-    solver = config.solver
-    h = spec.thickness
     outline = physics_outline(spec.outline, config.outline_tolerance)
     pieces = convex_decomposition(outline)
     pads = (
@@ -333,6 +331,40 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     shell = spec.shell_properties()
     com_template = shell.com + np.array([1e-3, 0.5e-3, 0.0])
     inertia = shell.inertia + np.array([[0, 1e-7, 0], [1e-7, 0, 0], [0, 0, 0]])
+    n_fingers = 1 if config.pusher == "finger" else 2
+    ground = _ground_geom_names(config, len(pieces), len(pads))
+    xml = _mjcf(
+        spec,
+        config,
+        slider=_slider_xml(spec, config, pieces, pads, com_template, shell.mass, inertia),
+        fingers=_finger_geoms_xml(spec, config, n_fingers),
+        pairs=_pairs_xml(config, n_fingers, len(pieces), ground),
+        meshes=_meshes_xml(spec, pieces),
+    )
+    try:
+        model = mujoco.MjModel.from_xml_string(xml)
+    except ValueError as err:  # a bug here, not a user error: keep the MJCF in the message
+        raise RuntimeError(f"generated MJCF for {spec.name} did not compile: {err}") from err
+    return _scene(spec, config, xml, model, outline, pieces, pads, com_template, n_fingers, ground)
+
+
+def _ground_geom_names(config: SceneConfig, n_pieces: int, n_pads: int) -> list[str]:
+    """The slider's geoms that touch the ground: the pads, or the prisms themselves."""
+    if config.pressure == "pads":
+        return [f"pad{k}" for k in range(n_pads)]
+    return [f"piece{k}" for k in range(n_pieces)]
+
+
+def _meshes_xml(spec: ObjectSpec, pieces: list[np.ndarray]) -> str:
+    """One prism mesh per convex piece (the <asset> body)."""
+    return "\n".join(
+        f'    <mesh name="piece{k}" vertex="{_prism_vertices(p, spec.thickness)}"/>'
+        for k, p in enumerate(pieces)
+    )
+
+
+def _slider_xml(spec, config, pieces, pads, com_template, mass, inertia) -> str:
+    """The slider's inertial, its prism geoms and its pads (inside <body name="slider">)."""
     fullinertia = " ".join(
         _f(v)
         for v in (
@@ -343,23 +375,6 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
             inertia[0, 2],
             inertia[1, 2],
         )
-    )
-
-    r = config.finger_radius
-    if config.finger_shape == "capsule":
-        finger = f'type="capsule" size="{_f(r)} {_f(h / 2)}"'
-    else:
-        finger = f'type="sphere" size="{_f(r)}"'
-    n_fingers = 1 if config.pusher == "finger" else 2
-    # Physics places the fingers per trial (pusher qpos, and geom_pos for the jaw's fingers).
-    finger_geoms = "\n".join(
-        f'      <geom name="finger{k}" {finger} pos="{_f(k * 0.05)} 0 0" contype="0" '
-        f'conaffinity="0" rgba="0.8 0.2 0.2 1"/>'
-        for k in range(n_fingers)
-    )
-    meshes = "\n".join(
-        f'    <mesh name="piece{k}" vertex="{_prism_vertices(p, h)}"/>'
-        for k, p in enumerate(pieces)
     )
     piece_geoms = "\n".join(
         f'      <geom name="piece{k}" type="mesh" mesh="piece{k}" contype="0" conaffinity="0" '
@@ -372,25 +387,50 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
         f'rgba="0.2 0.2 0.2 1"/>'
         for k, (x, y) in enumerate(pads)
     )
-    solref = f"{_f(solver.contact_timeconst)} 1"
+    return f"""      <inertial pos="{_f(com_template[0])} {_f(com_template[1])} {_f(com_template[2])}"
+                mass="{_f(mass)}" fullinertia="{fullinertia}"/>
+{piece_geoms}
+{pad_geoms}"""
+
+
+def _finger_geoms_xml(spec: ObjectSpec, config: SceneConfig, n_fingers: int) -> str:
+    """The pusher's finger geoms (physics places them per trial: pusher qpos, and geom_pos for
+    the jaw's fingers)."""
+    r, h = config.finger_radius, spec.thickness
+    if config.finger_shape == "capsule":
+        finger = f'type="capsule" size="{_f(r)} {_f(h / 2)}"'
+    else:
+        finger = f'type="sphere" size="{_f(r)}"'
+    return "\n".join(
+        f'      <geom name="finger{k}" {finger} pos="{_f(k * 0.05)} 0 0" contype="0" '
+        f'conaffinity="0" rgba="0.8 0.2 0.2 1"/>'
+        for k in range(n_fingers)
+    )
+
+
+def _pairs_xml(config: SceneConfig, n_fingers: int, n_pieces: int, ground: list[str]) -> str:
+    """Every contact as an explicit <pair>: each finger with each prism, the ground with each
+    ground geom (frictions are set per trial through pair_friction)."""
+    solref = f"{_f(config.solver.contact_timeconst)} 1"
     finger_pairs = "\n".join(
         f'    <pair name="push{f}_{k}" geom1="finger{f}" geom2="piece{k}" condim="3" '
         f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{solref}"/>'
         for f in range(n_fingers)
-        for k in range(len(pieces))
-    )
-    ground_names = (
-        [f"pad{k}" for k in range(len(pads))]
-        if config.pressure == "pads"
-        else [f"piece{k}" for k in range(len(pieces))]
+        for k in range(n_pieces)
     )
     ground_pairs = "\n".join(
         f'    <pair name="ground_{g}" geom1="ground" geom2="{g}" condim="3" '
         f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{solref}"/>'
-        for g in ground_names
+        for g in ground
     )
+    return f"{finger_pairs}\n{ground_pairs}"
+
+
+def _mjcf(spec: ObjectSpec, config: SceneConfig, *, slider, fingers, pairs, meshes) -> str:
+    """The MJCF document around the generated parts."""
+    solver = config.solver
     kp, kv = solver.drive_kp, solver.drive_kv
-    xml = f"""<mujoco model="evtjax-{spec.name}-{config.pusher}-{config.pressure}">
+    return f"""<mujoco model="evtjax-{spec.name}-{config.pusher}-{config.pressure}">
   <compiler angle="radian" boundmass="0" boundinertia="0"/>
   <option timestep="{_f(solver.timestep)}" integrator="{solver.integrator}" cone="{solver.cone}"
           impratio="{_f(solver.impratio)}" solver="Newton" iterations="{solver.iterations}"
@@ -403,21 +443,17 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     <geom name="ground" type="plane" size="0 0 1" contype="0" conaffinity="0"/>
     <body name="slider" pos="0 0 0">
       <freejoint name="slider"/>
-      <inertial pos="{_f(com_template[0])} {_f(com_template[1])} {_f(com_template[2])}"
-                mass="{_f(shell.mass)}" fullinertia="{fullinertia}"/>
-{piece_geoms}
-{pad_geoms}
+{slider}
     </body>
-    <body name="pusher" pos="0 0 {_f(h / 2)}">
+    <body name="pusher" pos="0 0 {_f(spec.thickness / 2)}">
       <inertial pos="0 0 0" mass="{_f(solver.pusher_mass)}" diaginertia="1 1 1"/>
       <joint name="pusher_x" type="slide" axis="1 0 0"/>
       <joint name="pusher_y" type="slide" axis="0 1 0"/>
-{finger_geoms}
+{fingers}
     </body>
   </worldbody>
   <contact>
-{finger_pairs}
-{ground_pairs}
+{pairs}
   </contact>
   <actuator>
     <position name="drive_x" joint="pusher_x" kp="{_f(kp)}" ctrllimited="false"/>
@@ -427,10 +463,10 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
   </actuator>
 </mujoco>
 """
-    try:
-        model = mujoco.MjModel.from_xml_string(xml)
-    except ValueError as err:  # a bug here, not a user error: keep the MJCF in the message
-        raise RuntimeError(f"generated MJCF for {spec.name} did not compile: {err}") from err
+
+
+def _scene(spec, config, xml, model, outline, pieces, pads, com_template, n_fingers, ground):
+    """The Scene of a compiled model: the MuJoCo ids of its bodies, joints, geoms and pairs."""
 
     def ids(kind, names):
         return np.array([mujoco.mj_name2id(model, kind, n) for n in names], dtype=int)
@@ -457,7 +493,7 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
             mujoco.mjtObj.mjOBJ_PAIR,
             [f"push{f}_{k}" for f in range(n_fingers) for k in range(len(pieces))],
         ),
-        ground_pairs=ids(mujoco.mjtObj.mjOBJ_PAIR, [f"ground_{g}" for g in ground_names]),
+        ground_pairs=ids(mujoco.mjtObj.mjOBJ_PAIR, [f"ground_{g}" for g in ground]),
     )
 
 

@@ -55,68 +55,20 @@ def _use_all_host_cores() -> None:
 
 def run(args) -> None:
     _use_all_host_cores()
+    if args.study:
+        _print_solver_study(args.json)
+        return
     import jax
-    import numpy as np
 
     from evtjax.commands.flags import print_json
     from evtjax.objects import get_object
-    from evtjax.sim.compiled import COMPILE_SECONDS
     from evtjax.sim.engines import default_engine
-    from evtjax.sim.push import finger_pushes, make_params, push, rollout_steps, snap_to_outline
+    from evtjax.sim.push import rollout_steps
     from evtjax.sim.scene import SceneConfig, build_scene
-    from evtjax.sim.solver_study import STUDY_REFERENCE, solver_study
-
-    if args.study:
-        rows = solver_study()
-        if args.json:
-            print_json({"solver_study": rows})
-            return
-        print(
-            f"{'dt ms':>6}{'iters':>6}{'steps':>7}{'max dθ°':>9}{'med dθ°':>9}"
-            f"{'max@30':>8}{'max@150':>8}{'max dx mm':>11}{'med dx mm':>11}"
-        )
-        for r in rows:
-            print(
-                f"{r['timestep_ms']:>6.1f}{r['iterations']:>6}{r['steps_per_push']:>7}"
-                f"{r['dtheta_max_deg']:>9.2f}{r['dtheta_median_deg']:>9.2f}"
-                f"{r['dtheta_max_deg_30mm_s']:>8.2f}{r['dtheta_max_deg_150mm_s']:>8.2f}"
-                f"{r['disp_max_mm']:>11.2f}{r['disp_median_mm']:>11.2f}"
-            )
-        print(f"reference: dt {STUDY_REFERENCE[0] * 1e3} ms, {STUDY_REFERENCE[1]} iterations")
-        return
 
     spec = get_object(args.object)
     scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-
-    def batch_of(n):
-        offsets = np.linspace(-15e-3, 15e-3, n) if n > 1 else np.zeros(1)
-        y = spec.outline[:, 1].min()
-        contact, _ = zip(*(snap_to_outline(scene, [x, y]) for x in offsets), strict=True)
-        params = make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
-        pushes = finger_pushes(np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3)
-        return params, pushes
-
-    def timed(engine, n):
-        """One call: wall time minus the ahead-of-time compiles it triggered."""
-        params, pushes = batch_of(n)
-        COMPILE_SECONDS.clear()
-        t0 = time.perf_counter()
-        out = push(scene, params, pushes, engine=engine)
-        np.asarray(out.dtheta)
-        total = time.perf_counter() - t0
-        compiled = sum(COMPILE_SECONDS.values())
-        return total - compiled, compiled, out
-
-    pushes_per_s: dict = {"mjx": {}, "mujoco": {}}
-    compile_s: dict = {"mjx": {}, "mujoco": {}}
-    broken = 0
-    runs = [("mujoco", args.native_batch)]
-    runs += [("mjx", b) for b in args.mjx_batches]
-    for engine, n in runs:
-        run_s, compiled, out = timed(engine, n)
-        pushes_per_s[engine][str(n)] = n / run_s
-        compile_s[engine][str(n)] = compiled
-        broken += int(np.sum(out.broken))
+    pushes_per_s, compile_s, broken = _measure(spec, scene, args)
     best_mjx = max(pushes_per_s["mjx"].values())
     best_native = max(pushes_per_s["mujoco"].values())
     steps = rollout_steps(scene, args.speed_mm_s * 1e-3, args.distance_mm * 1e-3)
@@ -150,3 +102,74 @@ def run(args) -> None:
         f"best MJX / native: {payload['ratio_mjx_best_vs_native']:.2f}; broken rollouts: "
         f"{broken}; default engine here: {payload['default_engine']}"
     )
+
+
+def _print_solver_study(as_json: bool) -> None:
+    """`--study`: the timestep and iteration study (sim.solver_study), as JSON or a table."""
+    from evtjax.commands.flags import print_json
+    from evtjax.sim.solver_study import STUDY_REFERENCE, solver_study
+
+    rows = solver_study()
+    if as_json:
+        print_json({"solver_study": rows})
+        return
+    print(
+        f"{'dt ms':>6}{'iters':>6}{'steps':>7}{'max dθ°':>9}{'med dθ°':>9}"
+        f"{'max@30':>8}{'max@150':>8}{'max dx mm':>11}{'med dx mm':>11}"
+    )
+    for r in rows:
+        print(
+            f"{r['timestep_ms']:>6.1f}{r['iterations']:>6}{r['steps_per_push']:>7}"
+            f"{r['dtheta_max_deg']:>9.2f}{r['dtheta_median_deg']:>9.2f}"
+            f"{r['dtheta_max_deg_30mm_s']:>8.2f}{r['dtheta_max_deg_150mm_s']:>8.2f}"
+            f"{r['disp_max_mm']:>11.2f}{r['disp_median_mm']:>11.2f}"
+        )
+    print(f"reference: dt {STUDY_REFERENCE[0] * 1e3} ms, {STUDY_REFERENCE[1]} iterations")
+
+
+def _measure(spec, scene, args) -> tuple[dict, dict, int]:
+    """Pushes per second and compile seconds per engine and batch size (one call each: native
+    MuJoCo at --native-batch, MJX at each of --mjx-batches), and the broken rollouts in all."""
+    import numpy as np
+
+    pushes_per_s: dict = {"mjx": {}, "mujoco": {}}
+    compile_s: dict = {"mjx": {}, "mujoco": {}}
+    broken = 0
+    runs = [("mujoco", args.native_batch)]
+    runs += [("mjx", b) for b in args.mjx_batches]
+    for engine, n in runs:
+        run_s, compiled, out = _timed(scene, engine, *_batch(spec, scene, n, args))
+        pushes_per_s[engine][str(n)] = n / run_s
+        compile_s[engine][str(n)] = compiled
+        broken += int(np.sum(out.broken))
+    return pushes_per_s, compile_s, broken
+
+
+def _batch(spec, scene, n: int, args):
+    """n pushes up from the bottom edge, their lines spread over +-15 mm, CoM at the centroid."""
+    import numpy as np
+
+    from evtjax.sim.push import finger_pushes, make_params, snap_to_outline
+
+    offsets = np.linspace(-15e-3, 15e-3, n) if n > 1 else np.zeros(1)
+    y = spec.outline[:, 1].min()
+    contact, _ = zip(*(snap_to_outline(scene, [x, y]) for x in offsets), strict=True)
+    params = make_params(spec, n, com=[0.0, 0.0], speed=args.speed_mm_s * 1e-3)
+    pushes = finger_pushes(np.asarray(contact), [0.0, 1.0], distance=args.distance_mm * 1e-3)
+    return params, pushes
+
+
+def _timed(scene, engine: str, params, pushes):
+    """One call: wall time minus the ahead-of-time compiles it triggered, and its outcome."""
+    import numpy as np
+
+    from evtjax.sim.compiled import COMPILE_SECONDS
+    from evtjax.sim.push import push
+
+    COMPILE_SECONDS.clear()
+    t0 = time.perf_counter()
+    out = push(scene, params, pushes, engine=engine)
+    np.asarray(out.dtheta)
+    total = time.perf_counter() - t0
+    compiled = sum(COMPILE_SECONDS.values())
+    return total - compiled, compiled, out

@@ -61,8 +61,6 @@ def _best_seconds(calls: dict, repeats: int, min_repeat_s: float) -> dict:
 def run(args) -> None:
     import jax
     import jax.numpy as jnp
-    import numpy as np
-    import shapely
 
     from evtjax import region
     from evtjax.commands.flags import print_json
@@ -75,60 +73,11 @@ def run(args) -> None:
     (grid,) = region.make_grid([spec.hull], n=args.n)
     hull = spec.hull
     start_region = region.from_convex_polygon(grid, jnp.asarray(hull))
-
-    # Cuts through the hull's bounding box: base points uniform in its middle 60 %, directions
-    # uniform in [0, 2 pi), side +1.
-    rng = np.random.default_rng(args.seed)
     largest = max(BATCHES)
-    lo, hi = hull.min(axis=0), hull.max(axis=0)
-    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    points = mid + 0.6 * half * rng.uniform(-1.0, 1.0, (largest, 2))
-    angles = rng.uniform(0.0, 2 * np.pi, largest)
-    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-
-    def cut(r, p, d):
-        return region.intersect(r, region.half_plane(grid, p, d, 1.0))
-
-    def cut_area(r, p, d):
-        return region.area_in_half_plane(grid, r, p, d, 1.0)
-
-    # The exact reference: the same hull and the same left half-planes as quadrilaterals reaching
-    # far beyond the object.
-    far = 10.0 * spec.size
-    normals = np.stack([-directions[:, 1], directions[:, 0]], axis=1)
-    quads = np.stack(
-        [
-            points - far * directions,
-            points + far * directions,
-            points + far * directions + far * normals,
-            points - far * directions + far * normals,
-        ],
-        axis=1,
+    points, directions = _random_cuts(hull, args.seed, largest)
+    raster_rates, fused_rates, shapely_rate = _measure(
+        grid, start_region, points, directions, _shapely_inputs(spec, points, directions), args
     )
-    half_planes = shapely.polygons(quads)
-    polygons = shapely.polygons(np.broadcast_to(hull, (largest, *hull.shape)))
-
-    update = jax.jit(jax.vmap(cut))
-    fused = jax.jit(jax.vmap(cut_area))
-    raster_rates, fused_rates = {}, {}
-    shapely_rate = float("nan")
-    for batch in BATCHES:
-        regions = jax.tree.map(
-            lambda b, batch=batch: jnp.broadcast_to(b, (batch, *b.shape)), start_region
-        )
-        p = jnp.asarray(points[:batch], jnp.float32)
-        d = jnp.asarray(directions[:batch], jnp.float32)
-        calls = {
-            "raster": lambda r=regions, p=p, d=d: update(r, p, d).bits.block_until_ready(),
-            "fused": lambda r=regions, p=p, d=d: fused(r, p, d).block_until_ready(),
-        }
-        if batch == largest:
-            calls["shapely"] = lambda: shapely.intersection(polygons, half_planes)
-        seconds = _best_seconds(calls, args.repeats, args.min_repeat_s)
-        raster_rates[str(batch)] = batch / seconds["raster"]
-        fused_rates[str(batch)] = batch / seconds["fused"]
-        if batch == largest:
-            shapely_rate = batch / seconds["shapely"]
     ratio = raster_rates[str(largest)] / shapely_rate
 
     if args.json:
@@ -151,3 +100,79 @@ def run(args) -> None:
         print(f"{batch:>6}{raster_rates[key]:>14,.0f}{fused_rates[key]:>14,.0f}{ref}")
     print(f"raster / shapely at batch {largest}: {ratio:.1f}x (goal 10x)")
     print("fused area: area_in_half_plane, the push-score path (no region written)")
+
+
+def _random_cuts(hull, seed: int, n: int):
+    """n cuts through the hull's bounding box: base points (n, 2) uniform in its middle 60 %,
+    directions (n, 2) uniform in [0, 2 pi) (side +1)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    lo, hi = hull.min(axis=0), hull.max(axis=0)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    points = mid + 0.6 * half * rng.uniform(-1.0, 1.0, (n, 2))
+    angles = rng.uniform(0.0, 2 * np.pi, n)
+    return points, np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def _shapely_inputs(spec, points, directions):
+    """The exact reference's inputs: the hull as one polygon per cut, and the same left
+    half-planes as quadrilaterals reaching far beyond the object."""
+    import numpy as np
+    import shapely
+
+    far = 10.0 * spec.size
+    normals = np.stack([-directions[:, 1], directions[:, 0]], axis=1)
+    quads = np.stack(
+        [
+            points - far * directions,
+            points + far * directions,
+            points + far * directions + far * normals,
+            points - far * directions + far * normals,
+        ],
+        axis=1,
+    )
+    half_planes = shapely.polygons(quads)
+    polygons = shapely.polygons(np.broadcast_to(spec.hull, (len(points), *spec.hull.shape)))
+    return polygons, half_planes
+
+
+def _measure(grid, start_region, points, directions, reference, args):
+    """Updates per second of the raster cut and of the fused area at each batch size, and of
+    shapely's intersection at the largest (its repeats interleaved with the raster's there)."""
+    import jax
+    import jax.numpy as jnp
+    import shapely
+
+    from evtjax import region
+
+    def cut(r, p, d):
+        return region.intersect(r, region.half_plane(grid, p, d, 1.0))
+
+    def cut_area(r, p, d):
+        return region.area_in_half_plane(grid, r, p, d, 1.0)
+
+    polygons, half_planes = reference
+    largest = max(BATCHES)
+    update = jax.jit(jax.vmap(cut))
+    fused = jax.jit(jax.vmap(cut_area))
+    raster_rates, fused_rates = {}, {}
+    shapely_rate = float("nan")
+    for batch in BATCHES:
+        regions = jax.tree.map(
+            lambda b, batch=batch: jnp.broadcast_to(b, (batch, *b.shape)), start_region
+        )
+        p = jnp.asarray(points[:batch], jnp.float32)
+        d = jnp.asarray(directions[:batch], jnp.float32)
+        calls = {
+            "raster": lambda r=regions, p=p, d=d: update(r, p, d).bits.block_until_ready(),
+            "fused": lambda r=regions, p=p, d=d: fused(r, p, d).block_until_ready(),
+        }
+        if batch == largest:
+            calls["shapely"] = lambda: shapely.intersection(polygons, half_planes)
+        seconds = _best_seconds(calls, args.repeats, args.min_repeat_s)
+        raster_rates[str(batch)] = batch / seconds["raster"]
+        fused_rates[str(batch)] = batch / seconds["fused"]
+        if batch == largest:
+            shapely_rate = batch / seconds["shapely"]
+    return raster_rates, fused_rates, shapely_rate
