@@ -18,6 +18,7 @@ from functools import cached_property
 import jax
 import jax.numpy as jnp
 import numpy as np
+import shapely
 
 # A point within this fraction of its segment's length from the segment's start is at the
 # vertex (see Outline.at).
@@ -131,11 +132,18 @@ class Outline:
     def perimeter(self) -> float:
         return float(self.lengths.sum())
 
+    @cached_property
+    def _ring(self) -> shapely.LinearRing:
+        """The outline as a shapely ring (vertex 0 first, so its arc lengths are this class's)."""
+        return shapely.LinearRing(self.vertices)
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest outline point of each of (N, 2) points: its arc length (N,) m and distance
-        (N,) m."""
-        k, t, dist = nearest_segment(self.vertices, points)
-        return self.starts[k] + t * self.lengths[k], dist
+        """Nearest outline point of each of (N, 2) points: its arc length (N,) m, in [0,
+        perimeter], and distance (N,) m; shapely's line_locate_point and distance. Vertex 0 may
+        come back as 0 or as the perimeter, one point: `at` takes arc lengths modulo the
+        perimeter."""
+        g = shapely.points(np.asarray(points, dtype=float))
+        return shapely.line_locate_point(self._ring, g), shapely.distance(self._ring, g)
 
     def segment_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Segment index k (N,) and position t (N,) in [0, 1) along it at arc lengths s (N,)."""
