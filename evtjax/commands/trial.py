@@ -87,11 +87,7 @@ class SingleEstimate:
             centre = self.qp.estimate[0, np.flatnonzero(r.pushed[0])[-1]] if pushes else centre
         error = float(np.linalg.norm(np.asarray(centre) - self.com)) * 1e3
         return {
-            "object": self.spec.name,
-            "method": self.method,
-            "true_com_mm": json_mm(self.com),
-            "pushes": pushes,
-            "n_pushes": len(pushes),
+            **self._head(pushes),
             "region_mm": region_outline_mm(self.grid, final),
             "area_mm2": last["area_mm2"] if last else round(float(r.initial_area[0]) * 1e6, 3),
             "estimate_mm": json_mm(centre),
@@ -103,6 +99,16 @@ class SingleEstimate:
             # is the one before it, and the trial stopped there).
             "inconsistent": bool(r.inconsistent[0]),
             "inconsistent_at_push": int(r.inconsistent_at[0]) + 1 if r.inconsistent[0] else None,
+        }
+
+    def _head(self, pushes: list[dict]) -> dict:
+        """The summary's first keys, the same for every method."""
+        return {
+            "object": self.spec.name,
+            "method": self.method,
+            "true_com_mm": json_mm(self.com),
+            "pushes": pushes,
+            "n_pushes": len(pushes),
         }
 
     def _qp_uniform_summary(self) -> dict:
@@ -119,11 +125,7 @@ class SingleEstimate:
                 }
             )
         return {
-            "object": self.spec.name,
-            "method": self.method,
-            "true_com_mm": json_mm(self.com),
-            "pushes": pushes,
-            "n_pushes": len(pushes),
+            **self._head(pushes),
             "region_mm": [],
             "area_mm2": None,
             "estimate_mm": pushes[-1]["estimate_mm"],

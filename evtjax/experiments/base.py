@@ -23,13 +23,29 @@ from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
 
 
+def validate_block_objects(study: Study, library) -> None:
+    if study.values["true.com"] == "blocks":
+        for i, name in enumerate(study.objects):
+            if not library[name].configs:
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    "objects with lead-block configurations when true.com = 'blocks'",
+                    name,
+                )
+
+
 @dataclasses.dataclass(frozen=True)
 class Experiment:
+    """A study's experiment. run_chunk(study, spec, params, key, trials) -> columns; validate(
+    study, library) checks a parsed study against the library beyond its fields (by default the
+    lead-block objects that true.com = 'blocks' needs, a field every experiment takes)."""
+
     name: str
     description: str
     fields: Mapping[str, Field]
     run_chunk: Callable
-    validate: Callable
+    validate: Callable = validate_block_objects
     conditions: tuple[str, ...] = ()
 
 
@@ -143,18 +159,6 @@ def sample_coms(
 
 def deg(angle_rad) -> np.ndarray:
     return np.degrees(np.asarray(angle_rad, dtype=float))
-
-
-def validate_block_objects(study: Study, library) -> None:
-    if study.values["true.com"] == "blocks":
-        for i, name in enumerate(study.objects):
-            if not library[name].configs:
-                raise input_error(
-                    study.path,
-                    f"objects[{i}]",
-                    "objects with lead-block configurations when true.com = 'blocks'",
-                    name,
-                )
 
 
 def trial_physics_params(

@@ -26,7 +26,6 @@ from evtjax.experiments.base import (
     physics_fields,
     sample_coms,
     trial_physics_params,
-    validate_block_objects,
 )
 from evtjax.objects import ObjectSpec, load_library
 from evtjax.perception import Camera, perceive
@@ -303,6 +302,5 @@ EXPERIMENT = Experiment(
     description="Algorithm 1 per trial: error after each push and containment of the true CoM",
     fields=fields(),
     run_chunk=_run_com_estimation,
-    validate=validate_block_objects,
     conditions=("object", "category", column_name("true.mu_p")),
 )

@@ -7,7 +7,7 @@ import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.experiments.base import Experiment, deg
-from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
+from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
 from evtjax.zmtep.planner import Plan, configuration_push
@@ -73,5 +73,4 @@ EXPERIMENT = Experiment(
     description="single ZMTEP pushes: pure translation against alpha / delta (Eq. 5)",
     fields=fields(),
     run_chunk=_run_friction_condition,
-    validate=validate_zmtep,
 )

@@ -7,7 +7,7 @@ import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.experiments.base import Experiment
-from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
+from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study
 from evtjax.zmtep.planner import plan_translation
@@ -92,5 +92,4 @@ EXPERIMENT = Experiment(
     description="modified ZMTEP plans executed with the two-finger pusher: Table I errors",
     fields=fields(),
     run_chunk=_run_translation,
-    validate=validate_zmtep,
 )

@@ -19,7 +19,6 @@ from evtjax.experiments.base import (
     physics_fields,
     sample_coms,
     trial_physics_params,
-    validate_block_objects,
 )
 from evtjax.objects import ObjectSpec
 from evtjax.perception import Camera, perceive
@@ -146,7 +145,3 @@ def execute_planned(study, spec, params, com, config, plans, index, tconfig):
         engine=v["physics.engine"],
         config=tconfig,
     )
-
-
-def validate_zmtep(study: Study, library) -> None:
-    validate_block_objects(study, library)
