@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import matplotlib
@@ -10,7 +12,22 @@ matplotlib.use("Agg")  # reports are written to files, never shown
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from evtjax.objects import ObjectSpec  # noqa: E402
+from evtjax import region as region_ops  # noqa: E402
+from evtjax.experiments.com_estimation import LOSS_CAUSES  # noqa: E402
+from evtjax.objects import ObjectSpec, load_library  # noqa: E402
+from evtjax.stats import mean_std, rate  # noqa: E402
+from evtjax.study.store import (  # noqa: E402
+    MANIFEST,
+    SUITE,
+    _atomic_write_bytes,
+    check_existing_dir,
+    locked,
+    read_manifest,
+    read_results,
+    read_suite_index,
+    verify_store,
+)
+from evtjax.zmtep.planner import TranslateConfig  # noqa: E402
 
 CONFIG_COLOURS = {"A": "tab:green", "B": "tab:orange", "C": "tab:purple"}
 
@@ -87,8 +104,6 @@ def plot_object(spec: ObjectSpec, path: Path) -> None:
 
 def rate_cell(events: np.ndarray) -> str:
     """'k/n = p% (95% CI lo–hi%)'; never a bare 0%."""
-    from evtjax.stats import rate
-
     return str(rate(events)) if len(events) else "—"
 
 
@@ -106,8 +121,6 @@ def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
     damaged chunk is refused, naming the file), so the trial count is never wrong. For a suite,
     each part's report is rewritten unless it is in `fresh_parts` (just written by the caller).
     """
-    from evtjax.study.store import MANIFEST, SUITE, check_existing_dir, locked
-
     out_dir = check_existing_dir(Path(out_dir), "study directory")
     with locked(out_dir, create=False):
         if not (out_dir / MANIFEST).exists() and (out_dir / SUITE).exists():
@@ -116,8 +129,6 @@ def write_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
 
 
 def _write_study_report(out_dir: Path) -> Path:
-    from evtjax.study.store import read_results, verify_store
-
     manifest = verify_store(out_dir)
     results = read_results(out_dir)
     n = len(results["trial"])
@@ -153,8 +164,6 @@ def _write_study_report(out_dir: Path) -> Path:
 
 
 def _write_text(path: Path, text: str) -> Path:
-    from evtjax.study.store import _atomic_write_bytes
-
     _atomic_write_bytes(path, text.encode())
     return path
 
@@ -162,10 +171,6 @@ def _write_text(path: Path, text: str) -> Path:
 def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Path:
     """The parts in the order of DIR/suite.json; a part not started yet, or without a finished
     chunk, gets a line saying so instead of refusing the whole report."""
-    import re
-
-    from evtjax.study.store import MANIFEST, read_manifest, read_suite_index
-
     names = read_suite_index(out_dir)
     parts = [out_dir / n for n in names]
     lines = [f"# Suite `{out_dir.name}`: {len(parts)} studies", ""]
@@ -208,6 +213,17 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     cut_band = ~r["kept_band"].astype(bool)
     cut_evt1 = ~r["kept_evt1"].astype(bool)
+    return [
+        *_cut_per_category_lines(r, cut_band, cut_evt1),
+        *_failure_against_delta_minus_alpha(r, cut_band, cut_evt1, out_dir),
+        *_sense_against_mvt_lines(r),
+        *evt2_lines(r),
+    ]
+
+
+def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray) -> list[str]:
+    """How often each update cut the true CoM away, per category and (for C_p) alpha range,
+    and among the pushes that touched more than once."""
     alpha, dma = r["alpha_deg"], r["delta_minus_alpha_deg"]
     delta = dma + alpha
     provable = r["evt1_provable"].astype(bool)
@@ -249,13 +265,16 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
             f"{rate_cell(multi)}; CoM cut among them: band {rate_cell(cut_band[multi])}, "
             f"EVT 1 {rate_cell(cut_evt1[multi])}.",
         ]
-    lines += [""]
+    return lines + [""]
 
+
+def _failure_against_delta_minus_alpha(
+    r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray, out_dir: Path
+) -> list[str]:
+    """The failure rates in 2 deg bins of delta - alpha: a table and its figure."""
     width = 2.0
-    bins = _bins(dma, width)
+    bins = _bins(r["delta_minus_alpha_deg"], width)
     rows, xs, band_rates, evt1_rates = [], [], [], []
-    from evtjax.stats import rate
-
     for b in np.unique(bins):
         m = bins == b
         rows.append(
@@ -269,7 +288,7 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
         xs.append(b + width / 2)
         band_rates.append(rate(cut_band[m]))
         evt1_rates.append(rate(cut_evt1[m]))
-    lines += ["## Failure rate against delta − alpha (degrees)", ""]
+    lines = ["## Failure rate against delta − alpha (degrees)", ""]
     lines += markdown_table(["delta − alpha (deg)", "trials", "band (+C_n)", "EVT 1 (C_p)"], rows)
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for rates, label, shift in ((band_rates, "band +C_n", -0.15), (evt1_rates, "EVT 1 C_p", 0.15)):
@@ -284,13 +303,17 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     fig.tight_layout()
     fig.savefig(out_dir / "failure_vs_delta_minus_alpha.png", dpi=110)
     plt.close(fig)
-    lines += ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
+    return lines + ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
 
+
+def _sense_against_mvt_lines(r: dict) -> list[str]:
+    """How often the observed sense agrees with the MVT's vote on the true quantities, pushes
+    inside and outside the friction cone."""
     agree = r["sense"] == r["mvt_sense"]
     decided = r["sense"] != 0
     inside = r["push_inside_cone"].astype(bool)
-    lines += ["## Observed sense against the MVT's prediction (true friction, normal, contact)", ""]
-    lines += markdown_table(
+    lines = ["## Observed sense against the MVT's prediction (true friction, normal, contact)", ""]
+    return lines + markdown_table(
         ["push direction", "decided pushes", "agree with the MVT"],
         [
             [
@@ -305,8 +328,6 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
             ],
         ],
     )
-    lines += evt2_lines(r)
-    return lines
 
 
 def evt2_lines(r: dict) -> list[str]:
@@ -314,8 +335,6 @@ def evt2_lines(r: dict) -> list[str]:
     edges, pushes inside and outside the friction cone, per mu_p range."""
     if not np.isfinite(r["dtheta_deg"]).any():
         return []  # the ideal MVT engine has no motion to compare
-    from evtjax.objects import load_library
-
     library = load_library()
     straight = np.array(
         [library[o].edges[e].straight for o, e in zip(r["object"], r["edge"], strict=True)]
@@ -368,8 +387,6 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
     methods = [m for m in methods if f"{m}_lost_cause" in r]
     if not methods:
         return []
-    from evtjax.experiments.com_estimation import LOSS_CAUSES as causes
-
     rows = []
     for method in methods:
         for category in sorted(set(r["category"])):
@@ -381,7 +398,7 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
                     method,
                     category.replace("_", " "),
                     int(np.sum(cause != "")),
-                    *[int(np.sum(cause == c)) for c in causes],
+                    *[int(np.sum(cause == c)) for c in LOSS_CAUSES],
                     f"{int(r[f'{method}_multi_contact_pushes'][m].sum())}/{int(pushes)}",
                     f"{int(r[f'{method}_undecided_pushes'][m].sum())}/{int(pushes)}",
                 ]
@@ -400,7 +417,7 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
                 "method",
                 "category",
                 "trials lost",
-                *[c.replace("_", " ") for c in causes],
+                *[c.replace("_", " ") for c in LOSS_CAUSES],
                 "multi-contact pushes",
                 "undecided pushes",
             ],
@@ -412,13 +429,19 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
 def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Fig. 12 (error against pushes), Fig. 13 (final error per category and friction), Fig. 14
     (region overlays), and containment of the true CoM."""
-    import json
-
-    from evtjax.objects import load_library
-    from evtjax.stats import mean_std
-
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     methods = _methods(r)
+    return [
+        *_final_error_lines(r, methods),
+        *_loss_cause_lines(r, methods),
+        *_error_against_pushes(r, methods, out_dir),
+        *_final_regions(r, methods, out_dir),
+    ]
+
+
+def _final_error_lines(r: dict, methods: list[str]) -> list[str]:
+    """Per method, category and friction level: the final error, containment of the true CoM
+    and the pushes spent (Fig. 13)."""
     friction = np.where(r["true_mu_p"] >= 0.5, "high (mu_p >= 0.5)", "low (mu_p < 0.5)")
     lines = ["## Final estimation error and containment of the true CoM", ""]
     rows = []
@@ -446,7 +469,7 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
                         f"{np.mean(r[f'{method}_n_pushes'][m]):.1f}",
                     ]
                 )
-    lines += markdown_table(
+    return lines + markdown_table(
         [
             "method",
             "category",
@@ -460,8 +483,10 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
         ],
         rows,
     )
-    lines += _loss_cause_lines(r, methods)
 
+
+def _error_against_pushes(r: dict, methods: list[str], out_dir: Path) -> list[str]:
+    """Fig. 12: the mean error (± std over trials) after each number of pushes, per method."""
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for method in methods:
         steps = sorted(int(k.rsplit("_", 1)[1]) for k in r if k.startswith(f"{method}_error_mm_"))
@@ -477,18 +502,22 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_pushes.png", dpi=110)
     plt.close(fig)
-    lines += [
+    return [
         "## Error against the number of pushes (Fig. 12)",
         "",
         "![error vs pushes](error_vs_pushes.png)",
         "",
     ]
 
+
+def _final_regions(r: dict, methods: list[str], out_dir: Path) -> list[str]:
+    """Fig. 14: the final regions of the first method that keeps them, first three trials per
+    object, with the true CoMs; nothing when no method keeps a region."""
     library = load_library()
     objects = sorted(set(r["object"]))
     method = next((m for m in methods if f"{m}_region_mm" in r), None)
     if method is None:
-        return lines
+        return []
     cols = min(5, len(objects))
     rows_n = int(np.ceil(len(objects) / cols))
     fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.2 * rows_n), squeeze=False)
@@ -510,20 +539,17 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
     fig.tight_layout()
     fig.savefig(out_dir / "regions.png", dpi=100)
     plt.close(fig)
-    lines += [
+    return [
         f"## Final CoM regions ({method}, first three trials per object; dots: true CoM; Fig. 14)",
         "",
         "![regions](regions.png)",
         "",
     ]
-    return lines
 
 
 def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Table I (errors relative to the pusher and against the target, per category) and the
     translation/rotation joint plot (Fig. 17)."""
-    from evtjax.stats import mean_std
-
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     planned = r["planned"].astype(bool)
     lines = [
@@ -579,8 +605,6 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
 def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Pure-translation success of single ZMTEP pushes against alpha / delta (Eq. 5: alpha >= 2
     delta is sufficient)."""
-    from evtjax.stats import rate
-
     r = {k: np.asarray(v)[valid] for k, v in results.items()}
     m = r["planned"].astype(bool)
     ratio, ok = r["alpha_over_delta"][m], r["translated"][m].astype(bool)
@@ -628,8 +652,6 @@ REPORT_SECTIONS = {
 def plot_estimate(result, path: Path) -> None:
     """Like the paper's Fig. 9: the object, the CoM region after each push (darker = later), the
     pushes (commanded, arrows) and the true and estimated CoM."""
-    from evtjax import region as region_ops
-
     spec, grid, record = result.spec, result.grid, result.record
     fig, ax = plt.subplots(figsize=(6, 5.5))
     draw_outline(ax, spec)
@@ -668,10 +690,6 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
     """Like Fig. 16: the object, the CoM region, up to `max_directions` stable directions (at
     the region's centroid) with their configurations' contacts in the same colour, and the plan
     (black arrows, numbered) towards the target (dashed)."""
-    import matplotlib.pyplot as plt
-
-    from evtjax.zmtep.planner import TranslateConfig
-
     fig, ax = plt.subplots(figsize=(6, 5.5))
     draw_outline(ax, spec)
     region = np.vstack([stable.region.vertices, stable.region.vertices[:1]]) * 1e3

@@ -23,17 +23,38 @@ from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
 
 
+def validate_block_objects(study: Study, library) -> None:
+    if study.values["true.com"] == "blocks":
+        for i, name in enumerate(study.objects):
+            if not library[name].configs:
+                raise input_error(
+                    study.path,
+                    f"objects[{i}]",
+                    "objects with lead-block configurations when true.com = 'blocks'",
+                    name,
+                )
+
+
 @dataclasses.dataclass(frozen=True)
 class Experiment:
+    """A study's experiment. run_chunk(study, spec, params, key, trials) -> columns; validate(
+    study, library) checks a parsed study against the library beyond its fields (by default the
+    lead-block objects that true.com = 'blocks' needs, a field every experiment takes)."""
+
     name: str
     description: str
     fields: Mapping[str, Field]
     run_chunk: Callable
-    validate: Callable
+    validate: Callable = validate_block_objects
     conditions: tuple[str, ...] = ()
 
 
-def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
+def physics_fields(
+    engines: tuple[str, ...], *, mu_p, com: str, distance_mm: float
+) -> dict[str, Field]:
+    """The push and the true quantities. The defaults experiments differ in (the true friction,
+    where the true CoMs come from, the push length) are arguments: each experiment declares its
+    own, with the reason, beside its other fields."""
     return {
         "physics.engine": Field(
             "choice",
@@ -46,17 +67,15 @@ def physics_fields(engines: tuple[str, ...]) -> dict[str, Field]:
             "choice", "pads", "ground pressure model", choices=("pads", "corners")
         ),
         "physics.speed_mm_s": Field("dist", 50.0, "finger speed", lo=1.0, hi=500.0),
-        "physics.distance_mm": Field("number", 50.0, "push length", lo=1.0, hi=300.0),
-        "true.mu_p": Field(
-            "dist", {"uniform": [0.05, 1.0]}, "true pusher-object friction", lo=0.0, hi=5.0
-        ),
+        "physics.distance_mm": Field("number", distance_mm, "push length", lo=1.0, hi=300.0),
+        "true.mu_p": Field("dist", mu_p, "true pusher-object friction", lo=0.0, hi=5.0),
         "true.mu_g": Field("dist", 0.4, "true object-ground friction", lo=0.0, hi=5.0),
         "true.com_margin_mm": Field(
             "number", 3.0, "CoMs drawn in the hull keep this far from its rim", lo=0.0, hi=50.0
         ),
         "true.com": Field(
             "choice",
-            "hull",
+            com,
             "CoM source: uniform in the hull, or the lead-block configurations in turn",
             choices=("hull", "blocks"),
         ),
@@ -140,18 +159,6 @@ def sample_coms(
 
 def deg(angle_rad) -> np.ndarray:
     return np.degrees(np.asarray(angle_rad, dtype=float))
-
-
-def validate_block_objects(study: Study, library) -> None:
-    if study.values["true.com"] == "blocks":
-        for i, name in enumerate(study.objects):
-            if not library[name].configs:
-                raise input_error(
-                    study.path,
-                    f"objects[{i}]",
-                    "objects with lead-block configurations when true.com = 'blocks'",
-                    name,
-                )
 
 
 def trial_physics_params(

@@ -7,22 +7,21 @@ import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.experiments.base import Experiment, deg
-from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
+from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
 from evtjax.zmtep.planner import Plan, configuration_push
 
 
 def fields() -> dict[str, Field]:
-    fields = zmtep_fields()
-    fields["true.mu_p"] = Field(
-        "dist", {"uniform": [0.05, 0.45]}, "true pusher-object friction", lo=0.0, hi=5.0
-    )
-    fields["physics.distance_mm"] = Field("number", 100.0, "push length", lo=1.0, hi=300.0)
-    fields["success.max_rotation_deg"] = Field(
-        "number", 2.0, "a push with |rotation| up to this translated", lo=0.0, hi=90.0
-    )
-    return fields
+    return {
+        # Frictions whose alpha (3 to 24 deg) spans Eq. 5's threshold 2 delta for the synthetic
+        # normals' 3 deg; long pushes, so that a slow turn shows in the rotation.
+        **zmtep_fields(mu_p={"uniform": [0.05, 0.45]}, distance_mm=100.0),
+        "success.max_rotation_deg": Field(
+            "number", 2.0, "a push with |rotation| up to this translated", lo=0.0, hi=90.0
+        ),
+    }
 
 
 def _run_friction_condition(
@@ -74,5 +73,4 @@ EXPERIMENT = Experiment(
     description="single ZMTEP pushes: pure translation against alpha / delta (Eq. 5)",
     fields=fields(),
     run_chunk=_run_friction_condition,
-    validate=validate_zmtep,
 )

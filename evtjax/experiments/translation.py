@@ -7,7 +7,7 @@ import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.experiments.base import Experiment
-from evtjax.experiments.zmtep import execute_planned, validate_zmtep, zmtep_fields, zmtep_setup
+from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study
 from evtjax.zmtep.planner import plan_translation
@@ -15,7 +15,9 @@ from evtjax.zmtep.planner import plan_translation
 
 def fields() -> dict[str, Field]:
     return {
-        **zmtep_fields(),
+        # Table I's setting: friction high enough that Eq. 5 (alpha >= 2 delta) holds for the
+        # synthetic normals' bound, so the plans' pushes translate.
+        **zmtep_fields(mu_p=0.8, distance_mm=50.0),
         "target.direction_deg": Field(
             "dist",
             {"grid": [0, 40, 80, 120, 160, 200, 240, 280, 320]},
@@ -90,5 +92,4 @@ EXPERIMENT = Experiment(
     description="modified ZMTEP plans executed with the two-finger pusher: Table I errors",
     fields=fields(),
     run_chunk=_run_translation,
-    validate=validate_zmtep,
 )
