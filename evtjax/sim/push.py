@@ -255,21 +255,10 @@ def push(
         travel=config.gap + distance,
         decel=config.decel_distance,
     )
+    actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
-        reduced = quasistatic.run_finger(
-            scene,
-            host["com"],
-            host["mu_p"],
-            motion.start,
-            direction,
-            motion.travel,
-            config.quasistatic,
-            config.thresholds,
-        )
-        reduced.pop("sticking_steps")
-        return PushOutcome(
-            contact=jnp.asarray(contact), direction=jnp.asarray(direction), **reduced
-        )
+        qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
+        return PushOutcome(**actual, **qs)
     qpos, steps = _run(scene, host, motion, None, np.zeros((batch, 3)), engine, config, n_steps)
     dt = scene.config.solver.timestep
     t = dt * np.arange(1, steps + 1)
@@ -291,11 +280,7 @@ def push(
         th=config.thresholds,
     )
     reduced = compiled_call(_REDUCERS, "reduce_finger", reduce_finger, static, args)
-    return PushOutcome(
-        contact=jnp.asarray(contact),
-        direction=jnp.asarray(direction),
-        **reduced,
-    )
+    return PushOutcome(**actual, **reduced)
 
 
 def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
@@ -388,20 +373,8 @@ def push_jaw(
     finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)
     motion = _Motion(start, direction, host["speed"], gap + distance, config.decel_distance)
     if engine == "quasistatic":
-        reduced = quasistatic.run_jaw(
-            scene,
-            host["com"],
-            host["mu_p"],
-            pose0,
-            start,
-            direction,
-            finger_offsets,
-            motion.travel,
-            n_frames,
-            config.quasistatic,
-            config.thresholds,
-        )
-        return JawOutcome(**reduced)
+        jaw = (pose0, start, direction, finger_offsets, motion.travel)
+        return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))
     qpos, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
     args = (

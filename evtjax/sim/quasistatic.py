@@ -37,7 +37,7 @@ from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
 from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
-from evtjax.sim.config import OutcomeThresholds, QuasistaticConfig
+from evtjax.sim.config import PushConfig, QuasistaticConfig
 from evtjax.sim.scene import Scene
 
 _EXECUTABLES: dict = {}  # compiled rollouts, by static arguments and input signature
@@ -550,7 +550,6 @@ def _untouched() -> dict:
         lost=jnp.zeros((), bool),
         overlap=jnp.full((), -jnp.inf),
         stretches=jnp.zeros((), jnp.int32),
-        stuck=jnp.zeros((), jnp.int32),
     )
 
 
@@ -576,7 +575,6 @@ def _track(st, rec, s, moving, pose, pose_new, th) -> dict:
         lost=st["lost"] | (touched & moving & (s - last_touch > th.lost_travel)),
         overlap=jnp.maximum(st["overlap"], -rec["gap"]),
         stretches=jnp.maximum(st["stretches"], rec["stretches"]),
-        stuck=st["stuck"] + rec["sticks"].astype(jnp.int32),
     )
 
 
@@ -605,22 +603,23 @@ def _finger_outcome(pose, st, residual, size, perimeter, th) -> dict:
         finger_lag=jnp.zeros(()),
         finger_off_line=jnp.zeros(()),
         finger_contacts=st["stretches"],
-        sticking_steps=st["stuck"],
     )
 
 
 def run_finger(
     scene: Scene,
-    com: np.ndarray,
-    mu_p: np.ndarray,
+    host: dict,
     start: np.ndarray,
     direction: np.ndarray,
     travel: np.ndarray,
-    qs: QuasistaticConfig,
-    th: OutcomeThresholds,
+    config: PushConfig,
 ) -> dict:
-    """Host entry: B single-finger pushes on the quasi-static engine (arrays numpy, SI, in O);
-    compiled once per scene geometry, batch size, step count and configuration."""
+    """Host entry: B single-finger pushes on the quasi-static engine: the trials' com and mu_p
+    from host (numpy, as sim.push checks them), the finger's start (B, 2) m, direction (B, 2)
+    and travel (B,) m in O. Compiled once per scene geometry, batch size, step count and
+    configuration. Returns the PushOutcome fields the physics decides."""
+    com, mu_p = host["com"], host["mu_p"]
+    qs, th = config.quasistatic, config.thresholds
     points = support_points(scene, qs.uniform_n)
     segment = geometry.nearest_segment(scene.outline, start)[0]
     n_steps = int(np.ceil(float(np.max(travel)) / qs.step)) + 1
@@ -835,30 +834,38 @@ def jaw_rollout(
             touched=jnp.zeros(2, bool), touch_travel=jnp.zeros(2), overlap=jnp.full((), -jnp.inf)
         )
         (pose, _, st), (poses, s) = jax.lax.scan(step, (p0, warm0, st0), jnp.arange(n_steps))
-        penetration = jnp.maximum(st["overlap"], 0.0)
-        idx = jnp.array(frames)
-        return dict(
-            pose_start=p0,
-            pose_end=pose,
-            poses=poses[idx],
-            travel=s[idx],
-            dtheta=pose[2] - p0[2],
-            displacement=pose[:2] - p0[:2],
-            touched=st["touched"],
-            touch_travel=st["touch_travel"],
-            max_penetration=penetration,
-            broken=~jnp.all(jnp.isfinite(poses))
-            | (penetration > th.broken_penetration)
-            | (residual > 1e-3 * size),
-            at_rest=jnp.ones((), bool),
-        )
+        return _jaw_outcome(p0, pose, poses, s, st, residual, size, frames, th)
 
     return jax.vmap(one)(com, mu_p, pose0, start, direction, offsets, travel, segments)
 
 
-def run_jaw(scene, com, mu_p, pose0, start, direction, offsets, travel, n_frames, qs, th) -> dict:
-    """Host entry: B parallel-jaw pushes on the quasi-static engine (numpy, SI; world frame
-    as in sim.push.push_jaw)."""
+def _jaw_outcome(p0, pose, poses, travel, st, residual, size, frames, th) -> dict:
+    """The JawOutcome fields from the start and final poses (3,), the poses (T, 3) and body
+    travel (T,) after every step, and the contact history."""
+    penetration = jnp.maximum(st["overlap"], 0.0)
+    idx = jnp.array(frames)
+    return dict(
+        pose_start=p0,
+        pose_end=pose,
+        poses=poses[idx],
+        travel=travel[idx],
+        dtheta=pose[2] - p0[2],
+        displacement=pose[:2] - p0[:2],
+        touched=st["touched"],
+        touch_travel=st["touch_travel"],
+        max_penetration=penetration,
+        broken=~jnp.all(jnp.isfinite(poses))
+        | (penetration > th.broken_penetration)
+        | (residual > 1e-3 * size),
+        at_rest=jnp.ones((), bool),  # quasi-static: nothing moves once the jaw stops
+    )
+
+
+def run_jaw(scene, host, pose0, start, direction, offsets, travel, n_frames, config) -> dict:
+    """Host entry: B parallel-jaw pushes on the quasi-static engine (numpy, SI; the world frame
+    and arguments of sim.push.push_jaw). Returns the JawOutcome fields."""
+    com, mu_p = host["com"], host["mu_p"]
+    qs, th = config.quasistatic, config.thresholds
     points = support_points(scene, qs.uniform_n)
     n_steps = int(np.ceil(float(np.max(travel)) / qs.step)) + 1
     frames = tuple(int(f) for f in np.unique(np.linspace(0, n_steps - 1, n_frames).round()))
