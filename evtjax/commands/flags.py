@@ -10,7 +10,8 @@ import math
 from pathlib import Path
 
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.sim.config import MU_G, MU_P
+from evtjax.sim.config import LIMIT_SURFACES, MU_G, MU_P, PushConfig, QuasistaticConfig
+from evtjax.sim.scene import PRESSURE_MODELS
 
 # Ranges of the command line's numbers (README, "Commands"); the studies' fields use the same.
 FRICTION_RANGE = (0.0, 5.0)  # (lo, hi]: a friction coefficient
@@ -237,15 +238,12 @@ def add_estimate_flags(p) -> None:
         "--pushes", type=count("pushes", 1, 64), default=8, help="most pushes (T of Alg. 1), 1-64"
     )
     p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
+    add_engine_flags(p, ("mujoco", "mjx", "quasistatic", "mvt"))
     p.add_argument(
-        "--engine",
-        choices=("mujoco", "mjx", "mvt"),
-        default=None,
-        help="push outcomes: native MuJoCo, MJX, or the MVT itself (no simulation); "
-        "default: the fastest simulator on this machine",
-    )
-    p.add_argument(
-        "--pressure", choices=("pads", "corners"), default="pads", help="ground pressure model"
+        "--pressure",
+        choices=PRESSURE_MODELS,
+        default="pads",
+        help="ground pressure model ('uniform': the quasi-static engine only)",
     )
     p.add_argument("--speed-mm-s", type=speed_mm_s, default=50.0, help="push speed, [1, 1000] mm/s")
     p.add_argument(
@@ -285,3 +283,26 @@ def true_com(spec, com_mm, blocks: str | None, flag: str = "--blocks", default: 
     if name is None:
         return np.zeros(2), None
     return spec.mass_properties(name).com_xy, name
+
+
+def add_engine_flags(p, engines: tuple[str, ...]) -> None:
+    """--engine (the push outcomes' source) and --limit-surface (the quasi-static engine's)."""
+    p.add_argument(
+        "--engine",
+        choices=engines,
+        default=None,
+        help="push outcomes: native MuJoCo, MJX, the quasi-static engine"
+        + (", or the MVT itself (no simulation)" if "mvt" in engines else "")
+        + "; default: the fastest simulator on this machine",
+    )
+    p.add_argument(
+        "--limit-surface",
+        choices=LIMIT_SURFACES,
+        default="exact",
+        help="the quasi-static engine's limit surface (default exact, from the supports)",
+    )
+
+
+def engine_push_config(args):
+    """The sim.config.PushConfig the engine flags ask for."""
+    return PushConfig(quasistatic=QuasistaticConfig(limit_surface=args.limit_surface))

@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 
 from evtjax.commands.flags import (
+    add_engine_flags,
     angle_deg,
     distance_mm,
+    engine_push_config,
     friction,
     point_mm,
     print_json,
@@ -14,6 +16,7 @@ from evtjax.commands.flags import (
     true_com,
 )
 from evtjax.sim.config import MU_G, MU_P
+from evtjax.sim.scene import PRESSURE_MODELS
 
 
 def add(sub) -> None:
@@ -54,15 +57,11 @@ def add(sub) -> None:
     )
     p.add_argument(
         "--pressure",
-        choices=("corners", "pads"),
+        choices=PRESSURE_MODELS,
         default="pads",
-        help="ground pressure model (default pads)",
+        help="ground pressure model (default pads; 'uniform': the quasi-static engine only)",
     )
-    p.add_argument(
-        "--engine",
-        choices=("mjx", "mujoco"),
-        help="physics engine (default: mujoco on CPU, mjx on an accelerator)",
-    )
+    add_engine_flags(p, ("mujoco", "mjx", "quasistatic"))
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
     p.set_defaults(run=run)
 
@@ -97,10 +96,11 @@ def run(args) -> None:
     )
     pushes = finger_pushes(contact[None], direction[None], distance=args.distance_mm * 1e-3)
     engine = args.engine or default_engine()
-    out = push(scene, params, pushes, engine=engine)
+    out = push(scene, params, pushes, engine=engine, config=engine_push_config(args))
     row = {
         "object": spec.name,
         "engine": engine,
+        "limit_surface": args.limit_surface if engine == "quasistatic" else None,
         "pressure": args.pressure,
         "contact_mm": [round(float(v) * 1e3, 3) for v in np.asarray(out.contact)[0]],
         "direction_deg": round(math.degrees(math.atan2(*np.asarray(out.direction)[0][::-1])), 3),

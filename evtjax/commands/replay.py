@@ -8,9 +8,11 @@ from pathlib import Path
 
 from evtjax.commands.flags import (
     FRICTION_RANGE,
+    add_engine_flags,
     count,
     d_e_mm,
     delta_deg,
+    engine_push_config,
     number,
     print_json,
     readable_file,
@@ -65,6 +67,7 @@ def add(sub) -> None:
         help="simulate up to N non-corner pushes per file on a grid of pressure models "
         "and frictions (default 100; 0 skips the simulation)",
     )
+    add_engine_flags(p, ("mujoco", "mjx", "quasistatic"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -94,7 +97,12 @@ def run(args) -> None:
     if args.sim_sample:
         from evtjax.replay.sim_to_real import sim_to_real_report
 
-        report["sim_to_real"] = sim_to_real_report(args.paths, n_per_file=args.sim_sample)
+        report["sim_to_real"] = sim_to_real_report(
+            args.paths,
+            n_per_file=args.sim_sample,
+            engine=args.engine,
+            config=engine_push_config(args),
+        )
     if args.json:
         print_json(report)
     else:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evtjax import region
-from evtjax.commands.flags import true_com
+from evtjax.commands.flags import engine_push_config, true_com
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.estimate import baselines
 from evtjax.estimate.algorithm1 import (
@@ -189,7 +189,14 @@ def run_single_estimate(args) -> SingleEstimate:
     else:
         scene = build_scene(spec, SceneConfig(pressure=args.pressure))
         params = trial_params(args, spec, config_name, coms)
-        push_fn = physics_push_fn(scene, params, config.distance, config.theta_pt, args.engine)
+        push_fn = physics_push_fn(
+            scene,
+            params,
+            config.distance,
+            config.theta_pt,
+            args.engine,
+            config=engine_push_config(args),
+        )
 
     key_qp = jax.random.fold_in(key_pushes, 1)
     qp_config = baselines.QPConfig(pushes=args.pushes, d_e=config.d_e, theta_e=config.theta_e)
@@ -252,7 +259,13 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     params = trial_params(args, spec, blocks, com)
     engine = default_engine() if args.engine in (None, "mvt") else args.engine
     result = execute_plans(
-        scene, params, [plan], asynchrony=args.asynchrony_mm * 1e-3, engine=engine, config=config
+        scene,
+        params,
+        [plan],
+        asynchrony=args.asynchrony_mm * 1e-3,
+        engine=engine,
+        config=config,
+        quasistatic=engine_push_config(args).quasistatic,
     )
     summary = {
         "object": spec.name,

@@ -39,8 +39,11 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
     return push
 
 
-def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str | None) -> PushFn:
-    """Pushes simulated on `scene` with per-trial true parameters `params` ((B,) PushParams)."""
+def physics_push_fn(
+    scene, params, distance: float, theta_pt: float, engine: str | None, config=None
+) -> PushFn:
+    """Pushes simulated on `scene` with per-trial true parameters `params` ((B,) PushParams);
+    config: the sim.config.PushConfig (default PushConfig())."""
     boundary = geometry.Outline(scene.outline)
     alpha = np.arctan(np.asarray(params.mu_p, dtype=float))
     com = np.asarray(params.com, dtype=float)
@@ -49,7 +52,7 @@ def physics_push_fn(scene, params, distance: float, theta_pt: float, engine: str
         pushes = finger_pushes(
             contact, direction, distance=distance, contact_offset=offset, direction_error=turn
         )
-        out = push(scene, params, pushes, engine=engine)
+        out = push(scene, params, pushes, engine=engine, config=config)
         dtheta = np.asarray(out.dtheta, dtype=float)
         sense = np.asarray(voting.observed_sense(jnp.asarray(dtheta), theta_pt))
         actual = np.asarray(out.contact, dtype=float)

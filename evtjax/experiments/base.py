@@ -18,12 +18,22 @@ import numpy as np
 from evtjax.errors import input_error
 from evtjax.objects import ObjectSpec, reaches_second_contact, sample_in_convex_polygon
 from evtjax.schema import Field, Study
-from evtjax.sim.engines import ENGINES
-from evtjax.sim.push import make_params
-from evtjax.sim.scene import SceneConfig, build_scene
+from evtjax.sim.config import LIMIT_SURFACES, PushConfig, QuasistaticConfig
+from evtjax.sim.push import ENGINES, make_params
+from evtjax.sim.scene import PRESSURE_MODELS, SceneConfig, build_scene
 
 
 def validate_block_objects(study: Study, library) -> None:
+    if study.values["physics.pressure"] == "uniform" and study.values["physics.engine"] in (
+        "mujoco",
+        "mjx",
+    ):
+        raise input_error(
+            study.path,
+            "physics.pressure",
+            "'pads' or 'corners' with a MuJoCo engine ('uniform' is the quasi-static engine's)",
+            "uniform",
+        )
     if study.values["true.com"] == "blocks":
         for i, name in enumerate(study.objects):
             if not library[name].configs:
@@ -64,7 +74,13 @@ def physics_fields(
             choices=engines,
         ),
         "physics.pressure": Field(
-            "choice", "pads", "ground pressure model", choices=("pads", "corners")
+            "choice", "pads", "ground pressure model", choices=PRESSURE_MODELS
+        ),
+        "physics.limit_surface": Field(
+            "choice",
+            "exact",
+            "the quasi-static engine's limit surface: from the supports, or its ellipsoid",
+            choices=LIMIT_SURFACES,
         ),
         "physics.speed_mm_s": Field("dist", 50.0, "finger speed", lo=1.0, hi=500.0),
         "physics.distance_mm": Field("number", distance_mm, "push length", lo=1.0, hi=300.0),
@@ -101,6 +117,11 @@ ERROR_FIELDS = {
 
 def engine_choices() -> tuple[str, ...]:
     return ("mujoco", "mvt", *[e for e in ENGINES if e != "mujoco"])
+
+
+def push_config(values: Mapping) -> PushConfig:
+    """How a study's pushes run besides the trial quantities (the quasi-static engine's surface)."""
+    return PushConfig(quasistatic=QuasistaticConfig(limit_surface=values["physics.limit_surface"]))
 
 
 _SCENES: dict = {}

@@ -24,6 +24,7 @@ from evtjax.experiments.base import (
     deg,
     engine_choices,
     physics_fields,
+    push_config,
     sample_coms,
     trial_physics_params,
 )
@@ -112,6 +113,7 @@ def trial_push_fn(
         v["physics.distance_mm"] * 1e-3,
         math.radians(v["assumed.theta_pt_deg"]),
         v["physics.engine"],
+        config=push_config(v),
     )
 
 

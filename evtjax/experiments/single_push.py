@@ -18,6 +18,7 @@ from evtjax.experiments.base import (
     deg,
     engine_choices,
     physics_fields,
+    push_config,
     sample_coms,
     sample_contacts,
     trial_physics_params,
@@ -240,7 +241,9 @@ def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
         contact_offset=d.offset,
         direction_error=d.direction_error,
     )
-    outcome = sim_push(scene, physics_params, pushes, engine=v["physics.engine"])
+    outcome = sim_push(
+        scene, physics_params, pushes, engine=v["physics.engine"], config=push_config(v)
+    )
     actual_contact = np.asarray(outcome.contact, dtype=float)
     actual_direction = np.asarray(outcome.direction, dtype=float)
     dtheta = np.asarray(outcome.dtheta, dtype=float)

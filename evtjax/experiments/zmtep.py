@@ -17,6 +17,7 @@ from evtjax.estimate.contacts import outline_contacts
 from evtjax.experiments.base import (
     cached_scene,
     physics_fields,
+    push_config,
     sample_coms,
     trial_physics_params,
 )
@@ -144,4 +145,5 @@ def execute_planned(study, spec, params, com, config, plans, index, tconfig):
         asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
         engine=v["physics.engine"],
         config=tconfig,
+        quasistatic=push_config(v).quasistatic,
     )

@@ -37,6 +37,7 @@ def simulate_real(
     mu_p: tuple[float, ...] = SIM_MU_P,
     mu_g: tuple[float, ...] = SIM_MU_G,
     engine: str | None = None,
+    config=None,
 ) -> dict:
     """The pushes `index` of a file simulated from the canonical pose with their measured contact,
     direction, speed and travel, CoM at the centroid, for every (mu_p, mu_g) of the grid.
@@ -68,7 +69,7 @@ def simulate_real(
         speed=tile(speed),
     )
     pushes = finger_pushes(tile(contact), tile(direction), distance=tile(distance))
-    out = push(scene, params, pushes, engine=engine)
+    out = push(scene, params, pushes, engine=engine, config=config)
     shape = (len(grid), k)
     return {
         "grid": grid,
@@ -81,12 +82,17 @@ def simulate_real(
 
 
 def sim_to_real_report(
-    paths: list[str | Path], n_per_file: int = 100, seed: int = 0, engine: str | None = None
+    paths: list[str | Path],
+    n_per_file: int = 100,
+    seed: int = 0,
+    engine: str | None = None,
+    config=None,
 ) -> dict:
     """Part 3: per pressure model and (mu_p, mu_g), the error of the simulated dtheta (deg) and
     displacement (mm) against the real pushes (median, 90th percentile, over a subsample of
     `n_per_file` non-corner pushes per file drawn with numpy seed `seed`), and the best fit (the
-    smallest median |dtheta error|; the displacement error breaks ties)."""
+    smallest median |dtheta error|; the displacement error breaks ties). engine and config
+    (a sim.config.PushConfig) choose the physics."""
     if n_per_file < 1:
         raise input_error("replay", "sim_sample", "a count >= 1", n_per_file)
     key = np.random.default_rng(seed)
@@ -100,7 +106,8 @@ def sim_to_real_report(
     rows = []
     for pressure in SIM_PRESSURES:
         runs = [
-            simulate_real(f, i, pressure, engine=engine) for f, i in zip(files, picks, strict=True)
+            simulate_real(f, i, pressure, engine=engine, config=config)
+            for f, i in zip(files, picks, strict=True)
         ]
         for g, (mu_p, mu_g) in enumerate(runs[0]["grid"]):
             dth = np.concatenate([r["dtheta"][g] - r["dtheta_real"] for r in runs])

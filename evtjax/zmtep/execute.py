@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from evtjax import geometry
-from evtjax.types import PushParams
+from evtjax.sim.config import PushConfig, QuasistaticConfig
+from evtjax.sim.push import push_jaw
+from evtjax.types import JawPush, PushParams
 from evtjax.zmtep.planner import Plan, TranslateConfig
 
 
@@ -52,18 +54,16 @@ def execute_plans(
     asynchrony=0.0,
     engine: str | None = None,
     config: TranslateConfig = TranslateConfig(),
+    quasistatic: QuasistaticConfig | None = None,
 ) -> TranslationResult:
     """Runs B plans with the two-finger pusher, batched over trials push by push; the second
     push starts where the first left the object. The fingers start `config.approach` behind
     their contacts along n_d and move together at each trial's `params.speed`.
 
     asynchrony: () or (B,) m, how much later finger 1 touches than finger 0 (the failure mode
-    of Sec. VII). engine: "mujoco" or "mjx" (default sim.engines.default_engine()).
+    of Sec. VII). engine: "mujoco", "mjx" or "quasistatic" (default
+    sim.engines.default_engine()); quasistatic: that engine's configuration.
     """
-    from evtjax.sim.config import PushConfig
-    from evtjax.sim.push import push_jaw
-    from evtjax.types import JawPush
-
     batch = len(plans)
     asynchrony = np.broadcast_to(np.asarray(asynchrony, dtype=float), (batch,))
     pose = np.zeros((batch, 3))
@@ -71,7 +71,7 @@ def execute_plans(
     rel_t, rel_r, async_, touched = nan2(), nan2(), nan2(), np.zeros((batch, 2, 2), bool)
     broken = np.zeros(batch, bool)
     n_pushes = np.array([len(p.pushes) for p in plans])
-    push_config = PushConfig(gap=config.approach)
+    push_config = PushConfig(gap=config.approach, quasistatic=quasistatic or QuasistaticConfig())
     for k in range(int(n_pushes.max())):
         index = np.flatnonzero(n_pushes > k)
         steps = [plans[i].pushes[k] for i in index]
