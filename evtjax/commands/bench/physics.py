@@ -1,9 +1,10 @@
-"""Pushes per second: MJX at several batch sizes against native MuJoCo (mujoco.rollout) on all cores.
+"""Pushes per second: MJX and the quasi-static engine against native MuJoCo (mujoco.rollout), all cores.
 
 Both engines run the same scene, solver settings and pushes (line offsets spread over +-15 mm, CoM
 at the centroid), one call per engine and batch size; compiles happen ahead of time inside that
 call and are reported as compile_s, apart from the run time the rates use (for native MuJoCo the
-compile is the outcome reduction's). `--study` prints the timestep and iteration study
+compile is the outcome reduction's). The quasi-static engine runs the same kind of pushes at
+--quasistatic-batches with each limit surface ("quasistatic": exact, "quasistatic_ellipsoid"). `--study` prints the timestep and iteration study
 (sim.solver_study) instead.
 """
 
@@ -12,6 +13,9 @@ from __future__ import annotations
 import os
 import sys
 import time
+
+# What the bench times: the two MuJoCo engines, then the quasi-static one with each surface.
+ENGINE_RUNS = ("mujoco", "mjx", "quasistatic", "quasistatic_ellipsoid")
 
 
 def add_arguments(parser) -> None:
@@ -36,6 +40,12 @@ def add_arguments(parser) -> None:
         type=count("native batch size", 1, 8192),
         default=256,
         help="native batch, 1-8192 (256)",
+    )
+    parser.add_argument(
+        "--quasistatic-batches",
+        type=count_list("quasi-static batch sizes", 1, 65536),
+        default=[4096],
+        help="quasi-static engine batch sizes, each 1-65536 (default 4096), both limit surfaces",
     )
     parser.add_argument(
         "--study", action="store_true", help="print the timestep/iteration study table instead"
@@ -71,6 +81,8 @@ def run(args) -> None:
     pushes_per_s, compile_s, broken = _measure(spec, scene, args)
     best_mjx = max(pushes_per_s["mjx"].values())
     best_native = max(pushes_per_s["mujoco"].values())
+    best_qs = max(pushes_per_s["quasistatic"].values())
+    best_qs_ellipsoid = max(pushes_per_s["quasistatic_ellipsoid"].values())
     steps = rollout_steps(scene, args.speed_mm_s * 1e-3, args.distance_mm * 1e-3)
     payload = {
         "object": spec.name,
@@ -84,6 +96,10 @@ def run(args) -> None:
         "pushes_per_s": pushes_per_s,
         "compile_s": compile_s,
         "ratio_mjx_best_vs_native": best_mjx / best_native,
+        "quasistatic_pushes_per_s": best_qs,
+        "ratio_quasistatic_vs_native": best_qs / best_native,
+        "quasistatic_ellipsoid_pushes_per_s": best_qs_ellipsoid,
+        "ratio_quasistatic_ellipsoid_vs_native": best_qs_ellipsoid / best_native,
         "broken": broken,
         "default_engine": default_engine(),
     }
@@ -94,12 +110,14 @@ def run(args) -> None:
         f"{spec.name}, {args.pressure}, {args.speed_mm_s:g} mm/s, {steps} steps per push, "
         f"devices {payload['devices']}"
     )
-    print(f"{'engine':<8}{'batch':>7}{'pushes/s':>11}{'compile s':>11}")
-    for engine in ("mujoco", "mjx"):
+    print(f"{'engine':<22}{'batch':>7}{'pushes/s':>11}{'compile s':>11}")
+    for engine in ENGINE_RUNS:
         for b, rate in pushes_per_s[engine].items():
-            print(f"{engine:<8}{b:>7}{rate:>11.1f}{compile_s[engine][b]:>11.1f}")
+            print(f"{engine:<22}{b:>7}{rate:>11.1f}{compile_s[engine][b]:>11.1f}")
     print(
-        f"best MJX / native: {payload['ratio_mjx_best_vs_native']:.2f}; broken rollouts: "
+        f"best / native: MJX {payload['ratio_mjx_best_vs_native']:.2f}, quasi-static "
+        f"{payload['ratio_quasistatic_vs_native']:.1f} (exact), "
+        f"{payload['ratio_quasistatic_ellipsoid_vs_native']:.1f} (ellipsoid); broken rollouts: "
         f"{broken}; default engine here: {payload['default_engine']}"
     )
 
@@ -132,11 +150,12 @@ def _measure(spec, scene, args) -> tuple[dict, dict, int]:
     MuJoCo at --native-batch, MJX at each of --mjx-batches), and the broken rollouts in all."""
     import numpy as np
 
-    pushes_per_s: dict = {"mjx": {}, "mujoco": {}}
-    compile_s: dict = {"mjx": {}, "mujoco": {}}
+    pushes_per_s: dict = {e: {} for e in ENGINE_RUNS}
+    compile_s: dict = {e: {} for e in ENGINE_RUNS}
     broken = 0
     runs = [("mujoco", args.native_batch)]
     runs += [("mjx", b) for b in args.mjx_batches]
+    runs += [(e, b) for e in ENGINE_RUNS[2:] for b in args.quasistatic_batches]
     for engine, n in runs:
         run_s, compiled, out = _timed(scene, engine, *_batch(spec, scene, n, args))
         pushes_per_s[engine][str(n)] = n / run_s
@@ -159,16 +178,20 @@ def _batch(spec, scene, n: int, args):
     return params, pushes
 
 
-def _timed(scene, engine: str, params, pushes):
-    """One call: wall time minus the ahead-of-time compiles it triggered, and its outcome."""
+def _timed(scene, run: str, params, pushes):
+    """One call: wall time minus the ahead-of-time compiles it triggered, and its outcome.
+    run: an ENGINE_RUNS name (the engine, and for the quasi-static one its limit surface)."""
     import numpy as np
 
     from evtjax.sim.compiled import COMPILE_SECONDS
+    from evtjax.sim.config import PushConfig, QuasistaticConfig
     from evtjax.sim.push import push
 
+    engine, _, surface = run.partition("_")
+    config = PushConfig(quasistatic=QuasistaticConfig(limit_surface=surface or "exact"))
     COMPILE_SECONDS.clear()
     t0 = time.perf_counter()
-    out = push(scene, params, pushes, engine=engine)
+    out = push(scene, params, pushes, engine=engine, config=config)
     np.asarray(out.dtheta)
     total = time.perf_counter() - t0
     compiled = sum(COMPILE_SECONDS.values())
