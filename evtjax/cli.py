@@ -12,11 +12,27 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 
-from evtjax.commands import COMMANDS
-from evtjax.errors import EvtjaxError
+
+def _use_all_host_cores() -> None:
+    # XLA on a CPU runs about one core per device. Batches that split over the devices (MJX
+    # rollouts, the quasi-static engine) use every core only when XLA makes one device per core,
+    # which it does only when asked before JAX starts; the commands below import JAX.
+    if "jax" not in sys.modules and "xla_force_host_platform_device_count" not in os.environ.get(
+        "XLA_FLAGS", ""
+    ):
+        flags = os.environ.get("XLA_FLAGS", "")
+        count = os.cpu_count() or 1
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+
+
+_use_all_host_cores()
+
+from evtjax.commands import COMMANDS  # noqa: E402 - after XLA is told the device count
+from evtjax.errors import EvtjaxError  # noqa: E402
 
 
 class CommandLineError(Exception):

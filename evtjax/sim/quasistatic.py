@@ -900,7 +900,8 @@ def run_jaw(scene, host, pose0, start, direction, offsets, travel, n_frames, con
 def _on_all_devices(name, fn, static, args, batched):
     """fn(*args, **static) compiled once per signature, the arguments at positions `batched`
     (B, ...) split over all local devices (on a CPU, its cores where the command asked XLA
-    for one device each), the batch padded to a multiple of the device count by repeating
+    for one device each) by shard_map, so each device runs its own scan and its own
+    batch-level conditions; the batch padded to a multiple of the device count by repeating
     its last trial."""
     devices = jax.local_devices()
     batch = int(args[batched[0]].shape[0])
@@ -909,11 +910,17 @@ def _on_all_devices(name, fn, static, args, batched):
     padded = len(devices) * -(-batch // len(devices))
     idx = np.minimum(np.arange(padded), batch - 1)
     mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    placed = tuple(
-        jax.device_put(a[idx], split) if i in batched else jax.device_put(a, whole)
+    split, whole = jax.sharding.PartitionSpec("batch"), jax.sharding.PartitionSpec()
+    specs = tuple(
+        jax.tree_util.tree_map(lambda _, s=split if i in batched else whole: s, a)
         for i, a in enumerate(args)
     )
-    out = compiled_call(_EXECUTABLES, name, fn, static, placed)
+    placed = tuple(a[idx] if i in batched else a for i, a in enumerate(args))
+
+    def sharded(*a, **kw):
+        return jax.shard_map(
+            functools.partial(fn, **kw), mesh=mesh, in_specs=specs, out_specs=split, check_vma=False
+        )(*a)
+
+    out = compiled_call(_EXECUTABLES, name + "_sharded", sharded, static, placed)
     return {k: v[:batch] for k, v in out.items()}

@@ -11,7 +11,6 @@ compile is the outcome reduction's). The quasi-static engine runs the same kind 
 from __future__ import annotations
 
 import os
-import sys
 import time
 
 # What the bench times: the two MuJoCo engines, then the quasi-static one with each surface.
@@ -52,19 +51,7 @@ def add_arguments(parser) -> None:
     )
 
 
-def _use_all_host_cores() -> None:
-    # XLA on CPU runs about one core per device; two host devices doubled MJX throughput in the
-    # probe. Only possible before JAX starts, and only for this process.
-    if "jax" not in sys.modules and "xla_force_host_platform_device_count" not in os.environ.get(
-        "XLA_FLAGS", ""
-    ):
-        flags = os.environ.get("XLA_FLAGS", "")
-        count = os.cpu_count() or 1
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
-
-
 def run(args) -> None:
-    _use_all_host_cores()
     if args.study:
         _print_solver_study(args.json)
         return
