@@ -70,13 +70,14 @@ def engine_agreement(
     seed: int = 0,
     max_angle_deg: float = 40.0,
     pressure: str = "pads",
-    limit_surfaces: tuple[str, ...] = LIMIT_SURFACES,
     progress_fn=None,
 ) -> dict:
-    """Runs the same pushes on native MuJoCo and the quasi-static engine and compares them.
-    Returns {"pushes": N, "per_object": {...}, limit_surface: summary} (see `_compare`)."""
+    """Runs the same pushes on native MuJoCo and the quasi-static engine with each limit
+    surface and compares them. Returns {"pushes": N, "exact": ..., "ellipsoid": ...} (native
+    against each surface), "ellipsoid_vs_exact" (the approximation against the exact surface)
+    and "per_object" (the same per object); each a `_compare` summary."""
     key = jax.random.PRNGKey(seed)
-    rows = {ls: [] for ls in limit_surfaces}
+    pairs = {"exact": [], "ellipsoid": [], "ellipsoid_vs_exact": []}
     per_object = {}
     for i, name in enumerate(objects):
         spec = get_object(name)
@@ -86,59 +87,62 @@ def engine_agreement(
         )
         params = make_params(spec, n_per_object, com=pushes.com, mu_p=pushes.mu_p)
         fp = finger_pushes(pushes.contact, pushes.direction)
-        native = push(scene, params, fp, engine="mujoco")
         vote = mvt_senses(pushes)
-        per_object[name] = {}
-        for ls in limit_surfaces:
+        out = {"native": push(scene, params, fp, engine="mujoco")}
+        for ls in LIMIT_SURFACES:
             config = PushConfig(quasistatic=QuasistaticConfig(limit_surface=ls))
-            qs = push(scene, params, fp, engine="quasistatic", config=config)
-            pair = _pair(native, qs, vote)
-            rows[ls].append(pair)
-            per_object[name][ls] = _compare(pair)
+            out[ls] = push(scene, params, fp, engine="quasistatic", config=config)
+        these = {
+            "exact": _pair(out["native"], out["exact"], vote),
+            "ellipsoid": _pair(out["native"], out["ellipsoid"], vote),
+            "ellipsoid_vs_exact": _pair(out["exact"], out["ellipsoid"], vote),
+        }
+        per_object[name] = {k: _compare(v) for k, v in these.items()}
+        for k, v in these.items():
+            pairs[k].append(v)
         if progress_fn is not None:
             progress_fn(i + 1, len(objects), name)
-    out = {"pushes": n_per_object * len(objects), "per_object": per_object}
-    for ls in limit_surfaces:
-        merged = {k: np.concatenate([r[k] for r in rows[ls]]) for k in rows[ls][0]}
-        out[ls] = _compare(merged)
-    return out
+    summary = {"pushes": n_per_object * len(objects), "per_object": per_object}
+    for k, rows in pairs.items():
+        summary[k] = _compare({f: np.concatenate([r[f] for r in rows]) for f in rows[0]})
+    return summary
 
 
-def _pair(native, qs, vote) -> dict:
+def _pair(a, b, vote) -> dict:
+    """Two engines' outcomes of the same pushes (a: the reference), and the MVT's senses."""
     return dict(
-        native_dtheta=np.degrees(np.asarray(native.dtheta, dtype=float)),
-        qs_dtheta=np.degrees(np.asarray(qs.dtheta, dtype=float)),
-        native_sense=np.asarray(native.initial_sense),
-        qs_sense=np.asarray(qs.initial_sense),
-        broken=np.asarray(native.broken) | np.asarray(qs.broken),
-        native_broken=np.asarray(native.broken),
-        qs_broken=np.asarray(qs.broken),
+        a_dtheta=np.degrees(np.asarray(a.dtheta, dtype=float)),
+        b_dtheta=np.degrees(np.asarray(b.dtheta, dtype=float)),
+        a_sense=np.asarray(a.initial_sense),
+        b_sense=np.asarray(b.initial_sense),
+        a_broken=np.asarray(a.broken),
+        b_broken=np.asarray(b.broken),
         vote=vote,
     )
 
 
 def _compare(p: dict) -> dict:
-    """Agreement of two engines' outcomes over the pushes neither broke: initial sense and the
+    """Agreement of engine b with engine a over the pushes neither broke: initial sense and the
     sign of dtheta (where both turned at least SENSE_MIN_DEG), |dtheta difference| median and
     90th percentile (deg), and among the pushes whose initial senses differ, how many of each
     engine's senses equal the MVT's."""
-    ok = ~p["broken"]
-    sense_differs = ok & (p["native_sense"] != p["qs_sense"])
-    turned = ok & (np.abs(p["native_dtheta"]) >= SENSE_MIN_DEG)
-    turned &= np.abs(p["qs_dtheta"]) >= SENSE_MIN_DEG
-    diff = np.abs(p["native_dtheta"] - p["qs_dtheta"])[ok]
+    ok = ~(p["a_broken"] | p["b_broken"])
+    differ = ok & (p["a_sense"] != p["b_sense"])
+    turned = (
+        ok & (np.abs(p["a_dtheta"]) >= SENSE_MIN_DEG) & (np.abs(p["b_dtheta"]) >= SENSE_MIN_DEG)
+    )
+    diff = np.abs(p["a_dtheta"] - p["b_dtheta"])[ok]
+    same_sign = np.sign(p["a_dtheta"]) == np.sign(p["b_dtheta"])
     return {
         "compared": int(ok.sum()),
-        "native_broken": int(p["native_broken"].sum()),
-        "quasistatic_broken": int(p["qs_broken"].sum()),
-        "sense_agree": int((ok & ~sense_differs).sum()),
+        "a_broken": int(p["a_broken"].sum()),
+        "b_broken": int(p["b_broken"].sum()),
+        "sense_agree": int((ok & ~differ).sum()),
         "dtheta_sign_compared": int(turned.sum()),
-        "dtheta_sign_agree": int(
-            (turned & (np.sign(p["native_dtheta"]) == np.sign(p["qs_dtheta"]))).sum()
-        ),
+        "dtheta_sign_agree": int((turned & same_sign).sum()),
         "dtheta_diff_deg_median": float(np.median(diff)) if diff.size else math.nan,
         "dtheta_diff_deg_p90": float(np.percentile(diff, 90)) if diff.size else math.nan,
-        "sense_disagree": int(sense_differs.sum()),
-        "disagree_native_with_mvt": int((sense_differs & (p["native_sense"] == p["vote"])).sum()),
-        "disagree_quasistatic_with_mvt": int((sense_differs & (p["qs_sense"] == p["vote"])).sum()),
+        "sense_disagree": int(differ.sum()),
+        "disagree_a_with_mvt": int((differ & (p["a_sense"] == p["vote"])).sum()),
+        "disagree_b_with_mvt": int((differ & (p["b_sense"] == p["vote"])).sum()),
     }

@@ -51,23 +51,25 @@ def run(args) -> None:
     if args.json:
         print(json.dumps(out))
         return
-    print(f"engine agreement, native MuJoCo vs quasi-static, {out['pushes']} pushes (pads)")
+    print(f"engine agreement on the same {out['pushes']} pushes (pads)")
     print(
-        "  limit surface  compared  sense agree  dtheta sign agree  |ddtheta| deg med/p90  "
-        "senses differ: MVT with native / quasi-static"
+        "  a vs b                    compared  sense agree       dtheta sign agree  "
+        "|a-b dtheta| deg med/p90  senses differ: MVT sides with a / b"
     )
-    for ls in ("exact", "ellipsoid"):
-        r = out[ls]
+    rows = {
+        "native vs exact": out["exact"],
+        "native vs ellipsoid": out["ellipsoid"],
+        "exact vs ellipsoid": out["ellipsoid_vs_exact"],
+    }
+    for label, r in rows.items():
         print(
-            f"  {ls:<13} {r['compared']:>9}  {r['sense_agree']:>5} "
-            f"({100 * r['sense_agree'] / max(r['compared'], 1):5.1f}%)  "
+            f"  {label:<24} {r['compared']:>9}  {r['sense_agree']:>5} "
+            f"({100 * r['sense_agree'] / max(r['compared'], 1):5.1f}%)     "
             f"{r['dtheta_sign_agree']:>5}/{r['dtheta_sign_compared']:<5}      "
-            f"{r['dtheta_diff_deg_median']:6.2f} / {r['dtheta_diff_deg_p90']:6.2f}       "
-            f"{r['sense_disagree']:>4}: {r['disagree_native_with_mvt']} / "
-            f"{r['disagree_quasistatic_with_mvt']}"
+            f"{r['dtheta_diff_deg_median']:6.2f} / {r['dtheta_diff_deg_p90']:6.2f}          "
+            f"{r['sense_disagree']:>4}: {r['disagree_a_with_mvt']} / {r['disagree_b_with_mvt']}"
         )
     print(
-        f"  broken: native {out['exact']['native_broken']}, "
-        f"quasi-static {out['exact']['quasistatic_broken']} (exact), "
-        f"{out['ellipsoid']['quasistatic_broken']} (ellipsoid)"
+        f"  broken: native {out['exact']['a_broken']}, quasi-static exact "
+        f"{out['exact']['b_broken']}, ellipsoid {out['ellipsoid']['b_broken']}"
     )
