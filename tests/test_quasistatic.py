@@ -1,0 +1,785 @@
+"""The quasi-static engine (sim.quasistatic) against references written here with numpy/scipy:
+the MVT on first twists and on rollouts, sticking and sliding twists on dense support grids
+(disc, rectangle) against an exact numeric quasi-static solution, where sliding starts, the
+least-norm support loads, convergence in the step size, extreme frictions and CoMs at the rim,
+and no recompiles. Tests marked xfail(strict=True) record engine faults these references found;
+their reasons give the failing cases."""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import shapely
+from scipy import optimize
+from shapely.geometry import Polygon
+
+from evtjax import geometry
+from evtjax.objects import PAPER_OBJECTS, get_object
+from evtjax.sim import quasistatic
+from evtjax.sim.compiled import TRACE_COUNTS
+from evtjax.sim.config import PushConfig, QuasistaticConfig
+from evtjax.sim.push import finger_pushes, make_params, push
+from evtjax.sim.scene import SceneConfig, build_scene
+from evtjax.voting import mvt_vote
+
+SEED = 13  # every draw below comes from np.random.default_rng([SEED, <test>, <object>])
+LIMIT_SURFACES = ("exact", "ellipsoid")
+
+# Random pushes (the issue's): contacts uniform in arc length on the outline, directions within
+# PUSH_HALF_ANGLE of the inward normal (inside and outside every friction cone drawn), mu_p
+# uniform in MU_RANGE, CoMs uniform in the pads' hull shrunk by COM_INSET (loads exist there).
+PUSH_HALF_ANGLE = math.radians(80.0)
+MU_RANGE = (0.05, 1.5)
+COM_INSET = 1e-3  # m
+
+# MVT on first twists: 1000 pushes per object = 1e4 per limit surface (the issue's N). Below
+# MVT_MIN_ARM the smoothing of the exact surface (1e-3 of the slider's size, ~0.1 mm) and float32
+# may decide the sign. Measured: 9909 decided per surface; ellipsoid 9909 agree, exact 9908 (the
+# l-shape's one miss is COLD_STICK_FAULT).
+MVT_PUSHES = 1000
+MVT_MIN_ARM = 0.5e-3  # m
+
+# Rollouts: a convex polygon, a curved object and a concave one; every batch of an object has the
+# same shape, so each (object, step) compiles once.
+ROLLOUT_OBJECTS = ("rectangle", "ellipse", "l-shape")
+ROLLOUT_BATCH = 200
+ROLLOUT_DISTANCE = 20e-3  # m of finger travel after contact
+STEP = QuasistaticConfig().step  # 1 mm, the default
+# The initial sense is read over the first 2 mm at 0.05 deg: with an arm of 2 mm a slow turn
+# can stay under that (measured: one push at 2.06 mm read 0), so the check starts at 3 mm.
+ROLLOUT_MIN_ARM = 3e-3  # m
+# The issue: halving the step changes dtheta by under this. Measured max from 1 mm to 0.5 mm:
+# 1.61 (rectangle), 0.13 (ellipse), 7.2 (l-shape) deg, medians 0.001-0.002 (STEP_FAULT).
+STEP_TOL_DEG = 0.05
+# A push through the CoM inside the cone: its only moment is float32 round-off (in the loads'
+# centre of pressure, ~1e-6 m), grown where the CoM is close to the contact (measured along the
+# normal: 0.011, 0.008, 0.027 deg; the worst a CoM 2 mm from the contact; the batched and a
+# single rollout of one push differ by 0.01 deg). The issue's accuracy, STEP_TOL_DEG, bounds it.
+TRANSLATE_TOL_DEG = 0.05
+TRANSLATE_DISP_TOL = 0.05e-3  # m, displacement minus distance x direction (measured 0.03 mm)
+EXTREME_MU = (0.0, 1e-3, 5.0)
+RIM_DISTANCE = (1e-5, 1e-3)  # m inside the support hull, log-uniform
+
+# Sticking and sliding on dense support grids, equal loads (CoM at the grid's mean).
+DISC_RADIUS = 50e-3  # m
+DISC_SPACING = 2.5e-3  # m, 1249 supports
+RECT_HALF = (40e-3, 25e-3)  # m
+RECT_SPACING = 2e-3  # m, 1000 supports
+# Unit twists [v, omega L] (L: the supports' radius about their mean). Measured: sticking 0.015
+# (disc) and 0.040 (rectangle) deg; sliding 0.048 and 0.84 deg, the latter from the cold start's
+# two Newton iterations (0.02 deg with newton_iterations=10).
+TWIST_TOL_DEG = 1.0
+STICK_MARGIN = 0.02  # mu = tan(beta) (1 +- this) must stick / slide
+MIN_TAN_BETA = 0.05  # cases with a smaller sticking force angle are left out of the flip test
+MU_STICK = 10.0  # a cone wide enough for every sticking case here
+
+# Support loads against the reference: float32 (the engine) against float64. Measured: 2e-4 at
+# CoMs 1 mm inside the hull; 4.6e-5, 2.2e-5, 6.3e-5 over LOADS_CASES' draws.
+LOADS_TOL = 5e-4
+EQUAL_LOADS_TOL = 1e-5  # |w S - 1| at the supports' mean
+LOADS_CASES = (("rectangle", "pads"), ("c-ring", "pads"), ("crescent", "uniform"))
+LOADS_COMS = 40
+
+
+# ---------------------------------------------------------------------------------------------
+# References (float64, numpy/scipy; none of the engine's helpers)
+
+
+def _cross(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _rotate(v, angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+
+def _wrench(r, w, xi):
+    """(3,) [fx, fy, moment about the CoM] that keeps twist xi = [vx, vy, omega] (at the CoM)
+    going on supports r (S, 2) (relative to the CoM) with loads w (S,): sum_i w_i v_i / |v_i|, in
+    units of mu_g m g."""
+    v = np.stack([xi[0] - xi[2] * r[:, 1], xi[1] + xi[2] * r[:, 0]], -1)
+    u = v / np.linalg.norm(v, axis=1, keepdims=True)
+    return np.array([w @ u[:, 0], w @ u[:, 1], w @ _cross(r, u)])
+
+
+def _stick_reference(r, w, c, u):
+    """The sticking twist (3,) at the CoM and its contact force (2,): the contact point c moves
+    with the finger's velocity u, xi = (u, 0) + omega (c_y, -c_x, 1), and the ground's wrench has
+    no moment about c (the finger applies a pure force there); the moment is monotone in omega,
+    so a root finder on a wide bracket finds it."""
+    size = np.max(np.linalg.norm(r, axis=1))
+
+    def line(omega):
+        return np.array([u[0] + omega * c[1], u[1] - omega * c[0], omega])
+
+    def about_c(omega):
+        wr = _wrench(r, w, line(omega))
+        return wr[2] - _cross(c, wr[:2])
+
+    omega = optimize.brentq(about_c, -1e3 / size, 1e3 / size, xtol=1e-12 / size, rtol=1e-15)
+    xi = line(omega)
+    return xi, _wrench(r, w, xi)[:2]
+
+
+def _slide_reference(r, w, c, n, u, e):
+    """The sliding twist (3,) at the CoM for a contact force along e (2,) at c: its ground wrench
+    is parallel to e's wrench w_e, i.e. the least dissipation sum_i w_i |v_i| on the plane
+    w_e . xi = 1 (scaled by the supports' size), then scaled so the contact point's normal speed
+    is the finger's."""
+    size = np.max(np.linalg.norm(r, axis=1))
+    rs = r / size
+    w_e = np.array([e[0], e[1], _cross(c, e) / size])
+    origin = w_e / (w_e @ w_e)
+    basis = np.linalg.svd(w_e[None])[2][1:].T  # (3, 2), orthonormal, orthogonal to w_e
+
+    def power(z):
+        xi = origin + basis @ z
+        v = np.stack([xi[0] - xi[2] * rs[:, 1], xi[1] + xi[2] * rs[:, 0]], -1)
+        return w @ np.linalg.norm(v, axis=1), basis.T @ _wrench(rs, w, xi)
+
+    z = optimize.minimize(power, np.zeros(2), jac=True, method="BFGS", options=dict(gtol=1e-12)).x
+    xi = origin + basis @ z
+    xi = np.array([xi[0], xi[1], xi[2] / size])
+    v_c = np.array([xi[0] - xi[2] * c[1], xi[1] + xi[2] * c[0]])
+    return xi * (n @ u) / (n @ v_c)
+
+
+def _at_com(xi_o, com):
+    """Body twists of O (..., 3) [v of O's origin, omega] → twists at the CoM com (..., 2)."""
+    omega = xi_o[..., 2]
+    return np.stack(
+        [xi_o[..., 0] - omega * com[..., 1], xi_o[..., 1] + omega * com[..., 0], omega], -1
+    )
+
+
+def _twist_angle_deg(a, b, size):
+    """Angle between two twists (3,) with the moment scaled by size."""
+    ua, ub = (np.array([x[0], x[1], x[2] * size]) for x in (a, b))
+    cos = ua @ ub / np.linalg.norm(ua) / np.linalg.norm(ub)
+    return math.degrees(math.acos(np.clip(cos, -1.0, 1.0)))
+
+
+def _least_norm_loads(points, com):
+    """(S,) the least-norm loads w >= 0 with sum w = 1 and sum w p = com: scipy's NNLS on the
+    balance equations weighted by 1e4 stacked over the identity (a penalty that finds the active
+    set), then the equality-constrained least-norm solution on that set (the KKT system), kept
+    where it is feasible."""
+    size = np.max(np.linalg.norm(points - com, axis=1))
+    a = np.vstack([np.ones(len(points)), (points - com).T / size])
+    b = np.array([1.0, 0.0, 0.0])
+    penalty = 1e4
+    w, _ = optimize.nnls(
+        np.vstack([penalty * a, np.eye(len(points))]),
+        np.concatenate([penalty * b, np.zeros(len(points))]),
+        maxiter=50 * len(points),
+    )
+    active = w > 1e-9
+    y = np.linalg.solve(a[:, active] @ a[:, active].T, b)
+    polished = np.zeros_like(w)
+    polished[active] = a[:, active].T @ y
+    feasible = np.all(polished >= 0) and np.all(a[:, ~active].T @ y <= 1e-9)
+    return polished if feasible else w
+
+
+def _mvt_reference(contact, normal, direction, com, mu):
+    """(N,) the MVT's sense (majority of the two cone edges and the push ray) and (N,) m the
+    distance of the CoM from the deciding ray's line (the middle ray)."""
+    alpha = np.arctan(mu)
+    rays = [_rotate(normal, alpha), direction, _rotate(normal, -alpha)]
+    votes = sum(np.sign(_cross(contact - com, ray)) for ray in rays)
+    offset = np.arctan2(_cross(normal, direction), np.sum(normal * direction, -1))
+    deciding = _rotate(normal, np.clip(offset, -alpha, alpha))
+    return np.sign(votes), np.abs(_cross(contact - com, deciding))
+
+
+# ---------------------------------------------------------------------------------------------
+# Draws
+
+
+@functools.cache
+def _scene(name, pressure="pads"):
+    spec = get_object(name)
+    return spec, build_scene(spec, SceneConfig(pressure=pressure))
+
+
+def _in_polygon(polygon, n, rng):
+    """(n, 2) points uniform in a shapely polygon (rejection from its bounding box)."""
+    lo, hi = np.array(polygon.bounds[:2]), np.array(polygon.bounds[2:])
+    found = np.zeros((0, 2))
+    while len(found) < n:
+        p = lo + rng.random((4 * n, 2)) * (hi - lo)
+        found = np.vstack([found, p[shapely.contains_xy(polygon, p[:, 0], p[:, 1])]])
+    return found[:n]
+
+
+def _coms(scene, n, rng):
+    """(n, 2) m CoMs uniform in the pads' hull shrunk by COM_INSET."""
+    return _in_polygon(Polygon(scene.pads).convex_hull.buffer(-COM_INSET), n, rng)
+
+
+def _near_hull(points, n, rng):
+    """(n, 2) m points RIM_DISTANCE (log-uniform) inside the convex hull of points (P, 2), and
+    those distances (n,)."""
+    hull = Polygon(points).convex_hull
+    depth = np.exp(rng.uniform(*np.log(RIM_DISTANCE), n))
+    rings = [hull.buffer(-d).exterior for d in depth]
+    where = rng.random(n)
+    near = [
+        ring.interpolate(t, normalized=True).coords[0] for ring, t in zip(rings, where, strict=True)
+    ]
+    return np.array(near), depth
+
+
+def _random_pushes(scene, n, rng):
+    """Contacts (n, 2) uniform on the outline, inward normals (n, 2), directions (n, 2) within
+    PUSH_HALF_ANGLE of them, mu_p (n,) uniform in MU_RANGE."""
+    outline = geometry.Outline(scene.outline)
+    contact, normal, _ = outline.at(rng.random(n) * outline.perimeter)
+    direction = _rotate(normal, rng.uniform(-PUSH_HALF_ANGLE, PUSH_HALF_ANGLE, n))
+    return contact, normal, direction, rng.uniform(*MU_RANGE, n)
+
+
+def _clear_approach(scene, contact, normal, direction):
+    """(n,) bool: the finger reaches `contact` along `direction` without touching the outline
+    anywhere else first (its centre path keeps a finger radius away), so the first contact is
+    the drawn one."""
+    r = scene.config.finger_radius
+    touch = contact - r * normal
+    start = touch - PushConfig().gap * direction
+    paths = shapely.linestrings(np.stack([start, touch], 1))
+    return shapely.distance(Polygon(scene.outline), paths) >= r - 1e-7
+
+
+def _clear_pushes(scene, n, rng):
+    """n random pushes (as _random_pushes) with a clear approach."""
+    kept = [np.zeros((0, 2))] * 3 + [np.zeros(0)]
+    while len(kept[0]) < n:
+        draw = _random_pushes(scene, 2 * n, rng)
+        ok = _clear_approach(scene, *draw[:3])
+        kept = [np.concatenate([k, d[ok]]) for k, d in zip(kept, draw, strict=True)]
+    return [k[:n] for k in kept]
+
+
+def _rollout(name, com, mu, contact, direction, step=STEP):
+    """PushOutcome of B quasi-static pushes of ROLLOUT_DISTANCE on the object's pads scene."""
+    spec, scene = _scene(name)
+    params = make_params(spec, len(com), com=com, mu_p=mu)
+    pushes = finger_pushes(contact, direction, distance=ROLLOUT_DISTANCE)
+    config = PushConfig(quasistatic=QuasistaticConfig(step=step))
+    return push(scene, params, pushes, engine="quasistatic", config=config)
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. The MVT
+
+
+@functools.cache
+def _mvt_draw(name):
+    k = PAPER_OBJECTS.index(name)
+    rng = np.random.default_rng([SEED, 1, k])
+    _, scene = _scene(name)
+    return _coms(scene, MVT_PUSHES, rng), *_random_pushes(scene, MVT_PUSHES, rng)
+
+
+_vote = jax.jit(jax.vmap(mvt_vote))
+
+
+# Engine faults found by these draws (tests that fail because of the engine, not the reference).
+COLD_STICK_FAULT = (
+    "engine: l-shape push #643 (CoM (18.91, 40.76) mm, contact (-6.67, 13.31) mm, normal (-1, "
+    "0), direction (-0.9965, -0.0833), mu 1.172): the first step's sticking solve (newton_iterations=2 from the ellipsoid's guess) is "
+    "not converged, so the motion cone test reads tan(beta) 1.28 > mu 1.17 where the converged "
+    "force has 0.79 (it sticks), and the sliding twist on the wrong edge turns CCW (omega +52 "
+    "rad/m) against the MVT's CW (arm 25 mm); newton_iterations=10 gives the reference's -18.54"
+)
+MVT_CASES = [
+    pytest.param(
+        name,
+        surface,
+        marks=[pytest.mark.xfail(strict=True, reason=COLD_STICK_FAULT)]
+        if (name, surface) == ("l-shape", "exact")
+        else [],
+        id=f"{name}-{surface}",
+    )
+    for name in PAPER_OBJECTS
+    for surface in LIMIT_SURFACES
+]
+
+
+@pytest.mark.parametrize("name, surface", MVT_CASES)
+def test_first_twist_turns_as_the_mvt_votes(name, surface):
+    """The sign of omega in the first step equals mvt_vote wherever the moment arm exceeds
+    MVT_MIN_ARM: pushes inside and outside the cone, CoMs ahead of and (concave objects) behind
+    the contact."""
+    spec, scene = _scene(name)
+    com, contact, normal, direction, mu = _mvt_draw(name)
+    xi, sticks = quasistatic.first_twist(
+        scene, com, contact, normal, direction, mu, QuasistaticConfig(limit_surface=surface)
+    )
+    vote = np.asarray(
+        _vote(*(jnp.asarray(x) for x in (np.arctan(mu), normal, contact, direction, com)))
+    )
+    sense, arm = _mvt_reference(contact, normal, direction, com, mu)
+    decided = arm > MVT_MIN_ARM
+    np.testing.assert_array_equal(vote[decided], sense[decided])  # the vote, two ways
+    inside = np.abs(np.arctan2(_cross(normal, direction), np.sum(normal * direction, 1)))
+    inside = inside < np.arctan(mu)
+    behind = np.sum((com - contact) * normal, 1) < 0
+    assert inside[decided].sum() > 100 and (~inside[decided]).sum() > 100
+    assert not spec.convex or not behind.any()
+    assert spec.convex or behind[decided].sum() > 50
+    wrong = np.flatnonzero(decided & (np.sign(xi[:, 2]) != vote))
+    assert np.all(np.isfinite(xi)) and wrong.size == 0, [
+        dict(com=com[i], contact=contact[i], normal=normal[i], direction=direction[i], mu=mu[i])
+        for i in wrong[:3]
+    ]
+    print(name, surface, "decided", decided.sum(), "agree", decided.sum() - wrong.size)
+
+
+# The same fault where the sticking twist turns about a loaded support (a kink of the exact
+# surface): drawn by an earlier version of the draws above, kept as a fixed case.
+KINK_CASE = dict(
+    name="t-shape",
+    com=[0.019146974468032346, -0.06253862309631449],
+    contact=[-0.02, -0.024641968231673875],
+    normal=[1.0, 0.0],
+    direction=[0.7700323918273447, 0.6380047927223264],
+    mu=1.360056693646473,
+)
+KINK_FAULT = (
+    "engine: the sticking twist here turns about a loaded pad (a kink of the exact surface); "
+    "the sticking solve's step search (lengths 1, 0.5, 0.125 of a Newton step capped at 0.5) "
+    "overshoots the kink and stops 0.037 short of it for any newton_iterations (2 or 100), with "
+    "a moment of -0.2 about the contact and a force on the wrong side of the cone, so it slides "
+    "on the wrong edge: omega +1.7e10 rad/m at 2 iterations (+123 at 30) where the MVT says CW "
+    "(arm 54 mm) and the consistent sliding twist has omega -16.0 rad/m"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=KINK_FAULT)
+def test_first_twist_at_a_support_kink():
+    """A push whose sticking twist turns about a loaded support: the engine's twist turns as
+    the MVT votes and is the sliding twist whose slip agrees with its friction edge."""
+    _, scene = _scene(KINK_CASE["name"])
+    com, contact, normal, direction = (
+        np.asarray(KINK_CASE[k], float) for k in ("com", "contact", "normal", "direction")
+    )
+    mu = KINK_CASE["mu"]
+    batch = [np.tile(x, (MVT_PUSHES, 1)) for x in (com, contact, normal, direction)]
+    xi, _ = quasistatic.first_twist(  # the MVT test's batch size: no new compile
+        scene, *batch, np.full(MVT_PUSHES, mu), QuasistaticConfig()
+    )
+    sense, _ = _mvt_reference(contact, normal, direction, com, mu)
+    r, c, t = scene.pads - com, contact - com, geometry.left_normal(normal)
+    w = _least_norm_loads(scene.pads, com)
+    consistent = []
+    for side in (1.0, -1.0):
+        e = normal + side * mu * t
+        xs = _slide_reference(r, w, c, normal, direction, e / np.linalg.norm(e))
+        v_c = np.array([xs[0] - xs[2] * c[1], xs[1] + xs[2] * c[0]])
+        if side * ((direction - v_c) @ t) > 0:  # the finger slips the way its friction points
+            consistent.append(xs)
+    assert len(consistent) == 1
+    size = np.max(np.linalg.norm(r, axis=1))
+    error = _twist_angle_deg(_at_com(xi[0], com), consistent[0], size)
+    assert np.sign(xi[0, 2]) == sense and error < TWIST_TOL_DEG, (xi[0], consistent[0], error)
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. Closed-form and numeric cases: dense support grids
+
+
+def _grid_disc():
+    """Supports on a DISC_SPACING grid inside a disc centred off O's origin, and pushes at its
+    rim: three contact angles, push angles from 0 (through the centre) to 75 deg."""
+    centre = np.array([30e-3, -10e-3])
+    g = np.arange(-DISC_RADIUS, DISC_RADIUS + 1e-9, DISC_SPACING)
+    points = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    points = centre + points[np.linalg.norm(points, axis=1) <= DISC_RADIUS]
+    cases = []
+    for phi in np.radians([-90.0, 30.0, 200.0]):
+        out = np.array([math.cos(phi), math.sin(phi)])
+        for gamma in np.radians([0.0, 10.0, -25.0, 40.0, -60.0, 75.0]):
+            cases.append((centre + DISC_RADIUS * out, -out, _rotate(-out, gamma)))
+    return points, cases
+
+
+def _grid_rectangle():
+    """Supports at the centres of RECT_SPACING cells of a rectangle centred off O's origin, and
+    pushes on its bottom and right edges, offset from the centre line and oblique."""
+    centre = np.array([5e-3, 8e-3])
+    hx, hy = RECT_HALF
+    gx = np.arange(-hx + RECT_SPACING / 2, hx, RECT_SPACING)
+    gy = np.arange(-hy + RECT_SPACING / 2, hy, RECT_SPACING)
+    points = centre + np.stack(np.meshgrid(gx, gy), -1).reshape(-1, 2)
+    cases = []
+    up, left = np.array([0.0, 1.0]), np.array([-1.0, 0.0])
+    for x in (-30e-3, -10e-3, 0.0, 20e-3):
+        for gamma in np.radians([0.0, 20.0, -35.0, 50.0]):
+            cases.append((centre + [x, -hy], up, _rotate(up, gamma)))
+    for y in (-15e-3, 10e-3):
+        for gamma in np.radians([0.0, -20.0, 45.0]):
+            cases.append((centre + [hx, y], left, _rotate(left, gamma)))
+    return points, cases
+
+
+@pytest.mark.parametrize("grid", [_grid_disc, _grid_rectangle], ids=["disc", "rectangle"])
+def test_sticking_and_sliding_on_a_dense_grid(grid):
+    """Exact surface, equal loads. Sticking (wide cone): the twist is the reference's within
+    TWIST_TOL_DEG. mu = tan(beta) (1 +- STICK_MARGIN), beta the reference's sticking force angle:
+    sticks above, slides below. mu = tan(beta) / 2 and 0: the sliding twist is the reference's."""
+    points, cases = grid()
+    contact, normal, direction = (np.array(x) for x in zip(*cases, strict=True))
+    k = len(cases)
+    com = points.mean(0)
+    r, w = points - com, np.full(len(points), 1.0 / len(points))
+    size = np.max(np.linalg.norm(r, axis=1))
+    tangent = geometry.left_normal(normal)
+    stick, force = zip(
+        *(_stick_reference(r, w, c - com, u) for c, u in zip(contact, direction, strict=True)),
+        strict=True,
+    )
+    force = np.array(force)
+    fn, ft = np.sum(force * normal, 1), np.sum(force * tangent, 1)
+    assert np.all(fn > 0)
+    tan_beta = np.abs(ft) / fn
+    mus = [
+        np.full(k, MU_STICK),
+        tan_beta * (1 + STICK_MARGIN),
+        tan_beta * (1 - STICK_MARGIN),
+        tan_beta / 2,
+        np.zeros(k),
+    ]
+    xi, sticks = quasistatic._twist_on(  # one call, one compile
+        points,
+        np.tile(com, (5 * k, 1)),
+        np.tile(contact, (5, 1)),
+        np.tile(normal, (5, 1)),
+        np.tile(direction, (5, 1)),
+        np.concatenate(mus),
+        QuasistaticConfig(),
+    )
+    xi, sticks = _at_com(xi, com).reshape(5, k, 3), sticks.reshape(5, k)
+    assert np.all(sticks[0]) and np.all(tan_beta * 1.5 < MU_STICK)
+    stick_error = [_twist_angle_deg(a, b, size) for a, b in zip(xi[0], stick, strict=True)]
+    flip = tan_beta >= MIN_TAN_BETA
+    assert flip.sum() >= 8
+    assert np.all(sticks[1][flip]) and not np.any(sticks[2][flip])
+    slide_error = []
+    for block in (3, 4):
+        assert not np.any(sticks[block][flip])
+        for i in np.flatnonzero(flip):
+            side = np.sign(ft[i])
+            e = normal[i] + side * mus[block][i] * tangent[i]
+            xs = _slide_reference(
+                r, w, contact[i] - com, normal[i], direction[i], e / np.linalg.norm(e)
+            )
+            c = contact[i] - com
+            v_c = np.array([xs[0] - xs[2] * c[1], xs[1] + xs[2] * c[0]])
+            assert (
+                block == 4 or side * ((direction[i] - v_c) @ tangent[i]) > 0
+            )  # reference slips its way
+            slide_error.append(_twist_angle_deg(xi[block, i], xs, size))
+    print(grid.__name__, len(points), "supports,", k, "cases,", flip.sum(), "flip/slide cases")
+    print("stick max deg", max(stick_error), "slide max deg", max(slide_error))
+    assert max(stick_error) < TWIST_TOL_DEG and max(slide_error) < TWIST_TOL_DEG
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Support loads
+
+
+_loads = jax.jit(jax.vmap(quasistatic.support_loads, in_axes=(None, 0)))
+
+
+def _support_points(name, pressure):
+    _, scene = _scene(name, pressure)
+    return quasistatic.support_points(scene, QuasistaticConfig().uniform_n)
+
+
+def _check_loads(points, com):
+    """Engine loads (float32) against the reference at CoMs (N, 2); the largest difference."""
+    got = np.asarray(_loads(jnp.asarray(points, jnp.float32), jnp.asarray(com, jnp.float32)))
+    want = np.array([_least_norm_loads(points, c) for c in com])
+    # The reference balances (a self-check): sum 1, centre of pressure at the CoM, w >= 0.
+    np.testing.assert_allclose(want.sum(1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(want @ points, com, atol=1e-9)
+    assert want.min() >= 0
+    return got, np.abs(got - want).max(1)
+
+
+@pytest.mark.parametrize("name, pressure", LOADS_CASES)
+def test_support_loads_against_least_norm_reference(name, pressure):
+    """Least-norm non-negative loads with the centre of pressure at the CoM: equal at the
+    supports' mean, and the reference's at CoMs COM_INSET or more inside the supports' hull."""
+    points = _support_points(name, pressure)
+    rng = np.random.default_rng([SEED, 3, LOADS_CASES.index((name, pressure))])
+    hull = Polygon(points).convex_hull
+    com = np.vstack([points.mean(0), _in_polygon(hull.buffer(-COM_INSET), LOADS_COMS - 1, rng)])
+    got, error = _check_loads(points, com)
+    print(name, pressure, len(points), "max load error", error.max())
+    assert np.abs(got[0] * len(points) - 1).max() < EQUAL_LOADS_TOL
+    assert error.max() < LOADS_TOL
+
+
+RIM_LOADS_FAULT = (
+    "engine: support_loads' 40 semismooth Newton iterations do not converge for CoMs within "
+    "about 0.2 mm of a hull with many rim supports: load errors up to 0.28 (c-ring pads) and 0.19 "
+    "(crescent uniform), centres of pressure 0.2-0.27 mm off the CoM (a rollout then reads "
+    "broken: load_residual > 1e-3 x size); 100 iterations reach 0.2 mm but not 0.05 mm"
+)
+RIM_LOADS_CASES = [
+    pytest.param(
+        *case,
+        marks=[pytest.mark.xfail(strict=True, reason=RIM_LOADS_FAULT)]
+        if case[0] != "rectangle"
+        else [],
+    )
+    for case in LOADS_CASES
+]
+
+
+@pytest.mark.parametrize("name, pressure", RIM_LOADS_CASES)
+def test_support_loads_near_the_rim(name, pressure):
+    """The same within RIM_DISTANCE of the supports' hull (the loads concentrate on the rim)."""
+    points = _support_points(name, pressure)
+    rng = np.random.default_rng([SEED, 4, LOADS_CASES.index((name, pressure))])
+    com, depth = _near_hull(points, LOADS_COMS, rng)
+    got, error = _check_loads(points, com)
+    residual = np.linalg.norm(got @ points - com, axis=1)
+    worst = int(np.argmax(error))
+    print(name, pressure, "max load error", error.max(), "max CoP error m", residual.max())
+    assert error.max() < LOADS_TOL, dict(
+        com=com[worst], depth=depth[worst], error=error[worst], cop_error=residual[worst]
+    )
+
+
+HULL_CORNER_COM = (-0.058131401, 0.038368168)  # m, rectangle, 1.04 mm inside the pads' hull
+HULL_CORNER_FAULT = (
+    "engine: support_loads leaves the centre of pressure 0.34 mm off this CoM (load error 0.031, "
+    "sum of loads 1.0013): rollouts with it read broken (drawn by the oblique translation test)"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=HULL_CORNER_FAULT)
+def test_support_loads_at_a_hull_corner():
+    """A CoM just over COM_INSET inside the rectangle pads' hull, near its corner."""
+    points = _support_points("rectangle", "pads")
+    com = np.tile(HULL_CORNER_COM, (LOADS_COMS, 1))  # the batch size compiled above
+    _, error = _check_loads(points, com)
+    assert error.max() < LOADS_TOL, error.max()
+
+
+# ---------------------------------------------------------------------------------------------
+# 4-5. Rollouts: the MVT's initial sense, translation, step convergence, extremes, recompiles
+
+
+@pytest.fixture(scope="module")
+def random_rollouts():
+    return _random_rollouts()
+
+
+def _random_rollouts():
+    """Per rollout object: ROLLOUT_BATCH random pushes with a clear approach, their outcomes at
+    STEP and STEP / 2, and how many traces the first batch took."""
+    runs = {}
+    for k, name in enumerate(ROLLOUT_OBJECTS):
+        _, scene = _scene(name)
+        rng = np.random.default_rng([SEED, 5, k])
+        com = _coms(scene, ROLLOUT_BATCH, rng)
+        contact, normal, direction, mu = _clear_pushes(scene, ROLLOUT_BATCH, rng)
+        before = TRACE_COUNTS["quasistatic_finger"]
+        coarse = _rollout(name, com, mu, contact, direction)
+        traced = TRACE_COUNTS["quasistatic_finger"] - before
+        fine = _rollout(name, com, mu, contact, direction, step=STEP / 2)
+        runs[name] = dict(
+            com=com,
+            contact=contact,
+            normal=normal,
+            direction=direction,
+            mu=mu,
+            coarse=coarse,
+            fine=fine,
+            traced=traced,
+        )
+    return runs
+
+
+def test_rollout_initial_sense_is_the_mvt_vote(random_rollouts):
+    """Over the first 2 mm after contact the slider turns as mvt_vote says wherever the arm
+    exceeds ROLLOUT_MIN_ARM."""
+    for name, run in random_rollouts.items():
+        _, arm = _mvt_reference(
+            run["contact"], run["normal"], run["direction"], run["com"], run["mu"]
+        )
+        vote = np.asarray(
+            _vote(
+                jnp.asarray(np.arctan(run["mu"])),
+                *(jnp.asarray(run[k]) for k in ("normal", "contact", "direction", "com")),
+            )
+        )
+        out = run["coarse"]
+        decided = (arm > ROLLOUT_MIN_ARM) & np.asarray(out.touched)
+        agree = np.asarray(out.initial_sense)[decided] == vote[decided]
+        print(name, "decided", decided.sum(), "agree", agree.sum())
+        assert decided.sum() > 0.8 * ROLLOUT_BATCH and np.all(agree), name
+
+
+STEP_FAULT = (
+    "engine: halving the step from 1 mm changes dtheta by up to 1.61 deg (rectangle), 0.13 deg "
+    "(ellipse) and 7.2 deg (l-shape) over 20 mm pushes (medians 0.001-0.002 deg; 2, 4 and 5 of "
+    "200 over 0.05 deg). Rectangle #154 (CoM (-37.4, -37.2) mm, contact (-60, 6.1) mm, push 53 "
+    "deg off the normal, mu 1.03, sliding): the sliding twist's centre of rotation sits 0.3 mm "
+    "from the corner pad that carries 57% of the load and, at 1 mm steps, stays there until 18 "
+    "mm of travel where at 0.5 mm it leaves at 14 mm: -19.43 deg against -17.82 (-17.83 at "
+    "0.25 and 0.125 mm). L #147: -29.24 / -22.04 / -20.19 / -20.17 deg at 1 / 0.5 / 0.25 / "
+    "0.125 mm; newton_iterations=10 gives -23.80 at 1 mm"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=STEP_FAULT)
+def test_step_halving_changes_dtheta_little(random_rollouts):
+    """Halving QuasistaticConfig.step changes dtheta by under STEP_TOL_DEG."""
+    worst_cases = []
+    for name, run in random_rollouts.items():
+        coarse, fine = (np.degrees(np.asarray(run[k].dtheta)) for k in ("coarse", "fine"))
+        change = np.abs(coarse - fine)
+        worst = int(np.argmax(change))
+        print(name, "max change deg", change.max(), "median", np.median(change))
+        worst_cases.append(
+            dict(
+                name=name,
+                index=worst,
+                change_deg=change[worst],
+                **{k: run[k][worst] for k in ("com", "contact", "direction", "mu")},
+            )
+        )
+    assert all(case["change_deg"] < STEP_TOL_DEG for case in worst_cases), worst_cases
+
+
+def _through_com(scene, n, rng, oblique):
+    """n pushes whose line runs through the CoM, along the normal or (oblique) within 0.8 alpha
+    of it, with a clear approach; the CoM uniform on the line's chord of the pads' hull shrunk
+    by COM_INSET."""
+    inner = Polygon(scene.pads).convex_hull.buffer(-COM_INSET)
+    outline = geometry.Outline(scene.outline)
+    rows = []
+    while len(rows) < n:
+        contact, normal, _ = outline.at(rng.random(n) * outline.perimeter)
+        mu = rng.uniform(*MU_RANGE, n)
+        turn = 0.8 * np.arctan(mu) * rng.uniform(-1, 1, n) if oblique else np.zeros(n)
+        direction = _rotate(normal, turn)
+        ok = _clear_approach(scene, contact, normal, direction)
+        lines = shapely.linestrings(np.stack([contact, contact + direction], 1))
+        chords = shapely.intersection(lines, inner)
+        for i in np.flatnonzero(ok & ~shapely.is_empty(chords)):
+            com = chords[i].interpolate(rng.random(), normalized=True).coords[0]
+            rows.append((com, mu[i], contact[i], direction[i]))
+    return [np.array(x) for x in zip(*rows[:n], strict=True)]
+
+
+CREEP_FAULT = (
+    "engine: a sticking contact creeps along the edge (the contact point is re-found as the "
+    "nearest outline point under the half-step overlap, which an oblique finger offsets along "
+    "the edge), so an oblique push through the CoM turns, by an error of second order in the "
+    "step: ellipse #93 (CoM (-66.5, -5.7) mm, contact (-68.7, -7.9) mm, mu 1.48) 0.977 / 0.226 / "
+    "0.055 deg at steps 1 / 0.5 / 0.25 mm, L #87 -0.944 / -0.220 / -0.055 deg (0 in the limit; "
+    "12, 9, 9 of 200 over 0.05 deg). Rectangle #103 turns 3.0 deg and reads broken: its CoM "
+    "(-58.13, 38.37) mm, 1.04 mm inside the pads' hull at a corner, gets loads whose centre of "
+    "pressure is 0.34 mm off (test_support_loads_at_a_hull_corner)"
+)
+
+
+@pytest.mark.parametrize(
+    "oblique",
+    [False, pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=CREEP_FAULT))],
+    ids=["along-normal", "oblique"],
+)
+def test_push_through_the_com_translates(random_rollouts, oblique):
+    """A push through the CoM inside the cone translates: |dtheta| under TRANSLATE_TOL_DEG and
+    the displacement is the distance along the push within TRANSLATE_DISP_TOL."""
+    results = {}
+    for k, name in enumerate(ROLLOUT_OBJECTS):
+        _, scene = _scene(name)
+        rng = np.random.default_rng([SEED, 6, k, int(oblique)])
+        com, mu, contact, direction = _through_com(scene, ROLLOUT_BATCH, rng, oblique)
+        out = _rollout(name, com, mu, contact, direction)
+        turn = np.abs(np.degrees(np.asarray(out.dtheta)))
+        off = np.linalg.norm(np.asarray(out.displacement) - ROLLOUT_DISTANCE * direction, axis=1)
+        whole = not np.any(np.asarray(out.broken)) and np.all(np.asarray(out.touched))
+        results[name] = (turn.max(), off.max(), whole)
+    print(results)
+    for name, (turn, off, whole) in results.items():
+        assert whole and turn < TRANSLATE_TOL_DEG and off < TRANSLATE_DISP_TOL, (name, turn, off)
+
+
+def _broken(name, com, mu, contact, direction):
+    """The indices of broken or non-finite rollouts, and whether all touched."""
+    out = _rollout(name, com, mu, contact, direction)
+    fields = (out.dtheta, out.displacement, out.slid, out.max_penetration)
+    finite = np.all([np.isfinite(np.asarray(f)).reshape(len(com), -1).all(1) for f in fields], 0)
+    return np.flatnonzero(np.asarray(out.broken) | ~finite), bool(np.all(np.asarray(out.touched)))
+
+
+SPIN_FAULT = (
+    "engine: where the twist per unit travel is huge (a frictionless finger on a slider that "
+    "pivots about a pad near its line: omega ~600 rad/m) the midpoint rule's Euler half step "
+    "turns the slider by ~1 rad, the midpoint state loses the contact, the step moves nothing "
+    "and the finger tunnels through (penetration 4.2 mm: broken). Rectangle, CoM (56.3, 34.8) "
+    "mm, contact (-60, 26.7) mm, direction (0.607, 0.794), mu 0.001"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=SPIN_FAULT)
+def test_extreme_frictions_no_nan_no_broken(random_rollouts):
+    """mu_p in EXTREME_MU (frictionless, nearly, and a wide cone) on random pushes: finite
+    outcomes, nothing broken."""
+    broken = {}
+    for k, name in enumerate(ROLLOUT_OBJECTS):
+        _, scene = _scene(name)
+        rng = np.random.default_rng([SEED, 7, k])
+        com = _coms(scene, ROLLOUT_BATCH, rng)
+        contact, _, direction, _ = _clear_pushes(scene, ROLLOUT_BATCH, rng)
+        mu = np.resize(EXTREME_MU, ROLLOUT_BATCH)
+        bad, touched = _broken(name, com, mu, contact, direction)
+        assert touched, name
+        broken[name] = [dict(com=com[i], contact=contact[i], mu=mu[i]) for i in bad]
+    print({name: len(b) for name, b in broken.items()})
+    assert not any(broken.values()), broken
+
+
+@pytest.mark.xfail(strict=True, reason=f"{RIM_LOADS_FAULT}; and {SPIN_FAULT}")
+def test_rim_coms_no_nan_no_broken(random_rollouts):
+    """CoMs RIM_DISTANCE inside the pads' hull, mu_p in EXTREME_MU for half the pushes and drawn
+    for the rest: finite outcomes, nothing broken."""
+    broken = {}
+    for k, name in enumerate(ROLLOUT_OBJECTS):
+        _, scene = _scene(name)
+        rng = np.random.default_rng([SEED, 8, k])
+        com, depth = _near_hull(scene.pads, ROLLOUT_BATCH, rng)
+        contact, _, direction, mu = _clear_pushes(scene, ROLLOUT_BATCH, rng)
+        mu[: ROLLOUT_BATCH // 2] = np.resize(EXTREME_MU, ROLLOUT_BATCH // 2)
+        bad, touched = _broken(name, com, mu, contact, direction)
+        assert touched, name
+        broken[name] = [dict(com=com[i], depth=depth[i], mu=mu[i]) for i in bad]
+    print({name: len(b) for name, b in broken.items()})
+    assert not any(broken.values()), broken
+
+
+def test_same_shape_batches_trace_once(random_rollouts):
+    """Each object's first batch traced the rollout once; further batches of that shape (new
+    CoMs, frictions and pushes) trace nothing and give new outcomes."""
+    assert all(run["traced"] == 1 for run in random_rollouts.values())
+    run = random_rollouts[ROLLOUT_OBJECTS[0]]
+    before = TRACE_COUNTS["quasistatic_finger"]
+    again = _rollout(ROLLOUT_OBJECTS[0], run["com"], run["mu"], run["contact"], run["direction"])
+    other = _rollout(
+        ROLLOUT_OBJECTS[0], run["com"][::-1], run["mu"], run["contact"], run["direction"]
+    )
+    assert TRACE_COUNTS["quasistatic_finger"] == before
+    np.testing.assert_array_equal(np.asarray(again.dtheta), np.asarray(run["coarse"].dtheta))
+    assert not np.array_equal(np.asarray(other.dtheta), np.asarray(run["coarse"].dtheta))
