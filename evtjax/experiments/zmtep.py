@@ -32,7 +32,9 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
     """The fields both ZMTEP experiments take; each passes its own true friction and push
     length."""
     return {
-        **physics_fields(("mujoco", "mjx"), mu_p=mu_p, com="blocks", distance_mm=distance_mm),
+        **physics_fields(
+            ("mujoco", "mjx", "quasistatic"), mu_p=mu_p, com="blocks", distance_mm=distance_mm
+        ),
         "region.radius_mm": Field(
             "number",
             5.0,

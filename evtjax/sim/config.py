@@ -61,7 +61,7 @@ class QuasistaticConfig:
     limit_surface: str = "exact"
     step: float = 5e-4
     smoothing: float = 1e-3
-    newton_iterations: int = 2
+    newton_iterations: int = 3
     uniform_n: int = 16
 
     def __post_init__(self):

@@ -65,7 +65,7 @@ def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
     return grid[[polygon.contains(Point(p)) for p in grid]]
 
 
-def support_loads(points: jax.Array, com: jax.Array, iterations: int = 40) -> jax.Array:
+def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> jax.Array:
     """(S,) load fractions w >= 0 with sum w = 1 and sum w p = com, of least norm: the dual
     (w = max(0, A^T y) for the three balance equations A w = b) solved by semismooth Newton with
     a four-candidate step search. points: (S, 2) m; com: (2,) m. Equal loads when the CoM is
@@ -183,8 +183,9 @@ def dissipation(slider: Slider, xi: jax.Array) -> jax.Array:
 
 
 # Newton step lengths tried per iteration; the one with the least dissipation is taken (0 keeps
-# the point, so an iteration never makes it worse).
-_STEP_LENGTHS = jnp.array([1.0, 0.5, 0.125, 0.0])
+# the point, so an iteration never makes it worse). The short ones matter beside a support's
+# kink, where a Newton step from the flat side overshoots it by far.
+_STEP_LENGTHS = jnp.array([1.0, 0.5, 0.25, 0.1, 0.03, 0.01, 0.0])
 
 
 def _minimize(slider, origin, basis, z, iterations):
@@ -356,10 +357,16 @@ def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: fl
     return points, normals, overlaps, arc, stretches, k
 
 
+_MAX_TURN = 0.05  # rad per move
+
+
 def _move(pose: jax.Array, xi_o: jax.Array, tau: jax.Array) -> jax.Array:
     """Pose (3,) [x, y, theta] after moving along the body twist xi_o (3,) [v_O in O, omega]
     (per unit travel) for a travel tau: the exponential map (a rotation about the centre of
-    rotation, exact for a constant twist)."""
+    rotation, exact for a constant twist). A move turns at most _MAX_TURN: a slider pivoting
+    next to a frictionless finger spins hundreds of rad per metre of travel, and one big turn
+    would carry its outline past the finger; the overlap left is closed at the next steps."""
+    tau = jnp.minimum(tau, _MAX_TURN / jnp.maximum(jnp.abs(xi_o[2]), 1e-9))
     phi = tau * xi_o[2]
     small = jnp.abs(phi) < 1e-6
     phi_safe = jnp.where(small, 1.0, phi)
@@ -376,15 +383,17 @@ def _to_body(xi: jax.Array, com: jax.Array, size: float) -> jax.Array:
     return jnp.array([xi[0] + omega * com[1], xi[1] - omega * com[0], omega])
 
 
-def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, *, radius, qs, th):
+def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, ahead, *, radius, qs, th):
     """The finger at world position finger_w (2,) moving along u_w (2,) against the slider at
-    pose (3,): its two nearest walls (scaled CoM frame: contacts (2, 2), normals (2, 2)),
-    overlaps (2,) m, approaches (2,) (normal speed per unit travel), whether the second wall
-    takes part, the finger velocity in O (2,), the nearest segment and the contact record."""
+    pose (3,): its two nearest walls (scaled CoM frame: contacts (2, 2), normals (2, 2)), their
+    overlaps (2,) m once the finger has moved `ahead` m further (to first order), approaches
+    (2,) (normal speed per unit travel), whether the second wall takes part, the finger
+    velocity in O (2,), the nearest segment and the contact record."""
     finger_o = geometry.rotate(finger_w - pose[:2], -pose[2])
     point, n, overlap, arc, stretches, k = _contact(outline, finger_o, k_prev, radius, th.touch_tol)
     v_p = geometry.rotate(u_w, -pose[2])
     approach = n @ v_p
+    overlap = overlap + ahead * approach
     # A second wall takes part when it overlaps about as deeply as the first. On a convex
     # stretch the next-nearest point (half a radius or more along the outline) sits at least
     # r/8 less deep, so it never does; in a concave corner both walls close in together.
@@ -452,7 +461,7 @@ def finger_rollout(
     sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs))(com)
     geometry_at = jax.vmap(
         functools.partial(_finger_geometry, outline, radius=radius, qs=qs, th=th),
-        in_axes=(0, None, 0, 0, 0, 0),
+        in_axes=(0, None, 0, 0, 0, 0, 0),
     )
     move = jax.vmap(_move)
     body = jax.vmap(_to_body, in_axes=(0, 0, None))
@@ -460,9 +469,9 @@ def finger_rollout(
     one = jax.vmap(functools.partial(_finger_solve, iterations=qs.newton_iterations, walls=1))
     two = jax.vmap(functools.partial(_finger_solve, iterations=qs.newton_iterations, walls=2))
 
-    def stage(pose, finger_w, warm):
+    def stage(pose, finger_w, warm, ahead):
         c, n, overlap, approach, second, v_p, k, record = geometry_at(
-            com, size, pose, finger_w, direction, warm["k"]
+            com, size, pose, finger_w, direction, warm["k"], ahead
         )
         args = (sliders, c, n, v_p, mu_p, dict(t=warm["t"], slide=warm["slide"]), second)
         xi, closing, solved, sticks = jax.lax.cond(
@@ -476,15 +485,19 @@ def finger_rollout(
         s0 = jnp.minimum(k * qs.step, travel)
         s = jnp.minimum((k + 1) * qs.step, travel)
         moving = (k + 1) * qs.step <= travel + 0.5 * qs.step
-        # The midpoint rule: the overlap at the step's middle is closed along the twist there
-        # (an Euler half step); the twist at that half-way state then moves the slider from
-        # `pose` over the whole step. A residual overlap is closed by the next step's first
-        # stage, so penetration never accumulates.
-        mid = start + (0.5 * (s0 + s))[:, None] * direction
+        # The midpoint rule. First an Euler half step: the contact where the finger is (the
+        # material point it touches, not one found after it has moved on, which would creep
+        # along the edge), closed along its twist by the overlap half a step further. Then the
+        # twist at that half-way state moves the slider from `pose` over the whole step. A
+        # residual overlap is closed by the next step's first stage, so penetration never
+        # accumulates.
         half = 0.5 * (s - s0)
-        xi1, overlap1, approach1, closing1, warm1, record = stage(pose, mid, warm)
+        xi1, overlap1, approach1, closing1, warm1, record = stage(
+            pose, start + s0[:, None] * direction, warm, half
+        )
         pose_half = move(pose, xi1, close(overlap1, closing1, 2 * qs.step))
-        xi2, _, _, closing2, warm2, _ = stage(pose_half, mid, warm1)
+        mid = start + (0.5 * (s0 + s))[:, None] * direction
+        xi2, _, _, closing2, warm2, _ = stage(pose_half, mid, warm1, jnp.zeros_like(half))
         reach = overlap1 + half[:, None] * jnp.maximum(approach1, 0.0)
         pose_new = move(pose, xi2, close(reach, closing2, 3 * qs.step))
         keep = overlap1[:, 0] > 0  # solutions carry over only while in contact
