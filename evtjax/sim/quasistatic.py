@@ -445,6 +445,13 @@ def _cold(k) -> dict:
     return dict(t=jnp.full((), jnp.nan), slide=jnp.full(3, jnp.nan), k=k)
 
 
+# Trials per group of `finger_rollout`: the two-wall solve runs for a whole group at the steps
+# where one of its trials needs it, so smaller groups run it less. On 5000 pushes on the U
+# (2 CPU devices): one group 596 pushes/s, groups of 512 956/s, of 128 2076/s, of 64 2386/s
+# (the ellipse, which never needs it: 1655-1871/s for all three).
+_GROUP = 64
+
+
 def finger_rollout(
     points, com, mu_p, start, direction, travel, segment, outline, *, size, radius, n_steps, qs, th
 ):
@@ -453,10 +460,30 @@ def finger_rollout(
     mu_p: (B,); start: (B, 2) m finger centre at t = 0; direction: (B, 2) unit; travel: (B,) m;
     segment: (B,) int32, the outline segment of the contact (where the search starts).
 
-    The steps run over the whole batch (scan outside, vmap inside), so that the two-wall
-    solve, which a finger in a concave corner needs, runs only at steps where some trial has
-    a second wall (a batch-level lax.cond)."""
+    Groups of _GROUP trials run one after another (lax.map); within a group the steps run over
+    all its trials (scan outside, vmap inside), so that the two-wall solve, which a finger in a
+    concave corner needs, runs only at steps where one of the group's trials has a second wall
+    (a group-level lax.cond)."""
     TRACE_COUNTS["quasistatic_finger"] += 1
+    batch = com.shape[0]
+    group = min(batch, _GROUP)
+    padded = group * -(-batch // group)
+    idx = jnp.minimum(jnp.arange(padded), batch - 1)
+    grouped = [
+        x[idx].reshape(padded // group, group, *x.shape[1:])
+        for x in (com, mu_p, start, direction, travel, segment)
+    ]
+    run = functools.partial(
+        _finger_group, points, outline, size=size, radius=radius, n_steps=n_steps, qs=qs, th=th
+    )
+    out = jax.lax.map(lambda g: run(*g), tuple(grouped))
+    return {k: v.reshape(padded, *v.shape[2:])[:batch] for k, v in out.items()}
+
+
+def _finger_group(
+    points, outline, com, mu_p, start, direction, travel, segment, *, size, radius, n_steps, qs, th
+):
+    """`finger_rollout` for one group of trials (the same arguments, batched)."""
     batch = com.shape[0]
     sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs))(com)
     geometry_at = jax.vmap(
