@@ -658,31 +658,9 @@ def run_finger(
     from host (numpy, as sim.push checks them), the finger's start (B, 2) m, direction (B, 2)
     and travel (B,) m in O. Compiled once per scene geometry, batch size, step count and
     configuration. Returns the PushOutcome fields the physics decides."""
-    com, mu_p = host["com"], host["mu_p"]
-    qs, th = config.quasistatic, config.thresholds
-    points = support_points(scene, qs.uniform_n)
     segment = geometry.nearest_segment(scene.outline, start)[0]
-    n_steps = int(np.ceil(float(np.max(travel)) / qs.step)) + 1
-    size = float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    args = (
-        f32(points),
-        f32(com),
-        f32(mu_p),
-        f32(start),
-        f32(direction),
-        f32(travel),
-        jnp.asarray(segment, jnp.int32),
-        _outline(scene),
-    )
-    static = dict(
-        size=size,
-        radius=scene.config.finger_radius,
-        n_steps=n_steps,
-        qs=qs,
-        th=th,
-    )
-    return _on_all_devices("quasistatic_finger", finger_rollout, static, args, batched=range(1, 7))
+    trials = (host["com"], host["mu_p"], start, direction, travel)
+    return _run("quasistatic_finger", finger_rollout, scene, config, trials, segment, {})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -904,37 +882,43 @@ def _jaw_outcome(p0, pose, poses, travel, st, residual, size, frames, th) -> dic
 def run_jaw(scene, host, pose0, start, direction, offsets, travel, n_frames, config) -> dict:
     """Host entry: B parallel-jaw pushes on the quasi-static engine (numpy, SI; the world frame
     and arguments of sim.push.push_jaw). Returns the JawOutcome fields."""
-    com, mu_p = host["com"], host["mu_p"]
-    qs, th = config.quasistatic, config.thresholds
-    points = support_points(scene, qs.uniform_n)
-    n_steps = int(np.ceil(float(np.max(travel)) / qs.step)) + 1
+    n_steps = _steps(travel, config.quasistatic)
     frames = tuple(int(f) for f in np.unique(np.linspace(0, n_steps - 1, n_frames).round()))
-    size = float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
     fingers = start[:, None, :] + offsets  # world, at t = 0
     local = geometry.rotate(fingers - pose0[:, None, :2], -pose0[:, None, 2])
     segments = geometry.nearest_segment(scene.outline, local.reshape(-1, 2))[0].reshape(-1, 2)
+    trials = (host["com"], host["mu_p"], pose0, start, direction, offsets, travel)
+    extra = dict(frames=frames)
+    return _run("quasistatic_jaw", jaw_rollout, scene, config, trials, segments, extra)
+
+
+def _steps(travel: np.ndarray, qs: QuasistaticConfig) -> int:
+    """Steps the longest travel (B,) m takes (static per batch)."""
+    return int(np.ceil(float(np.max(travel)) / qs.step)) + 1
+
+
+def _run(name, rollout, scene, config, trials, segments, extra) -> dict:
+    """The device call of a rollout: the scene's supports, the trials' arrays (B, ...) (float32),
+    their search segments and the outline, compiled once per signature and static values."""
+    qs = config.quasistatic
+    points = support_points(scene, qs.uniform_n)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     args = (
         f32(points),
-        f32(com),
-        f32(mu_p),
-        f32(pose0),
-        f32(start),
-        f32(direction),
-        f32(offsets),
-        f32(travel),
+        *(f32(x) for x in trials),
         jnp.asarray(segments, jnp.int32),
         _outline(scene),
     )
     static = dict(
-        size=size,
+        size=float(np.max(np.linalg.norm(points - points.mean(0), axis=1))),
         radius=scene.config.finger_radius,
-        n_steps=n_steps,
-        frames=frames,
+        n_steps=_steps(trials[-1], qs),
         qs=qs,
-        th=th,
+        th=config.thresholds,
+        **extra,
     )
-    return _on_all_devices("quasistatic_jaw", jaw_rollout, static, args, batched=range(1, 9))
+    batched = range(1, len(trials) + 2)  # the trials and their segments
+    return _on_all_devices(name, rollout, static, args, batched=batched)
 
 
 def _on_all_devices(name, fn, static, args, batched):
