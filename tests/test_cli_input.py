@@ -579,6 +579,21 @@ CASES = [
         "--mjx-batches",
     ),
     (
+        "bench-physics-quasistatic-batches-huge",
+        lambda c: ["bench", "physics", "--quasistatic-batches", "1,1000000"],
+        "--quasistatic-batches",
+    ),
+    (
+        "bench-engines-pushes-0",
+        lambda c: ["bench", "engines", "--pushes-per-object", "0"],
+        "--pushes-per-object",
+    ),
+    (
+        "bench-engines-angle-90",
+        lambda c: ["bench", "engines", "--max-angle-deg", "90"],
+        "--max-angle-deg",
+    ),
+    (
         "bench-physics-native-0",
         lambda c: ["bench", "physics", "--native-batch", "0"],
         "--native-batch",

@@ -13,7 +13,7 @@ import sys
 
 
 def add_arguments(parser) -> None:
-    from evtjax.commands.flags import count, seed
+    from evtjax.commands.flags import count, number, seed
 
     parser.add_argument(
         "--pushes-per-object",
@@ -24,9 +24,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
     parser.add_argument(
         "--max-angle-deg",
-        type=float,
+        type=number("push angle from the normal", 0.0, 89.0, "deg"),
         default=40.0,
-        help="push directions within this of the normal (default 40)",
+        help="push directions within this of the normal, [0, 89] deg (default 40)",
     )
 
 
@@ -36,12 +36,6 @@ def run(args) -> None:
     def progress(done, total, name):
         print(f"  {done}/{total} {name}", file=sys.stderr, flush=True)
 
-    if not 0.0 <= args.max_angle_deg < 90.0:
-        from evtjax.errors import EvtjaxError
-
-        raise EvtjaxError(
-            f"--max-angle-deg: expected a number in [0, 90), got {args.max_angle_deg:g}"
-        )
     out = engine_agreement(
         n_per_object=args.pushes_per_object,
         seed=args.seed,
