@@ -18,7 +18,8 @@ segment point, so vertices and curved polylines need no special case), solve the
 (the one that moves the contact point with the finger and puts no moment about it), keep it when its
 force lies in the friction cone (the motion cone test), else solve the sliding twist on the violated
 cone edge; then move the slider along that twist (exponential map) by the travel that resolves the
-overlap. Twists are solved in the CoM frame scaled by the slider's size, so all unknowns are O(1).
+overlap, by the midpoint rule (`finger_rollout`). Twists are solved in the CoM frame scaled by the
+slider's size, so all unknowns are O(1). A finger in a concave corner pushes on both walls.
 
 The two-finger jaw adds: both fingers sticking or one sliding without slip (a translation; its
 forces exist when the translation's wrench lies in the cone of the four cone-edge wrenches), one
