@@ -405,22 +405,19 @@ def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, ahead, *, 
 
 def _finger_solve(slider, c, n, v_p, mu, warm, second, *, iterations, walls):
     """The twist (3,) (scaled CoM frame) for one finger on its first wall (walls=1), or, where
-    `second`, on both walls at once as a rigid two-point pusher (`jaw_twist`) (walls=2); the
-    closing speeds (2,) of the two walls, the warm state, and whether the first wall sticks."""
-    xi, warm_new, sticks = finger_twist(slider, c[0], n[0], v_p, mu, warm, iterations)
-    closing = jnp.stack([n[0] @ v_p, n[1] @ _point_jacobian(c[1]) @ xi])
-    if walls == 2:
-        pair = dict(
-            t=jnp.stack([warm["t"], jnp.nan]),
-            slide=jnp.stack([warm["slide"], jnp.full(3, jnp.nan)]),
-        )
-        xi_two, closing_two, _ = jaw_twist(
-            slider, c, n, v_p, mu, jnp.array([True, True]), pair, iterations
-        )
-        xi = jnp.where(second, xi_two, xi)
-        closing = jnp.where(second, closing_two, closing)
-        sticks = sticks & ~second
-    return xi, closing, warm_new, sticks
+    `second`, on both walls at once as a rigid two-point pusher (walls=2: `jaw_twist`, whose
+    one-contact answer is the first wall's, so that solve is not done twice); the closing
+    speeds (2,) of the two walls and the warm state."""
+    if walls == 1:
+        xi, warm_new, _ = finger_twist(slider, c[0], n[0], v_p, mu, warm, iterations)
+        return xi, jnp.stack([n[0] @ v_p, n[1] @ _point_jacobian(c[1]) @ xi]), warm_new
+    pair = dict(
+        t=jnp.stack([warm["t"], jnp.nan]),
+        slide=jnp.stack([warm["slide"], jnp.full(3, jnp.nan)]),
+    )
+    over = jnp.stack([jnp.ones((), bool), second])
+    xi, closing, solved = jaw_twist(slider, c, n, v_p, mu, over, pair, iterations)
+    return xi, closing, dict(t=solved["t"][0], slide=solved["slide"][0])
 
 
 def _close(overlap, closing, limit):
@@ -502,10 +499,9 @@ def _finger_group(
             com, size, pose, finger_w, direction, warm["k"], ahead
         )
         args = (sliders, c, n, v_p, mu_p, dict(t=warm["t"], slide=warm["slide"]), second)
-        xi, closing, solved, sticks = jax.lax.cond(
+        xi, closing, solved = jax.lax.cond(
             jnp.any(second), lambda a: two(*a), lambda a: one(*a), args
         )
-        record = dict(record, sticks=sticks & (overlap[:, 0] > 0))
         return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
 
     def step(carry, k):
