@@ -631,6 +631,21 @@ def test_step_halving_changes_dtheta_little(random_rollouts):
             assert change.max() < STEP_MAX_CONVEX_DEG, (name, int(np.argmax(change)))
 
 
+def test_outcome_does_not_depend_on_the_group(random_rollouts):
+    """The rollout skips solves for whole groups of trials (no contact, no sliding, no second
+    wall, no cold start), so each trial must come out the same whichever trials share its
+    group: the L's pushes (with concave corners) run again in reverse order."""
+    run = random_rollouts["l-shape"]
+    flip = lambda x: x[::-1]  # noqa: E731
+    again = _rollout("l-shape", *(flip(run[k]) for k in ("com", "mu", "contact", "direction")))
+    for field in ("dtheta", "displacement", "slid", "initial_sense", "finger_contacts"):
+        np.testing.assert_array_equal(
+            flip(np.asarray(getattr(again, field))),
+            np.asarray(getattr(run["coarse"], field)),
+            field,
+        )
+
+
 def _through_com(scene, n, rng, oblique):
     """n pushes whose line runs through the CoM, along the normal or (oblique) within 0.8 alpha
     of it, with a clear approach; the CoM uniform on the line's chord of the pads' hull shrunk

@@ -54,14 +54,21 @@ class QuasistaticConfig:
     smoothing: the exact surface's |v| is sqrt(|v|^2 + smoothing^2) (per unit finger speed), so
         a centre of rotation on a support point has a gradient; it moves that centre by about
         smoothing x the slider's size.
-    newton_iterations: per step and mode (warm-started from the previous step).
+    newton_iterations: per step and mode, warm-started from the previous step's solution
+        (the jaw's too).
+    cold_iterations: where there is none (a finger's first touch, `contact_twist`), and for a
+        finger on two walls. With 2 and 3, 5120 random pushes over the ten objects end as
+        close to a converged run (a quarter of the step, 6 iterations) as with 3 and 3 (|dtheta
+        difference| median 0.001 deg, 99th percentile 0.054 against 0.055), at a fifth more
+        pushes per second.
     uniform_n: the `uniform` support grid is uniform_n x uniform_n over the bounding box.
     """
 
     limit_surface: str = "exact"
     step: float = 5e-4
     smoothing: float = 1e-3
-    newton_iterations: int = 3
+    newton_iterations: int = 2
+    cold_iterations: int = 3
     uniform_n: int = 16
 
     def __post_init__(self):

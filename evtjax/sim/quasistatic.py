@@ -265,18 +265,28 @@ def slide_twist(slider, c, n, e, v_p, xi0, iterations):
     return xi, xi * (n @ v_p) / jnp.maximum(normal_speed, 1e-9)
 
 
-def finger_twist(slider, c, n, v_p, mu, warm, iterations):
-    """The slider's twist (3,) for one finger contact at c (2,) with inward normal n (2,), finger
-    velocity v_p (2,) (all scaled CoM frame) and friction mu: sticking when its force lies in the
-    cone (the motion cone test), else sliding on the violated edge. warm: the last solutions
-    (dict t, slide), NaN where there are none; returns the new ones and whether it sticks."""
+def stick_test(slider, c, n, v_p, mu, t0, iterations):
+    """The sticking twist (3,) for one finger contact at c (2,) with inward normal n (2,), finger
+    velocity v_p (2,) (all scaled CoM frame) and friction mu, from t0 (`stick_twist`); whether
+    its force lies in the cone (the motion cone test) and, where not, the violated cone edge
+    (2,) a sliding contact pushes along."""
     t_dir = geometry.left_normal(n)
-    xi_stick, force = stick_twist(slider, c, v_p, warm["t"], iterations)
+    xi_stick, force = stick_twist(slider, c, v_p, t0, iterations)
     fn, ft = force @ n, force @ t_dir
     sticks = (fn > 0) & (jnp.abs(ft) <= mu * fn)
-    e = _edge(n, t_dir, mu, jnp.where(ft >= 0, 1.0, -1.0))
+    return xi_stick, sticks, _edge(n, t_dir, mu, jnp.where(ft >= 0, 1.0, -1.0))
+
+
+def finger_twist(slider, c, n, v_p, mu, warm, iterations):
+    """The slider's twist (3,) for one finger contact (the arguments of `stick_test`): sticking
+    when its force lies in the cone, else sliding on the violated edge. warm: the last
+    solutions (dict t, slide), NaN where there are none; returns the new ones (a sticking
+    contact's twist starts the next sliding solve: the two meet on the cone's edge) and
+    whether it sticks."""
+    xi_stick, sticks, e = stick_test(slider, c, n, v_p, mu, warm["t"], iterations)
     plane, xi_slide = slide_twist(slider, c, n, e, v_p, warm["slide"], iterations)
-    return jnp.where(sticks, xi_stick, xi_slide), dict(t=xi_stick[2], slide=plane), sticks
+    solved = dict(t=xi_stick[2], slide=jnp.where(sticks, xi_stick, plane))
+    return jnp.where(sticks, xi_stick, xi_slide), solved, sticks
 
 
 # ---------------------------------------------------------------------------------------------
@@ -403,14 +413,61 @@ def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, ahead, *, 
     return (point - com) / size, n, overlap, approach, second, v_p, k, record
 
 
-def _finger_solve(slider, c, n, v_p, mu, warm, second, *, iterations, walls):
-    """The twist (3,) (scaled CoM frame) for one finger on its first wall (walls=1), or, where
-    `second`, on both walls at once as a rigid two-point pusher (walls=2: `jaw_twist`, whose
-    one-contact answer is the first wall's, so that solve is not done twice); the closing
-    speeds (2,) of the two walls and the warm state."""
-    if walls == 1:
-        xi, warm_new, _ = finger_twist(slider, c[0], n[0], v_p, mu, warm, iterations)
-        return xi, jnp.stack([n[0] @ v_p, n[1] @ _point_jacobian(c[1]) @ xi]), warm_new
+def _one_wall(sliders, c, n, v_p, mu, warm, matters, iterations, cold_iterations):
+    """The twists (G, 3) (scaled CoM frame) of a group of G fingers each on its first wall, the
+    closing speeds (G, 2) of their two walls and the warm state. The sliding solve runs only
+    when one of the trials whose twist `matters` (G,) slides (most contacts stick, and the
+    solve costs as much as the sticking one), and a trial without a previous solution gets
+    cold_iterations (the extra solve runs only at steps where one has none). Each trial's
+    answer depends on its own data alone, so a trial's outcome does not depend on its group."""
+    cold = ~jnp.isfinite(warm["t"]) & matters
+    xi_stick, sticks, e = _by_warmth(
+        stick_test,
+        cold,
+        (sliders, c[:, 0], n[:, 0], v_p, mu, warm["t"]),
+        iterations,
+        cold_iterations,
+    )
+    slides = ~sticks & matters
+
+    def sliding(_):
+        args = (sliders, c[:, 0], n[:, 0], e, v_p, warm["slide"])
+        cold_slide = ~jnp.all(jnp.isfinite(warm["slide"]), 1) & slides
+        plane, xi_slide = _by_warmth(slide_twist, cold_slide, args, iterations, cold_iterations)
+        return jnp.where(slides[:, None], xi_slide, xi_stick), jnp.where(
+            slides[:, None], plane, xi_stick
+        )
+
+    xi, plane = jax.lax.cond(jnp.any(slides), sliding, lambda _: (xi_stick, xi_stick), None)
+    approach = jnp.sum(n[:, 0] * v_p, -1)
+    closing = jnp.stack([approach, jnp.einsum("bi,bij,bj->b", n[:, 1], _jacobians(c[:, 1]), xi)], 1)
+    return xi, closing, dict(t=xi_stick[:, 2], slide=plane)
+
+
+def _by_warmth(solve, cold, args, iterations, cold_iterations):
+    """solve(*args, iterations) vmapped over a group, with cold_iterations where `cold` (G,):
+    both counts run only at steps where some trial is cold."""
+    warm_solve = jax.vmap(functools.partial(solve, iterations=iterations))
+    if cold_iterations == iterations:
+        return warm_solve(*args)
+    cold_solve = jax.vmap(functools.partial(solve, iterations=cold_iterations))
+
+    def both():
+        pick = lambda x, y: jnp.where(cold.reshape(-1, *[1] * (x.ndim - 1)), y, x)  # noqa: E731
+        return jax.tree_util.tree_map(pick, warm_solve(*args), cold_solve(*args))
+
+    return jax.lax.cond(jnp.any(cold), both, lambda: warm_solve(*args))
+
+
+def _jacobians(c: jax.Array) -> jax.Array:
+    """(G, 2, 3) `_point_jacobian` of each point of c (G, 2)."""
+    return jax.vmap(_point_jacobian)(c)
+
+
+def _two_walls(slider, c, n, v_p, mu, warm, second, iterations):
+    """One finger on its two walls (c, n (2, 2)) at once, as a rigid two-point pusher
+    (`jaw_twist`; `second`: whether the second wall pushes): the twist (3,), the closing speeds
+    (2,) of the two walls and the warm state."""
     pair = dict(
         t=jnp.stack([warm["t"], jnp.nan]),
         slide=jnp.stack([warm["slide"], jnp.full(3, jnp.nan)]),
@@ -491,17 +548,40 @@ def _finger_group(
     move = jax.vmap(_move)
     body = jax.vmap(_to_body, in_axes=(0, 0, None))
     close = jax.vmap(_close, in_axes=(0, 0, None))
-    one = jax.vmap(functools.partial(_finger_solve, iterations=qs.newton_iterations, walls=1))
-    two = jax.vmap(functools.partial(_finger_solve, iterations=qs.newton_iterations, walls=2))
+    iterations = dict(iterations=qs.newton_iterations, cold_iterations=qs.cold_iterations)
+    one = functools.partial(_one_wall, **iterations)
+    two = jax.vmap(functools.partial(_two_walls, iterations=qs.cold_iterations))
 
     def stage(pose, finger_w, warm, ahead):
         c, n, overlap, approach, second, v_p, k, record = geometry_at(
             com, size, pose, finger_w, direction, warm["k"], ahead
         )
-        args = (sliders, c, n, v_p, mu_p, dict(t=warm["t"], slide=warm["slide"]), second)
-        xi, closing, solved = jax.lax.cond(
-            jnp.any(second), lambda a: two(*a), lambda a: one(*a), args
-        )
+        solved = dict(t=warm["t"], slide=warm["slide"])
+        # A trial's twist moves it only where its finger overlaps within this step; the others
+        # keep their warm state and get a zero twist, so a group with none of those (the
+        # approach, after contact loss) skips the solves.
+        matters = overlap[:, 0] > -qs.step
+
+        def solve(_):
+            xi, closing, new = one(sliders, c, n, v_p, mu_p, solved, matters)
+
+            def both_walls(_):
+                pair = two(sliders, c, n, v_p, mu_p, solved, second)
+                pick = lambda x, y: jnp.where(second.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
+                return jax.tree_util.tree_map(pick, pair, (xi, closing, new))
+
+            # The two-wall answer only where a finger has a second wall: the others keep the
+            # one-wall answer, so that their outcomes do not depend on their group.
+            xi, closing, new = jax.lax.cond(
+                jnp.any(second), both_walls, lambda _: (xi, closing, new), None
+            )
+            keep = lambda x, y: jnp.where(matters.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
+            return keep(xi, 0.0), keep(closing, 0.0), jax.tree_util.tree_map(keep, new, solved)
+
+        def idle(_):
+            return jnp.zeros((batch, 3)), jnp.zeros((batch, 2)), solved
+
+        xi, closing, solved = jax.lax.cond(jnp.any(matters), solve, idle, None)
         return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
 
     def step(carry, k):
@@ -550,7 +630,7 @@ def contact_twist(points, com, contact, normal, direction, mu_p, *, size, qs):
     def one(com, c, n, u, mu):
         slider, _ = _slider(points, com, size, qs)
         warm = _cold(jnp.zeros((), jnp.int32))
-        xi, _, sticks = finger_twist(slider, (c - com) / size, n, u, mu, warm, qs.newton_iterations)
+        xi, _, sticks = finger_twist(slider, (c - com) / size, n, u, mu, warm, qs.cold_iterations)
         return _to_body(xi, com, size), sticks
 
     return jax.vmap(one)(com, contact, normal, direction, mu_p)

@@ -1,9 +1,8 @@
 """Pushes per second: MJX and the quasi-static engine against native MuJoCo (mujoco.rollout), all cores.
 
 Both engines run the same scene, solver settings and pushes (line offsets spread over +-15 mm, CoM
-at the centroid), one call per engine and batch size; compiles happen ahead of time inside that
-call and are reported as compile_s, apart from the run time the rates use (for native MuJoCo the
-compile is the outcome reduction's). The quasi-static engine runs the same kind of pushes at
+at the centroid), two calls per engine and batch size: the first compiles ahead of time (reported
+as compile_s; for native MuJoCo the outcome reduction's), the second is timed. The quasi-static engine runs the same kind of pushes at
 --quasistatic-batches with each limit surface ("quasistatic": exact, "quasistatic_ellipsoid"). `--study` prints the timestep and iteration study
 (sim.solver_study) instead.
 """
@@ -133,7 +132,7 @@ def _print_solver_study(as_json: bool) -> None:
 
 
 def _measure(spec, scene, args) -> tuple[dict, dict, int]:
-    """Pushes per second and compile seconds per engine and batch size (one call each: native
+    """Pushes per second and compile seconds per engine and batch size (two calls each: native
     MuJoCo at --native-batch, MJX at each of --mjx-batches), and the broken rollouts in all."""
     import numpy as np
 
@@ -166,8 +165,11 @@ def _batch(spec, scene, n: int, args):
 
 
 def _timed(scene, run: str, params, pushes):
-    """One call: wall time minus the ahead-of-time compiles it triggered, and its outcome.
-    run: an ENGINE_RUNS name (the engine, and for the quasi-static one its limit surface)."""
+    """Two calls of the same pushes: the seconds the first spent compiling ahead of time, and
+    the wall time of the second (the steady state a study's chunks see: a first run also pays
+    for allocating buffers and starting threads, 0.4 s of a 0.7 s quasi-static call at batch
+    4096), and its outcome. run: an ENGINE_RUNS name (the engine, and for the quasi-static
+    one its limit surface)."""
     import numpy as np
 
     from evtjax.sim.compiled import COMPILE_SECONDS
@@ -177,9 +179,9 @@ def _timed(scene, run: str, params, pushes):
     engine, _, surface = run.partition("_")
     config = PushConfig(quasistatic=QuasistaticConfig(limit_surface=surface or "exact"))
     COMPILE_SECONDS.clear()
+    np.asarray(push(scene, params, pushes, engine=engine, config=config).dtheta)
+    compiled = sum(COMPILE_SECONDS.values())
     t0 = time.perf_counter()
     out = push(scene, params, pushes, engine=engine, config=config)
     np.asarray(out.dtheta)
-    total = time.perf_counter() - t0
-    compiled = sum(COMPILE_SECONDS.values())
-    return total - compiled, compiled, out
+    return time.perf_counter() - t0, compiled, out
