@@ -25,7 +25,8 @@ import math
 import mujoco
 import numpy as np
 import shapely
-from shapely.geometry import Polygon
+import shapely.ops
+from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
 from evtjax.errors import EvtjaxError
@@ -242,8 +243,8 @@ def support_pads(
     the centroid of its cell clipped to the outline (cells covering less than `min_cell_fraction`
     of a cell are dropped: slivers would put a pad on the very edge), then rim pads at the
     vertices of the outline's convex hull (simplified to RIM_TOLERANCE; on a curved hull RIM_PADS
-    evenly spaced points),
-    moved `rim_inset` towards the centroid.
+    evenly spaced points). Every pad closer than `rim_inset` to the outline (the pad's radius, so
+    the whole pad stands on the object) moves to the nearest point that is not.
 
     The rim pads make the pads' support polygon the object's own: with cell-centred pads alone it
     is half a cell smaller, and a CoM in that margin (drawn uniformly in the hull, say) tips the
@@ -272,10 +273,19 @@ def support_pads(
         rim = np.array(
             [ring.interpolate(t, normalized=True).coords[0] for t in np.arange(RIM_PADS) / RIM_PADS]
         )
-    centroid = np.asarray(polygon.centroid.coords[0])
-    towards = centroid - rim
-    rim = rim + rim_inset * towards / np.linalg.norm(towards, axis=1, keepdims=True)
-    return np.concatenate([np.asarray(pads), rim])
+    pads = np.concatenate([np.asarray(pads), rim])
+    if rim_inset > 0:
+        # Moving a hull vertex straight towards the centroid (the first version) left pads up to
+        # 1 mm outside the outline where a concave neighbour edge runs close to that line (L, T,
+        # crescent); the nearest point of the inset outline keeps each pad inside and the pads'
+        # support polygon as large as the inset allows.
+        inner = polygon.buffer(-rim_inset)
+        for k, p in enumerate(pads):
+            if not inner.covers(Point(p)):
+                pads[k] = shapely.ops.nearest_points(inner, Point(p))[0].coords[0]
+        _, first = np.unique(np.round(pads / _SAME_POINT_M), axis=0, return_index=True)
+        pads = pads[np.sort(first)]
+    return pads
 
 
 def _turns(vertices: np.ndarray) -> np.ndarray:
