@@ -182,6 +182,10 @@ class PushOutcome:
     finger_off_line: () m, its largest perpendicular distance from the commanded line.
     finger_contacts: () int32, the largest number of separate finger contacts at any one step
         (the MVT assumes one; a finger in a concave corner touches two walls).
+    ground_contact_frac / finger_contact_frac: () float32, the fraction of the steps from the
+        finger's first load to its stop in which the slider's ground contacts carry at least 1%
+        of its weight, and the finger at least 1% of the push's mean finger normal force
+        (sim.outcome.contact_fractions; 1 on the quasi-static engine, which holds both).
     """
 
     dtheta: jax.Array
@@ -198,6 +202,8 @@ class PushOutcome:
     finger_lag: jax.Array
     finger_off_line: jax.Array
     finger_contacts: jax.Array
+    ground_contact_frac: jax.Array
+    finger_contact_frac: jax.Array
 
 
 @jax.tree_util.register_dataclass

@@ -29,6 +29,10 @@ class OutcomeThresholds:
         not a lost contact.
     rest_speed / rest_spin: at rest when the object's speed (m/s) and spin (rad/s) over the last
         step are below these.
+    ground_load / finger_load: a step's ground contact is loaded when the total normal force on
+        the slider from the ground is at least ground_load x its weight; its finger contact when
+        the finger's is at least finger_load x the push's mean (issue 14: quasi-static pushing
+        keeps both loaded at every step).
     """
 
     sense_travel: float = 2e-3
@@ -39,6 +43,8 @@ class OutcomeThresholds:
     lost_tol: float = 1.5e-3
     rest_speed: float = 1e-3
     rest_spin: float = math.radians(1.0)
+    ground_load: float = 0.01
+    finger_load: float = 0.01
 
 
 LIMIT_SURFACES = ("exact", "ellipsoid")

@@ -1,5 +1,6 @@
 """The one place that talks to MuJoCo rollouts: (B,) per-trial models, initial states and controls →
-(B, T, nq) qpos trajectories, through native MuJoCo (mujoco.rollout on all cores) or MJX.
+(B, T, nq) qpos trajectories and (B, T, 2) contact loads, through native MuJoCo (mujoco.rollout on
+all cores) or MJX.
 
 Both engines run the same MJCF with the same solver settings and differ only in where the steps
 happen. Per-trial quantities live in model fields (body mass/ipos/inertia and the constants that
@@ -8,6 +9,12 @@ batch size and step count. MJX vmaps over a dict of those fields with a leading 
 model's in_axes, applied with tree_replace inside the vmapped function), shards the batch over all
 local JAX devices and runs batches larger than PushConfig.max_chunk in equal chunks; native MuJoCo
 runs one MjModel per trial through mujoco.rollout.
+
+The loads of a step are the total normal force on the slider from the ground and from the
+finger(s), N, from the solver's forces of that step: native MuJoCo reads them from the scene's
+contact sensors (mujoco.rollout returns sensordata, not the solver's arrays); MJX runs the model
+without them (its JAX backend has no body-matching contact sensors) and sums efc_force over its
+fixed-size contact array inside the scan.
 """
 
 from __future__ import annotations
@@ -19,13 +26,14 @@ import sys
 import weakref
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
 from evtjax.sim.config import PushConfig
-from evtjax.sim.scene import Scene
+from evtjax.sim.scene import Scene, without_load_sensors
 
 ENGINES = ("mjx", "mujoco")
 
@@ -91,9 +99,11 @@ def simulate(
     controls: np.ndarray,
     engine: str,
     config: PushConfig,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Rolls out B trials; returns qpos after every step, (B, T, nq) (float64 native,
-    float32 MJX). Both engines take the same per-trial models and the same controls."""
+    float32 MJX), and each step's loads (B, T, 2): the total normal force (N) on the slider
+    from the ground and from the finger(s). Both engines take the same per-trial models and
+    the same controls."""
     if engine == "mujoco":
         return _simulate_native(scene, models, qpos0, qvel0, controls, config)
     if engine == "mjx":
@@ -116,11 +126,15 @@ def _simulate_native(scene, models, qpos0, qvel0, controls, config) -> np.ndarra
     threads = max(1, os.cpu_count() or 1)
     datas = [mujoco.MjData(m0) for _ in range(threads)]
     out = np.empty((len(models), controls.shape[1], m0.nq))
+    loads = np.empty((len(models), controls.shape[1], 2))
     for lo in range(0, len(models), config.native_chunk):
         hi = min(lo + config.native_chunk, len(models))
-        state, _ = rollout.rollout(models[lo:hi], datas, state0[lo:hi], controls[lo:hi])
+        state, sensors = rollout.rollout(models[lo:hi], datas, state0[lo:hi], controls[lo:hi])
         out[lo:hi] = state[..., 1 : 1 + m0.nq]  # FULLPHYSICS: time, qpos, qvel, ...
-    return out
+        # |.|: a sensor may report the force on either body of the pair.
+        loads[lo:hi, :, 0] = np.abs(sensors[..., scene.ground_load_slots]).sum(-1)
+        loads[lo:hi, :, 1] = np.abs(sensors[..., scene.finger_load_slots]).sum(-1)
+    return out, loads
 
 
 # Per scene: the MJX model and the jitted rollout (compiled per batch size and step count).
@@ -133,8 +147,26 @@ def _mjx_runner(scene: Scene):
     with contextlib.redirect_stdout(sys.stderr):  # mjx prints "Failed to import warp" on stdout
         from mujoco import mjx
 
-    base = mjx.put_model(scene.model)
+    base = mjx.put_model(without_load_sensors(scene))  # the loads come from efc_force
     data0 = mjx.make_data(base)  # make_data, not put_data: put_data breaks float64 scans
+    pyramidal = scene.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    ground_geom = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+    finger_geoms = np.asarray(scene.finger_geoms)
+
+    def loads(d):
+        """(2,) N: the step's total normal force on the slider from the ground and the fingers
+        (support.contact_force, vectorised over MJX's fixed-size contact array)."""
+        con, efc_force = d._impl.contact, d._impl.efc_force
+        adr = jnp.maximum(con.efc_address, 0)
+        if pyramidal:  # the normal is the sum of the pyramid's 2 (condim - 1) edge forces
+            rows = adr[:, None] + np.arange(2 * (int(np.max(con.dim, initial=1)) - 1))[None]
+            normal = jnp.sum(efc_force[rows], axis=1)
+        else:  # elliptic: the contact's first row is its normal
+            normal = efc_force[adr]
+        normal = jnp.where(con.efc_address >= 0, normal, 0.0)
+        on_ground = jnp.any(con.geom == ground_geom, axis=1)
+        on_finger = jnp.any(con.geom[:, :, None] == finger_geoms[None, None], axis=(1, 2))
+        return jnp.stack([jnp.sum(normal * on_ground), jnp.sum(normal * on_finger)])
 
     def rollout_batch(varied: dict, qpos0, qvel0, controls):
         TRACE_COUNTS["mjx_rollout"] += 1
@@ -145,10 +177,10 @@ def _mjx_runner(scene: Scene):
 
             def step(d, c):
                 d = mjx.step(m, d.replace(ctrl=c))
-                return d, d.qpos
+                return d, (d.qpos, loads(d))
 
-            _, qpos = jax.lax.scan(step, d, ctrl)
-            return qpos
+            _, out = jax.lax.scan(step, d, ctrl)
+            return out
 
         return jax.vmap(one)(varied, qpos0, qvel0, controls)
 
@@ -173,7 +205,7 @@ def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
     varied_all = {
         name: np.stack([getattr(m, name) for m in models]).astype(dtype) for name in _VARIED_FIELDS
     }
-    out = []
+    out, loads = [], []
     for lo in range(0, batch, chunk):
         idx = np.arange(lo, lo + chunk)
         idx = np.minimum(idx, batch - 1)  # pad the last chunk by repeating its last trial
@@ -184,6 +216,8 @@ def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
             controls[idx].astype(dtype),
         )
         args = jax.device_put(args, sharded)
-        qpos = compiled_call(executables, "mjx_rollout", rollout_batch, {}, args)
-        out.append(np.asarray(qpos)[: min(chunk, batch - lo)])
-    return np.concatenate(out)
+        qpos, load = compiled_call(executables, "mjx_rollout", rollout_batch, {}, args)
+        keep = min(chunk, batch - lo)
+        out.append(np.asarray(qpos)[:keep])
+        loads.append(np.asarray(load)[:keep])
+    return np.concatenate(out), np.concatenate(loads)

@@ -1,5 +1,5 @@
-"""Outcome reductions: from qpos trajectories (B, T, nq) to what a push did (DESIGN.md "Physics"),
-on the device, one trial at a time under lax.map."""
+"""Outcome reductions: from qpos trajectories (B, T, nq) and contact loads (B, T, 2) to what a push
+did (DESIGN.md "Physics"), on the device, one trial at a time under lax.map."""
 
 from __future__ import annotations
 
@@ -105,15 +105,46 @@ def _rest(pos, yaw_u, dt, th) -> jax.Array:
     return (speed < th.rest_speed) & (spin < th.rest_spin)
 
 
+def contact_fractions(loads, moving, weight, th) -> tuple[jax.Array, jax.Array]:
+    """Fractions of a push's in-push steps (from the first step with a finger load to the
+    finger's stop) with a loaded ground contact (total normal force >= th.ground_load x the
+    slider's weight) and a loaded finger contact (>= th.finger_load x the window's mean finger
+    normal force). loads: (T, 2) N (ground, finger); moving: (T,) bool; weight: () N.
+    Both are 0 for a push that never loaded the finger."""
+    ground, finger = loads[:, 0], loads[:, 1]
+    pressed = finger > 0
+    window = (jnp.arange(finger.shape[0]) >= jnp.argmax(pressed)) & moving & jnp.any(pressed)
+    steps = jnp.maximum(jnp.sum(window), 1)
+    mean_finger = jnp.sum(jnp.where(window, finger, 0.0)) / steps
+    ground_frac = jnp.sum(window & (ground >= th.ground_load * weight)) / steps
+    finger_frac = jnp.sum(window & (finger >= th.finger_load * mean_finger)) / steps
+    return ground_frac, finger_frac
+
+
 def reduce_finger(
-    qpos, start, direction, cmd_travel, moving, geom, *, a, pusher_qpos, radius, dt, th
+    qpos,
+    loads,
+    start,
+    direction,
+    cmd_travel,
+    moving,
+    weight,
+    geom,
+    *,
+    a,
+    pusher_qpos,
+    radius,
+    dt,
+    th,
 ):
-    """Outcome of single-finger pushes from their qpos trajectories (B, T, nq) (DESIGN.md
-    "Physics"); lax.map over trials bounds the (T, V) distance tables' memory."""
+    """Outcome of single-finger pushes from their qpos trajectories (B, T, nq) and contact loads
+    (B, T, 2) N (DESIGN.md "Physics"); weight: (B,) N, the sliders' weights. lax.map over trials
+    bounds the (T, V) distance tables' memory."""
     TRACE_COUNTS["reduce_finger"] += 1
 
     def one(args):
-        q, p0, d, s_cmd, mov = args
+        q, load, p0, d, s_cmd, mov, w = args
+        ground_frac, finger_frac = contact_fractions(load, mov, w, th)
         pos, yaw, rot = _pose_series(q, a)
         yaw_u = _unwrap(yaw, jnp.zeros(()))
         finger = q[:, jnp.array(pusher_qpos)]
@@ -153,9 +184,12 @@ def reduce_finger(
             finger_contacts=jnp.max(
                 geometry.touching_stretches(finger_o, geom.samples, radius, th.touch_tol)
             ),
+            ground_contact_frac=ground_frac,
+            finger_contact_frac=finger_frac,
         )
 
-    return jax.lax.map(one, (qpos, start, direction, cmd_travel, moving), batch_size=16)
+    args = (qpos, loads, start, direction, cmd_travel, moving, weight)
+    return jax.lax.map(one, args, batch_size=16)
 
 
 def reduce_jaw(

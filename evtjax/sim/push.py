@@ -258,18 +258,27 @@ def push(
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
         qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
-        return PushOutcome(**actual, **qs)
-    qpos, steps = _run(scene, host, motion, None, np.zeros((batch, 3)), engine, config, n_steps)
+        # The quasi-static model holds both contacts at every step by construction.
+        held = {
+            k: jnp.ones(batch, jnp.float32) for k in ("ground_contact_frac", "finger_contact_frac")
+        }
+        return PushOutcome(**actual, **{**held, **qs})
+    qpos, loads, steps = _run(
+        scene, host, motion, None, np.zeros((batch, 3)), engine, config, n_steps
+    )
     dt = scene.config.solver.timestep
     t = dt * np.arange(1, steps + 1)
     cmd_travel, _, _ = motion.profile(np.broadcast_to(t, (batch, steps)))
     moving = t[None, :] < motion.stop_time[:, None]
+    gravity = float(np.linalg.norm(scene.model.opt.gravity))
     args = (
         jnp.asarray(qpos, jnp.float32),
+        jnp.asarray(loads, jnp.float32),
         jnp.asarray(motion.start, jnp.float32),
         jnp.asarray(motion.direction, jnp.float32),
         jnp.asarray(cmd_travel, jnp.float32),
         jnp.asarray(moving),
+        jnp.asarray(host["mass"] * gravity, jnp.float32),
         outline_geometry(scene),
     )
     static = dict(
@@ -284,7 +293,8 @@ def push(
 
 
 def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
-    """Builds the per-trial models, initial states and controls, and simulates."""
+    """Builds the per-trial models, initial states and controls, and simulates: qpos (B, T, nq),
+    contact loads (B, T, 2) N and the step count T."""
     if scene.config.pressure == "uniform":
         raise EvtjaxError(
             "pressure: 'uniform' is the quasi-static engine's support model; the MuJoCo "
@@ -311,8 +321,8 @@ def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
     qpos0[:, scene.pusher_qpos] = motion.start
     qvel0[:, scene.pusher_qvel] = motion.speed[:, None] * motion.direction  # already at speed
     controls = motion.controls(steps, solver.timestep, solver.pusher_mass, solver.drive_kp)
-    qpos = simulate(scene, models, qpos0, qvel0, controls, engine, config)
-    return qpos, steps
+    qpos, loads = simulate(scene, models, qpos0, qvel0, controls, engine, config)
+    return qpos, loads, steps
 
 
 # ---------------------------------------------------------------------------------------------
@@ -375,7 +385,7 @@ def push_jaw(
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
         return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))
-    qpos, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
+    qpos, _, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
     args = (
         jnp.asarray(qpos, jnp.float32),

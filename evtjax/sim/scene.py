@@ -132,6 +132,9 @@ class Scene:
     com_template: (3,) m, the template CoM (off zero on purpose, see `build_scene`).
     Index fields name MuJoCo ids: slider body, its free joint's qpos/qvel addresses, the pusher's
     slide joints (x, y), the finger geoms, the pusher-object pairs (μ_p) and ground pairs (μ_g).
+    ground_load_slots / finger_load_slots: sensordata indices of the normal force of each contact
+    slot of the load sensors (slider-ground, finger-slider); their sum is that side's total normal
+    force in the step (native MuJoCo reads them from mujoco.rollout's sensordata).
     """
 
     spec: ObjectSpec
@@ -151,6 +154,8 @@ class Scene:
     finger_geoms: np.ndarray
     finger_pairs: np.ndarray
     ground_pairs: np.ndarray
+    ground_load_slots: np.ndarray
+    finger_load_slots: np.ndarray
 
     @property
     def thickness(self) -> float:
@@ -352,6 +357,7 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
         fingers=_finger_geoms_xml(spec, config, n_fingers),
         pairs=_pairs_xml(config, n_fingers, len(pieces), ground),
         meshes=_meshes_xml(spec, pieces),
+        sensors=_load_sensors_xml(config, n_fingers, len(pieces), len(ground)),
     )
     try:
         model = mujoco.MjModel.from_xml_string(xml)
@@ -438,7 +444,29 @@ def _pairs_xml(config: SceneConfig, n_fingers: int, n_pieces: int, ground: list[
     return f"{finger_pairs}\n{ground_pairs}"
 
 
-def _mjcf(spec: ObjectSpec, config: SceneConfig, *, slider, fingers, pairs, meshes) -> str:
+# Contacts one pair can make at once: a sphere pad on the plane makes one, a capsule along a
+# prism's face two (its ends), a prism on the plane up to four; the sensors keep this many slots
+# per pair (a slot left over reads zero).
+_CONTACTS_PER_PAIR = {"pad": 1, "piece": 4, "finger": 4}
+
+
+def _load_sensors_xml(config: SceneConfig, n_fingers: int, n_pieces: int, n_ground: int) -> str:
+    """Contact sensors for the loads that ground_contact_frac and finger_contact_frac count: the
+    force of every slider-ground contact, and of every finger-slider contact per finger."""
+    per_ground = _CONTACTS_PER_PAIR["pad" if config.pressure == "pads" else "piece"]
+    lines = [
+        f'    <contact name="ground_load" geom1="ground" body2="slider" '
+        f'num="{per_ground * n_ground}" data="force"/>'
+    ]
+    lines += [
+        f'    <contact name="finger_load{f}" geom1="finger{f}" body2="slider" '
+        f'num="{_CONTACTS_PER_PAIR["finger"] * n_pieces}" data="force"/>'
+        for f in range(n_fingers)
+    ]
+    return "\n".join(lines)
+
+
+def _mjcf(spec: ObjectSpec, config: SceneConfig, *, slider, fingers, pairs, meshes, sensors) -> str:
     """The MJCF document around the generated parts."""
     solver = config.solver
     kp, kv = solver.drive_kp, solver.drive_kv
@@ -467,6 +495,9 @@ def _mjcf(spec: ObjectSpec, config: SceneConfig, *, slider, fingers, pairs, mesh
   <contact>
 {pairs}
   </contact>
+  <sensor>
+{sensors}
+  </sensor>
   <actuator>
     <position name="drive_x" joint="pusher_x" kp="{_f(kp)}" ctrllimited="false"/>
     <position name="drive_y" joint="pusher_y" kp="{_f(kp)}" ctrllimited="false"/>
@@ -477,11 +508,30 @@ def _mjcf(spec: ObjectSpec, config: SceneConfig, *, slider, fingers, pairs, mesh
 """
 
 
+def without_load_sensors(scene: Scene) -> mujoco.MjModel:
+    """The scene's model compiled without its load sensors, for MJX: its JAX backend refuses
+    contact sensors that match a body, and MJX reads the loads from efc_force instead (the
+    sensors come last in the model, so every other id and address is the same)."""
+    start, end = scene.xml.index("  <sensor>"), scene.xml.index("  </sensor>\n")
+    return mujoco.MjModel.from_xml_string(
+        scene.xml[:start] + scene.xml[end + len("  </sensor>\n") :]
+    )
+
+
 def _scene(spec, config, xml, model, outline, pieces, pads, com_template, n_fingers, ground):
     """The Scene of a compiled model: the MuJoCo ids of its bodies, joints, geoms and pairs."""
 
     def ids(kind, names):
         return np.array([mujoco.mj_name2id(model, kind, n) for n in names], dtype=int)
+
+    def normal_slots(names):
+        # data="force": three numbers per slot in the contact frame, the normal first.
+        slots = []
+        for name in names:
+            k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+            adr, dim = int(model.sensor_adr[k]), int(model.sensor_dim[k])
+            slots.append(np.arange(adr, adr + dim, 3))
+        return np.concatenate(slots)
 
     slider_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "slider")
     pusher_joints = ids(mujoco.mjtObj.mjOBJ_JOINT, ["pusher_x", "pusher_y"])
@@ -506,6 +556,8 @@ def _scene(spec, config, xml, model, outline, pieces, pads, com_template, n_fing
             [f"push{f}_{k}" for f in range(n_fingers) for k in range(len(pieces))],
         ),
         ground_pairs=ids(mujoco.mjtObj.mjOBJ_PAIR, [f"ground_{g}" for g in ground]),
+        ground_load_slots=normal_slots(["ground_load"]),
+        finger_load_slots=normal_slots([f"finger_load{k}" for k in range(n_fingers)]),
     )
 
 
