@@ -157,6 +157,7 @@ def _write_study_report(out_dir: Path) -> Path:
         f"below): {rate_cell(broken)}",
         "",
     ]
+    lines += _contacts_held_lines(results, ~broken)
     section = REPORT_SECTIONS.get(manifest["experiment"])
     if section is not None:
         lines += section(results, ~broken, out_dir)
@@ -206,6 +207,28 @@ def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Pa
 
 def _bins(values: np.ndarray, width: float) -> np.ndarray:
     return np.floor(values / width) * width
+
+
+def _contacts_held_lines(results: dict, valid: np.ndarray, held: float = 0.99) -> list[str]:
+    """How well the simulated pushes held their contacts (issue 14): the pushes whose ground and
+    finger contacts were both loaded in at least `held` of their in-push steps, and the 1st
+    percentile and median of each fraction."""
+    if "ground_contact_frac" not in results or not valid.any():
+        return []
+    ground = np.asarray(results["ground_contact_frac"], float)[valid]
+    finger = np.asarray(results["finger_contact_frac"], float)[valid]
+    both = (ground >= held) & (finger >= held)
+
+    def spread(x):
+        return f"1st percentile {np.percentile(x, 1):.3f}, median {np.median(x):.3f}"
+
+    return [
+        f"**Contacts held** (fraction of in-push steps with a loaded ground contact, >= 1% of the "
+        f"slider's weight, and a loaded finger contact, >= 1% of the push's mean): both >= "
+        f"{held:g} in {rate_cell(both)} of the pushes; ground {spread(ground)}; finger "
+        f"{spread(finger)}.",
+        "",
+    ]
 
 
 def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:

@@ -224,6 +224,8 @@ def _mvt_outcome(spec: ObjectSpec, d: _Draws):
         contact_lost=np.zeros(n, bool),
         slid_mm=np.zeros(n),
         finger_contacts=np.ones(n, np.int32),
+        ground_contact_frac=np.ones(n),  # ideal quasi-static pushing holds both contacts
+        finger_contact_frac=np.ones(n),
     )
     return actual_contact, actual_direction, sense, columns
 
@@ -255,6 +257,8 @@ def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
         contact_lost=np.asarray(outcome.contact_lost),
         slid_mm=np.asarray(outcome.slid) * 1e3,
         finger_contacts=np.asarray(outcome.finger_contacts, np.int32),
+        ground_contact_frac=np.asarray(outcome.ground_contact_frac, float),
+        finger_contact_frac=np.asarray(outcome.finger_contact_frac, float),
     )
     return actual_contact, actual_direction, sense, columns
 

@@ -1,0 +1,97 @@
+"""Whether MuJoCo pushes hold their contacts (issue 14): the per-push contact fractions against
+an independent reading of the solver's forces (mj_step + mj_contactForce), every support pad
+inside the outline (shapely), and the goal of >= 0.99 on a handful of pushes per object."""
+
+import math
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+from shapely.geometry import Point, Polygon
+
+import evtjax.sim.push as sim_push
+from evtjax.objects import PAPER_OBJECTS, get_object, load_library
+from evtjax.sim.engine_study import agreement_pushes
+from evtjax.sim.push import finger_pushes, make_params, push
+from evtjax.sim.scene import SceneConfig, build_scene, physics_outline, support_pads
+
+LOAD_RTOL, LOAD_ATOL = 1e-6, 1e-9  # N: sensors against mj_contactForce, the same solver step
+HELD = 0.99  # issue 14's goal for both fractions
+
+
+@pytest.mark.parametrize("name", sorted(load_library()))
+def test_every_pad_lies_inside_the_outline(name):
+    """The whole pad (a disc of the pad radius) stands on the physics outline."""
+    config = SceneConfig()
+    outline = physics_outline(get_object(name).outline, config.outline_tolerance)
+    polygon = Polygon(outline)
+    pads = support_pads(outline, config.pads_n, config.pad_min_cell_fraction, config.pad_radius)
+    for p in pads:
+        assert polygon.contains(Point(p)), (name, p)
+        assert polygon.exterior.distance(Point(p)) >= config.pad_radius - 1e-9, (name, p)
+
+
+def _reference_loads(scene, models, qpos0, qvel0, controls) -> np.ndarray:
+    """(B, T, 2) N, each step's total normal force on the slider from the ground and from the
+    finger, read with mj_contactForce after mj_step (no sensors)."""
+    ground = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+    out = np.zeros((len(models), controls.shape[1], 2))
+    force = np.zeros(6)
+    for i, m in enumerate(models):
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = qpos0[i], qvel0[i]
+        for t in range(controls.shape[1]):
+            d.ctrl[:] = controls[i, t]
+            mujoco.mj_step(m, d)
+            for c in range(d.ncon):
+                geoms = d.contact.geom[c]
+                mujoco.mj_contactForce(m, d, c, force)
+                if ground in geoms:
+                    out[i, t, 0] += force[0]
+                elif np.isin(geoms, scene.finger_geoms).any():
+                    out[i, t, 1] += force[0]
+    return out
+
+
+def _pushes(name, n, speed, seed=0):
+    spec = get_object(name)
+    draw = agreement_pushes(spec, n, jax.random.PRNGKey(seed), math.radians(20.0))
+    params = make_params(spec, n, com=draw.com, mu_p=draw.mu_p, speed=speed)
+    return spec, params, finger_pushes(draw.contact, draw.direction, distance=0.01)
+
+
+@pytest.mark.parametrize("pressure", ["pads", "corners"])
+def test_native_loads_are_the_solver_contact_forces(monkeypatch, pressure):
+    spec, params, pushes = _pushes("l-shape", 2, 0.1)
+    scene = build_scene(spec, SceneConfig(pressure=pressure))
+    seen = {}
+    simulate = sim_push.simulate
+
+    def recording(scene, models, qpos0, qvel0, controls, engine, config):
+        seen.update(args=(scene, models, qpos0, qvel0, controls))
+        qpos, seen["loads"] = simulate(scene, models, qpos0, qvel0, controls, engine, config)
+        return qpos, seen["loads"]
+
+    monkeypatch.setattr(sim_push, "simulate", recording)
+    out = push(scene, params, pushes, engine="mujoco")
+    np.testing.assert_allclose(
+        seen["loads"], _reference_loads(*seen["args"]), rtol=LOAD_RTOL, atol=LOAD_ATOL
+    )
+    assert np.asarray(seen["loads"])[..., 1].max() > 0  # the finger did load the slider
+    for frac in (out.ground_contact_frac, out.finger_contact_frac):
+        assert np.all((np.asarray(frac) >= 0) & (np.asarray(frac) <= 1))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 14, open: MuJoCo's convex soft contacts chatter (a sliding contact is pushed "
+    "apart in proportion to mu x slip, so the slider hops on its pads and runs ahead of the "
+    "finger); both fractions are 0.3-0.8 on the shipped settings",
+)
+@pytest.mark.parametrize("name", PAPER_OBJECTS)
+def test_native_pushes_hold_their_contacts(name):
+    spec, params, pushes = _pushes(name, 2, 0.05, seed=1)
+    out = push(build_scene(spec), params, pushes, engine="mujoco")
+    assert np.all(np.asarray(out.ground_contact_frac) >= HELD)
+    assert np.all(np.asarray(out.finger_contact_frac) >= HELD)
