@@ -217,10 +217,12 @@ def test_broken_rollouts_are_flagged():
     q[:, :, scene.pusher_qpos] = [0.0, -0.1]
     q[1, 5, 0] = np.nan
     kwargs = dict(
+        loads=jnp.zeros((2, T, 2)),
         start=jnp.zeros((2, 2)),
         direction=jnp.tile(jnp.array([0.0, 1.0]), (2, 1)),
         cmd_travel=jnp.zeros((2, T)),
         moving=jnp.zeros((2, T), bool),
+        weight=jnp.ones(2),
         geom=outline_geometry(scene),
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(i) for i in scene.pusher_qpos),
@@ -228,9 +230,10 @@ def test_broken_rollouts_are_flagged():
         dt=2e-3,
         th=OutcomeThresholds(),
     )
-    out = jax.jit(reduce_finger, static_argnames=tuple(kwargs)[5:])(jnp.asarray(q), **kwargs)
+    out = jax.jit(reduce_finger, static_argnames=tuple(kwargs)[7:])(jnp.asarray(q), **kwargs)
     assert np.asarray(out["broken"]).tolist() == [False, True]
     assert not np.any(np.asarray(out["touched"]))
+    assert np.all(np.asarray(out["finger_contact_frac"]) == 0)  # the finger never loaded
 
 
 def test_jaw_push_translates_and_reports_asynchrony():

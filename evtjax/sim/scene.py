@@ -248,8 +248,8 @@ def support_pads(
     the centroid of its cell clipped to the outline (cells covering less than `min_cell_fraction`
     of a cell are dropped: slivers would put a pad on the very edge), then rim pads at the
     vertices of the outline's convex hull (simplified to RIM_TOLERANCE; on a curved hull RIM_PADS
-    evenly spaced points). Every pad closer than `rim_inset` to the outline (the pad's radius, so
-    the whole pad stands on the object) moves to the nearest point that is not.
+    evenly spaced points), moved `rim_inset` towards the centroid, or where that leaves the
+    outline, to the nearest point `rim_inset` inside it.
 
     The rim pads make the pads' support polygon the object's own: with cell-centred pads alone it
     is half a cell smaller, and a CoM in that margin (drawn uniformly in the hull, say) tips the
@@ -278,18 +278,20 @@ def support_pads(
         rim = np.array(
             [ring.interpolate(t, normalized=True).coords[0] for t in np.arange(RIM_PADS) / RIM_PADS]
         )
+    centroid = np.asarray(polygon.centroid.coords[0])
+    towards = centroid - rim
+    rim = rim + rim_inset * towards / np.linalg.norm(towards, axis=1, keepdims=True)
     pads = np.concatenate([np.asarray(pads), rim])
     if rim_inset > 0:
-        # Moving a hull vertex straight towards the centroid (the first version) left pads up to
-        # 1 mm outside the outline where a concave neighbour edge runs close to that line (L, T,
-        # crescent); the nearest point of the inset outline keeps each pad inside and the pads'
-        # support polygon as large as the inset allows.
+        # A hull vertex moved towards the centroid can land outside the outline where a concave
+        # neighbour edge runs close to that line (five pads on L, T, crescent, up to 1 mm out):
+        # those move to the nearest point of the outline inset by rim_inset, so a sphere pad's
+        # ground contact (under its centre) is on the object. Only those: the others keep the
+        # places the studies were run with.
         inner = polygon.buffer(-rim_inset)
         for k, p in enumerate(pads):
-            if not inner.covers(Point(p)):
+            if not polygon.contains(Point(p)):
                 pads[k] = shapely.ops.nearest_points(inner, Point(p))[0].coords[0]
-        _, first = np.unique(np.round(pads / _SAME_POINT_M), axis=0, return_index=True)
-        pads = pads[np.sort(first)]
     return pads
 
 
