@@ -535,6 +535,27 @@ def finger_rollout(
     return {k: v.reshape(padded, *v.shape[2:])[:batch] for k, v in out.items()}
 
 
+# Trials per call of the two-wall solve: a finger in a concave corner is rare in a group, and
+# that solve (a bisection over both sliding forces) costs some twenty single-wall ones.
+_FEW = 8
+
+
+def _where_needed(solve, needed, args, current):
+    """`current` (a pytree of (G, ...) arrays) with solve(*args) put in where `needed` (G,): the
+    needed trials gathered _FEW at a time, so the solve's cost follows their number."""
+    batch = needed.shape[0]
+    few = min(_FEW, batch)
+    slots = few * -(-batch // few)
+    lanes = jnp.nonzero(needed, size=slots, fill_value=batch)[0]  # batch: no trial (dropped)
+
+    def chunk(j, out):
+        take = jax.lax.dynamic_slice(lanes, (j * few,), (few,))
+        got = solve(*jax.tree_util.tree_map(lambda x: x[jnp.minimum(take, batch - 1)], args))
+        return jax.tree_util.tree_map(lambda o, g: o.at[take].set(g, mode="drop"), out, got)
+
+    return jax.lax.fori_loop(0, -(-jnp.sum(needed) // few), chunk, current)
+
+
 def _finger_group(
     points, outline, com, mu_p, start, direction, travel, segment, *, size, radius, n_steps, qs, th
 ):
@@ -565,15 +586,13 @@ def _finger_group(
         def solve(_):
             xi, closing, new = one(sliders, c, n, v_p, mu_p, solved, matters)
 
-            def both_walls(_):
-                pair = two(sliders, c, n, v_p, mu_p, solved, second)
-                pick = lambda x, y: jnp.where(second.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
-                return jax.tree_util.tree_map(pick, pair, (xi, closing, new))
-
             # The two-wall answer only where a finger has a second wall: the others keep the
             # one-wall answer, so that their outcomes do not depend on their group.
+            args = (sliders, c, n, v_p, mu_p, solved, second)
             xi, closing, new = jax.lax.cond(
-                jnp.any(second), both_walls, lambda _: (xi, closing, new), None
+                jnp.any(second),
+                lambda: _where_needed(two, second, args, (xi, closing, new)),
+                lambda: (xi, closing, new),
             )
             keep = lambda x, y: jnp.where(matters.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
             return keep(xi, 0.0), keep(closing, 0.0), jax.tree_util.tree_map(keep, new, solved)
