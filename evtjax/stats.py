@@ -32,9 +32,18 @@ class Rate:
             return "no trials"
         pct = int(round(self.confidence * 100))
         return (
-            f"{self.k}/{self.n} = {100 * self.value:.2f}% "
-            f"({pct}% CI {100 * self.low:.2f}–{100 * self.high:.2f}%)"
+            f"{self.k}/{self.n} = {_percent(self.value)}% "
+            f"({pct}% CI {_percent(self.low)}–{_percent(self.high)}%)"
         )
+
+
+def _percent(x: float) -> str:
+    """100 x with two decimals, or two significant digits under 0.1% (a million trials pin rates
+    of 0.001%, which two decimals would print as 0.00)."""
+    p = 100 * x
+    if 0 < p < 0.1:
+        return f"{p:.{1 - math.floor(math.log10(p))}f}"  # no exponent: 0.0000051, not 5.1e-06
+    return f"{p:.2f}"
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> Rate:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -39,6 +40,22 @@ def test_zero_failures_upper_end_is_about_3_7_over_n():
         assert r.high == pytest.approx(1 - 0.025 ** (1 / n), rel=1e-9)
         assert 3.6 / n < r.high < 3.75 / n
         assert "0/" in str(r) and "CI 0.00–" in str(r)  # never a bare "0%"
+
+
+def test_small_rates_keep_their_digits():
+    """A million trials pin rates far under 0.01%: the text keeps two significant digits there
+    (the interval's ends from the beta quantiles), and two decimals elsewhere."""
+    for k, n in ((8, 1_000_000), (1, 494_947)):
+        text = str(clopper_pearson(k, n))
+        value, low, high = (
+            float(x)
+            for x in re.findall(r"([0-9.]+)%", text)[:1]
+            + re.findall(r"CI ([0-9.]+)–([0-9.]+)%", text)[0]
+        )
+        assert "e" not in text and value == pytest.approx(100 * k / n, rel=0.05), text
+        assert low == pytest.approx(100 * stats.beta.ppf(0.025, k, n - k + 1), rel=0.05), text
+        assert high == pytest.approx(100 * stats.beta.ppf(0.975, k + 1, n - k), rel=0.05), text
+    assert str(clopper_pearson(3, 5)).startswith("3/5 = 60.00% (95% CI 14.66–")
 
 
 def test_interval_ends_are_the_beta_quantiles_over_a_grid():
