@@ -47,12 +47,10 @@ def test_small_rates_keep_their_digits():
     (the interval's ends from the beta quantiles), and two decimals elsewhere."""
     for k, n in ((8, 1_000_000), (1, 494_947)):
         text = str(clopper_pearson(k, n))
-        value, low, high = (
-            float(x)
-            for x in re.findall(r"([0-9.]+)%", text)[:1]
-            + re.findall(r"CI ([0-9.]+)–([0-9.]+)%", text)[0]
-        )
-        assert "e" not in text and value == pytest.approx(100 * k / n, rel=0.05), text
+        match = re.fullmatch(rf"{k}/{n} = ([0-9.]+)% \(95% CI ([0-9.]+)–([0-9.]+)%\)", text)
+        assert match, text
+        value, low, high = (float(x) for x in match.groups())
+        assert value == pytest.approx(100 * k / n, rel=0.05), text
         assert low == pytest.approx(100 * stats.beta.ppf(0.025, k, n - k + 1), rel=0.05), text
         assert high == pytest.approx(100 * stats.beta.ppf(0.975, k + 1, n - k), rel=0.05), text
     assert str(clopper_pearson(3, 5)).startswith("3/5 = 60.00% (95% CI 14.66–")
