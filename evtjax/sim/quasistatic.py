@@ -84,18 +84,28 @@ def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> j
         w = jnp.maximum(0.0, a.T @ y)
         return jnp.nan_to_num(0.5 * w @ w - b @ y, nan=jnp.inf)
 
-    def newton(y, _):
+    def newton(y):
         z = a.T @ y
         active = (z > 0).astype(z.dtype)
         residual = a @ jnp.maximum(0.0, z) - b
         damping = (1e-7 + jnp.linalg.norm(residual)) * eye
         step = jnp.linalg.solve((a * active) @ a.T + damping, residual)
         candidates = y - jnp.array([1.0, 0.5, 0.25, 0.0625, 0.0])[:, None] * step
-        best = jnp.argmin(jax.vmap(dual)(candidates))
-        return candidates[best], None
+        return candidates[jnp.argmin(jax.vmap(dual)(candidates))]
+
+    # Stop at a fixed point (an iteration that returns y itself would return it for ever), so
+    # the answer is the one `iterations` iterations give, and a group of trials stops when all
+    # of its CoMs have (under vmap, at once: well inside the hull after a few iterations).
+    def go_on(state):
+        k, y, y_last = state
+        return (k < iterations) & jnp.any(y != y_last)
+
+    def iterate(state):
+        k, y, _ = state
+        return k + 1, newton(y), y
 
     y0 = jnp.linalg.solve(a @ a.T + 1e-7 * eye, b)
-    y, _ = jax.lax.scan(newton, y0, None, length=iterations)
+    _, y, _ = jax.lax.while_loop(go_on, iterate, (0, y0, jnp.full_like(y0, jnp.nan)))
     return jnp.maximum(0.0, a.T @ y)
 
 
