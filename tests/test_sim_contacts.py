@@ -11,7 +11,7 @@ import pytest
 from shapely.geometry import Point, Polygon
 
 import evtjax.sim.push as sim_push
-from evtjax.objects import PAPER_OBJECTS, get_object, load_library
+from evtjax.objects import get_object, load_library
 from evtjax.sim.engine_study import agreement_pushes
 from evtjax.sim.push import finger_pushes, make_params, push
 from evtjax.sim.scene import SceneConfig, build_scene, physics_outline, support_pads
@@ -89,7 +89,9 @@ def test_native_loads_are_the_solver_contact_forces(monkeypatch, pressure):
     "apart in proportion to mu x slip, so the slider hops on its pads and runs ahead of the "
     "finger); both fractions are 0.3-0.8 on the shipped settings",
 )
-@pytest.mark.parametrize("name", PAPER_OBJECTS)
+# A convex polygon, a concave one and the notched U: the goal fails on all ten objects alike
+# today (the suite's time is better spent elsewhere until it holds).
+@pytest.mark.parametrize("name", ["rectangle", "l-shape", "u-shape"])
 def test_native_pushes_hold_their_contacts(name):
     spec, params, pushes = _pushes(name, 2, 0.05, seed=1)
     out = push(build_scene(spec), params, pushes, engine="mujoco")

@@ -566,6 +566,32 @@ def _where_needed(solve, needed, args, current):
     return jax.lax.fori_loop(0, -(-jnp.sum(needed) // few), chunk, current)
 
 
+def _group_twists(one, two, args, second, matters):
+    """The twists (G, 3), closing speeds (G, 2) and warm state of a group's fingers (args: the
+    sliders, contacts, normals, finger velocities, frictions and warm state): the one-wall
+    answer, the two-wall one where a finger has a `second` wall, and zero twists with the warm
+    state kept where its twist does not matter; no solve at all when none matters."""
+    solved = args[-1]
+
+    def solve():
+        xi, closing, new = one(*args, matters)
+        # The two-wall answer only where a finger has a second wall: the others keep the
+        # one-wall answer, so that their outcomes do not depend on their group.
+        xi, closing, new = jax.lax.cond(
+            jnp.any(second),
+            lambda: _where_needed(two, second, (*args, second), (xi, closing, new)),
+            lambda: (xi, closing, new),
+        )
+        keep = lambda x, y: jnp.where(matters.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
+        return keep(xi, 0.0), keep(closing, 0.0), jax.tree_util.tree_map(keep, new, solved)
+
+    def idle():
+        batch = matters.shape[0]
+        return jnp.zeros((batch, 3)), jnp.zeros((batch, 2)), solved
+
+    return jax.lax.cond(jnp.any(matters), solve, idle)
+
+
 def _finger_group(
     points, outline, com, mu_p, start, direction, travel, segment, *, size, radius, n_steps, qs, th
 ):
@@ -593,24 +619,9 @@ def _finger_group(
         # approach, after contact loss) skips the solves.
         matters = overlap[:, 0] > -qs.step
 
-        def solve(_):
-            xi, closing, new = one(sliders, c, n, v_p, mu_p, solved, matters)
-
-            # The two-wall answer only where a finger has a second wall: the others keep the
-            # one-wall answer, so that their outcomes do not depend on their group.
-            args = (sliders, c, n, v_p, mu_p, solved, second)
-            xi, closing, new = jax.lax.cond(
-                jnp.any(second),
-                lambda: _where_needed(two, second, args, (xi, closing, new)),
-                lambda: (xi, closing, new),
-            )
-            keep = lambda x, y: jnp.where(matters.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
-            return keep(xi, 0.0), keep(closing, 0.0), jax.tree_util.tree_map(keep, new, solved)
-
-        def idle(_):
-            return jnp.zeros((batch, 3)), jnp.zeros((batch, 2)), solved
-
-        xi, closing, solved = jax.lax.cond(jnp.any(matters), solve, idle, None)
+        xi, closing, solved = _group_twists(
+            one, two, (sliders, c, n, v_p, mu_p, solved), second, matters
+        )
         return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
 
     def step(carry, k):
