@@ -207,12 +207,6 @@ def _steps_for(motion: _Motion, dt: float, config: PushConfig) -> int:
 # Single-finger pushes
 
 
-def _contacts_held(batch: int) -> dict:
-    """The quasi-static model holds both contacts at every step by construction."""
-    ones = jnp.ones(batch, jnp.float32)
-    return dict(ground_contact_frac=ones, finger_contact_frac=ones)
-
-
 def push(
     scene: Scene,
     params: PushParams,
@@ -264,7 +258,7 @@ def push(
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
         qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
-        return PushOutcome(**actual, **{**_contacts_held(batch), **qs})
+        return PushOutcome(**actual, **qs)
     pose0 = np.zeros((batch, 3))
     qpos, loads, steps = _run(scene, host, motion, None, pose0, engine, config, n_steps)
     dt = scene.config.solver.timestep

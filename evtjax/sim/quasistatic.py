@@ -455,18 +455,16 @@ def _one_wall(sliders, c, n, v_p, mu, warm, matters, iterations, cold_iterations
 
 
 def _by_warmth(solve, cold, args, iterations, cold_iterations):
-    """solve(*args, iterations) vmapped over a group, with cold_iterations where `cold` (G,):
-    both counts run only at steps where some trial is cold."""
+    """solve(*args, iterations) vmapped over a group, redone with cold_iterations for the trials
+    that are `cold` (G,) (`_where_needed`), only at steps where some trial is."""
     warm_solve = jax.vmap(functools.partial(solve, iterations=iterations))
     if cold_iterations == iterations:
         return warm_solve(*args)
     cold_solve = jax.vmap(functools.partial(solve, iterations=cold_iterations))
-
-    def both():
-        pick = lambda x, y: jnp.where(cold.reshape(-1, *[1] * (x.ndim - 1)), y, x)  # noqa: E731
-        return jax.tree_util.tree_map(pick, warm_solve(*args), cold_solve(*args))
-
-    return jax.lax.cond(jnp.any(cold), both, lambda: warm_solve(*args))
+    warm = warm_solve(*args)
+    return jax.lax.cond(
+        jnp.any(cold), lambda: _where_needed(cold_solve, cold, args, warm), lambda: warm
+    )
 
 
 def _jacobians(c: jax.Array) -> jax.Array:
@@ -760,6 +758,9 @@ def _finger_outcome(pose, st, residual, size, perimeter, th) -> dict:
         finger_lag=jnp.zeros(()),
         finger_off_line=jnp.zeros(()),
         finger_contacts=st["stretches"],
+        # The quasi-static model loads the ground and the touching finger at every step.
+        ground_contact_frac=jnp.ones(()),
+        finger_contact_frac=jnp.ones(()),
     )
 
 
