@@ -632,24 +632,40 @@ def _finger_group(
         # along the edge), closed along its twist by the overlap half a step further. Then the
         # twist at that half-way state moves the slider from `pose` over the whole step. A
         # residual overlap is closed by the next step's first stage, so penetration never
-        # accumulates.
+        # accumulates. The two stages run as one scan body, so the solves are compiled once.
         half = 0.5 * (s - s0)
-        xi1, overlap1, approach1, closing1, warm1, record = stage(
-            pose, start + s0[:, None] * direction, warm, half
+        at = dict(first=start + s0[:, None] * direction, mid=start + (0.5 * (s0 + s))[:, None] * direction)
+
+        def half_step(c, second):
+            pose_at, warm_at, first = c
+            pick = lambda a, b: jnp.where(second, a, b)  # noqa: E731
+            xi, overlap, approach, closing, warm_new, record = stage(
+                pose_at, pick(at["mid"], at["first"]), warm_at, pick(0.0, half)
+            )
+            # The whole step is closed by the first stage's overlap carried half a step on.
+            reach = overlap + half[:, None] * jnp.maximum(approach, 0.0)
+            this = dict(reach=reach, overlap=overlap[:, 0], record=record)
+            first = jax.tree_util.tree_map(pick, first, this)
+            target = pick(first["reach"], overlap)
+            moved = move(pose, xi, close(target, closing, pick(3 * qs.step, 2 * qs.step)))
+            return (moved, warm_new, first), None
+
+        first0 = dict(
+            reach=jnp.zeros((batch, 2)),
+            overlap=jnp.zeros(batch),
+            record=dict(gap=jnp.zeros(batch), arc=jnp.zeros(batch), stretches=jnp.zeros(batch, jnp.int32)),
         )
-        pose_half = move(pose, xi1, close(overlap1, closing1, 2 * qs.step))
-        mid = start + (0.5 * (s0 + s))[:, None] * direction
-        xi2, _, _, closing2, warm2, _ = stage(pose_half, mid, warm1, jnp.zeros_like(half))
-        reach = overlap1 + half[:, None] * jnp.maximum(approach1, 0.0)
-        pose_new = move(pose, xi2, close(reach, closing2, 3 * qs.step))
-        keep = overlap1[:, 0] > 0  # solutions carry over only while in contact
+        (pose_new, warm2, first), _ = jax.lax.scan(
+            half_step, (pose, warm, first0), jnp.array([False, True])
+        )
+        keep = first["overlap"] > 0  # solutions carry over only while in contact
         warm = dict(
             t=jnp.where(keep, warm2["t"], jnp.nan),
             slide=jnp.where(keep[:, None], warm2["slide"], jnp.nan),
             k=warm2["k"],
         )
         track = jax.vmap(functools.partial(_track, th=th))
-        return (pose_new, warm, track(st, record, s, moving, pose, pose_new)), None
+        return (pose_new, warm, track(st, first["record"], s, moving, pose, pose_new)), None
 
     warm0 = jax.vmap(_cold)(segment)
     st0 = jax.vmap(lambda _: _untouched())(jnp.arange(batch))
