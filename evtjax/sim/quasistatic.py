@@ -627,37 +627,9 @@ def _finger_group(
         s0 = jnp.minimum(k * qs.step, travel)
         s = jnp.minimum((k + 1) * qs.step, travel)
         moving = (k + 1) * qs.step <= travel + 0.5 * qs.step
-        # The midpoint rule. First an Euler half step: the contact where the finger is (the
-        # material point it touches, not one found after it has moved on, which would creep
-        # along the edge), closed along its twist by the overlap half a step further. Then the
-        # twist at that half-way state moves the slider from `pose` over the whole step. A
-        # residual overlap is closed by the next step's first stage, so penetration never
-        # accumulates. The two stages run as one scan body, so the solves are compiled once.
         half = 0.5 * (s - s0)
-        at = dict(first=start + s0[:, None] * direction, mid=start + (0.5 * (s0 + s))[:, None] * direction)
-
-        def half_step(c, second):
-            pose_at, warm_at, first = c
-            pick = lambda a, b: jnp.where(second, a, b)  # noqa: E731
-            xi, overlap, approach, closing, warm_new, record = stage(
-                pose_at, pick(at["mid"], at["first"]), warm_at, pick(0.0, half)
-            )
-            # The whole step is closed by the first stage's overlap carried half a step on.
-            reach = overlap + half[:, None] * jnp.maximum(approach, 0.0)
-            this = dict(reach=reach, overlap=overlap[:, 0], record=record)
-            first = jax.tree_util.tree_map(pick, first, this)
-            target = pick(first["reach"], overlap)
-            moved = move(pose, xi, close(target, closing, pick(3 * qs.step, 2 * qs.step)))
-            return (moved, warm_new, first), None
-
-        first0 = dict(
-            reach=jnp.zeros((batch, 2)),
-            overlap=jnp.zeros(batch),
-            record=dict(gap=jnp.zeros(batch), arc=jnp.zeros(batch), stretches=jnp.zeros(batch, jnp.int32)),
-        )
-        (pose_new, warm2, first), _ = jax.lax.scan(
-            half_step, (pose, warm, first0), jnp.array([False, True])
-        )
+        fingers = (start + s0[:, None] * direction, start + (s0 + half)[:, None] * direction)
+        pose_new, warm2, first = _midpoint(stage, move, close, pose, warm, fingers, half, qs.step)
         keep = first["overlap"] > 0  # solutions carry over only while in contact
         warm = dict(
             t=jnp.where(keep, warm2["t"], jnp.nan),
@@ -673,6 +645,44 @@ def _finger_group(
     (pose, _, st), _ = jax.lax.scan(step, carry0, jnp.arange(n_steps))
     outcome = functools.partial(_finger_outcome, size=size, perimeter=outline.perimeter, th=th)
     return jax.vmap(outcome)(pose, st, residual)
+
+
+def _midpoint(stage, move, close, pose, warm, fingers, half, step):
+    """One step of the midpoint rule for a group: the slider's pose (G, 3) after the finger
+    moves over 2 `half` (G,) from fingers[0] (G, 2) through fingers[1], the warm state and the first
+    stage's overlap and contact record. First an Euler half step: the contact where the finger
+    is (the material point it touches, not one found after it has moved on, which would creep
+    along the edge), closed along its twist by the overlap half a step further. Then the twist
+    at that half-way state moves the slider from `pose` over the whole step. A residual overlap
+    is closed by the next step's first stage, so penetration never accumulates. The two stages
+    run as one scan body, so their solves are compiled once."""
+    finger, mid = fingers
+
+    def half_step(carry, second):
+        pose_at, warm_at, first = carry
+        pick = lambda a, b: jnp.where(second, a, b)  # noqa: E731
+        xi, overlap, approach, closing, warm_new, record = stage(
+            pose_at, pick(mid, finger), warm_at, pick(0.0, half)
+        )
+        # The whole step is closed by the first stage's overlap carried half a step on.
+        reach = overlap + half[:, None] * jnp.maximum(approach, 0.0)
+        first = jax.tree_util.tree_map(
+            pick, first, dict(reach=reach, overlap=overlap[:, 0], record=record)
+        )
+        target = pick(first["reach"], overlap)
+        moved = move(pose, xi, close(target, closing, pick(3 * step, 2 * step)))
+        return (moved, warm_new, first), None
+
+    zero = jnp.zeros_like(half)
+    first0 = dict(
+        reach=jnp.zeros_like(finger),
+        overlap=zero,
+        record=dict(gap=zero, arc=zero, stretches=jnp.zeros(half.shape, jnp.int32)),
+    )
+    (pose_new, warm_new, first), _ = jax.lax.scan(
+        half_step, (pose, warm, first0), jnp.array([False, True])
+    )
+    return pose_new, warm_new, first
 
 
 def contact_twist(points, com, contact, normal, direction, mu_p, *, size, qs):
