@@ -55,7 +55,8 @@ def setup():
     ring = np.asarray(Point(com).buffer(REGION_RADIUS_M, quad_segs=2).exterior.coords)[:-1]
     region = planner.PlanningRegion.from_outline(ring)
     contacts = outline_contacts(spec, 64, DELTA)
-    stable = planner.plan_configurations(spec, contacts, region, jax.random.key(0), mu_p=MU_P)
+    # The nominal friction tan(2 DELTA): its "friction" limits are the normal bounds.
+    stable = planner.plan_configurations(spec, contacts, region, jax.random.key(0))
     return dict(spec=spec, com=com, region=region, contacts=contacts, stable=stable)
 
 
@@ -171,24 +172,30 @@ def test_configurations_meet_both_sufficient_conditions(setup):
 def test_friction_condition_is_eq5(setup):
     spec, region, contacts = setup["spec"], setup["region"], setup["contacts"]
     key = jax.random.key(0)
-    below = planner.plan_configurations(
-        spec, contacts, region, key, mu_p=math.tan(2 * DELTA) * 0.99
-    )
-    above = planner.plan_configurations(
-        spec, contacts, region, key, mu_p=math.tan(2 * DELTA) * 1.01
-    )
+
+    def normal_limits(mu):
+        config = planner.TranslateConfig(limits="normal", assumed_mu_p=mu)
+        return planner.plan_configurations(spec, contacts, region, key, config=config)
+
+    below = normal_limits(math.tan(2 * DELTA) * 0.99)
+    above = normal_limits(math.tan(2 * DELTA) * 1.01)
     assert not below.friction_ok.any() and above.friction_ok.all()
+    # The default assumption is the nominal friction, the least that meets Eq. 5.
+    assert setup["stable"].assumed_mu_p == pytest.approx(math.tan(2 * DELTA), rel=1e-5)
+    assert setup["stable"].friction_ok.all()
 
 
 def test_plans_one_and_two_pushes(setup):
     stable = setup["stable"]
     c = stable.configs
     d = c["direction"]
-    # One push: a target along a stable direction gets the widest configuration within the
-    # cosine threshold.
+    tol = planner.TranslateConfig().tolerance
+    # One push: a target along a stable direction gets the widest configuration whose
+    # direction misses it by at most the tolerance (closed form: D |sin phi|, cos phi > 0).
     k = int(np.argmax(c["width"]))
     plan = planner.plan_translation(stable, 0.1 * d[k])
-    near = 1 - d @ d[k] <= planner.TranslateConfig().cosine_threshold
+    phi = np.arctan2(_cross2(d[k], d), d @ d[k])
+    near = (np.cos(phi) > 0) & (0.1 * np.abs(np.sin(phi)) <= tol)
     assert len(plan.pushes) == 1
     assert plan.pushes[0].width == pytest.approx(c["width"][near].max())
     # Two pushes: the direction farthest from every stable one.
@@ -210,6 +217,41 @@ def test_plans_one_and_two_pushes(setup):
                     best = min(best, di + dj)
     total = sum(s.distance for s in plan.pushes)
     assert best <= total <= best * (1 + BIN_TOTAL_TOL)
+
+
+def _cross2(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def test_one_push_only_within_the_tolerance(setup):
+    """Over targets every 0.25 deg at 20, 100 and 180 mm: one push exactly when some stable
+    direction's lateral miss D |sin phi| (cos phi > 0) is within the 1 mm tolerance, and then
+    it stops within it; otherwise two pushes (Eq. 6) that add up to the target exactly."""
+    stable = setup["stable"]
+    d = stable.configs["direction"]
+    tol = planner.TranslateConfig().tolerance
+    counts = {1: 0, 2: 0}
+    for distance in (0.02, 0.1, 0.18):
+        for angle in np.radians(np.arange(-180.0, 180.0, 0.25)):
+            target = distance * np.array([math.cos(angle), math.sin(angle)])
+            along, miss = d @ target, np.abs(_cross2(d, target))
+            expect_one = np.any((along > 0) & (miss <= tol))
+            plan = planner.plan_translation(stable, target)
+            reached = sum(s.distance * s.direction for s in plan.pushes)
+            counts[len(plan.pushes)] += 1
+            assert (len(plan.pushes) == 1) == expect_one, (distance, math.degrees(angle))
+            if expect_one:
+                assert np.linalg.norm(reached - target) <= tol + 1e-12
+            else:
+                np.testing.assert_allclose(reached, target, atol=1e-9)
+    print(f"one push: {counts[1]}, two pushes: {counts[2]}")
+    assert counts[1] > 0 and counts[2] > 0
+    # A looser tolerance allows one push to more targets, never fewer.
+    loose = planner.TranslateConfig(tolerance=5e-3)
+    target = 0.18 * np.array([math.cos(0.3), math.sin(0.3)])
+    assert len(planner.plan_translation(stable, target, loose).pushes) <= len(
+        planner.plan_translation(stable, target).pushes
+    )
 
 
 def test_bad_targets_and_setups(setup):
@@ -235,12 +277,11 @@ def test_bad_targets_and_setups(setup):
             contacts,
             region,
             jax.random.key(0),
-            mu_p=MU_P,
             config=planner.TranslateConfig(max_stroke=20e-3),
         )
     whole = planner.PlanningRegion.from_outline(spec.hull)
     with pytest.raises(EvtjaxError, match="no stable configuration"):
-        planner.plan_configurations(spec, contacts, whole, jax.random.key(0), mu_p=MU_P)
+        planner.plan_configurations(spec, contacts, whole, jax.random.key(0))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -349,7 +390,7 @@ def test_cli_translate_json(setup, tmp_path, capsys):
         "--region-from",
         str(region_file),
     ]
-    base += ["--exact-normals", "--limits", "friction", "--speed-mm-s", "150"]
+    base += ["--exact-normals", "--assumed-mu-p", "0.8", "--speed-mm-s", "150"]
     assert main([*base, "--target-mm", "40,0", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in (
@@ -372,7 +413,9 @@ def test_cli_translate_json(setup, tmp_path, capsys):
         )
         for p in out["plan"]
     )
-    assert np.linalg.norm(reached - [40.0, 0.0]) < 40.0 * math.sqrt(2 * 0.005)
+    assert out["assumed_mu_p"] == 0.8
+    # One push ends within the 1 mm tolerance; two (Eq. 6) add up to the target.
+    assert np.linalg.norm(reached - [40.0, 0.0]) <= 1.0 + 1e-3
     # Bad input: one line, status 2, no traceback.
     assert main([*base, "--target-mm", "0,0"]) == 2
     assert "non-zero length" in capsys.readouterr().err

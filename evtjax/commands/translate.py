@@ -10,6 +10,7 @@ from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
     add_estimate_flags,
     count,
+    friction,
     number,
     png_path,
     point_mm,
@@ -26,7 +27,8 @@ def add(sub) -> None:
         description="Estimates the CoM region with `evtjax estimate`'s flags (unless "
         "--region-from gives one), plans one or two two-finger pushes to --target-mm, and "
         "executes them in simulation (--engine mvt: estimate with the MVT, execute with the "
-        "default simulator). --speed-mm-s and --mu-p apply to both stages.",
+        "default simulator). --speed-mm-s and --mu-p (the true friction) apply to both "
+        "stages; the plan sees only --assumed-mu-p.",
     )
     add_estimate_flags(p)
     p.add_argument(
@@ -56,10 +58,19 @@ def add(sub) -> None:
         help="widest jaw opening, [10, 500] mm (default 85)",
     )
     p.add_argument(
-        "--cosine-threshold",
-        type=number("a cosine threshold (1 - cos)", 0.0, 1.0),
-        default=0.005,
-        help="one push when a stable direction is this close to the target (1 - cos), [0, 1]",
+        "--tolerance-mm",
+        type=number("a target tolerance", 0.0, 50.0, unit="mm"),
+        default=1.0,
+        help="one push only when its direction error cannot take the object more than this "
+        "off the target, else two (Eq. 6), [0, 50] mm (default 1)",
+    )
+    p.add_argument(
+        "--assumed-mu-p",
+        type=friction,
+        default=None,
+        help="a lower bound on the pusher friction that you assert (e.g. a high-friction "
+        "wrap), (0, 5]; the planner uses it, never --mu-p (default: the nominal friction, "
+        "tan(2 delta) for the largest perceived delta, Eq. 5)",
     )
     p.add_argument(
         "--pairs",
@@ -69,9 +80,10 @@ def add(sub) -> None:
     )
     p.add_argument(
         "--limits",
-        choices=("normal", "friction"),
-        default="normal",
-        help="force limits: the normal bounds (paper) or the friction cone narrowed by delta",
+        choices=("friction", "normal"),
+        default="friction",
+        help="force limits: the assumed friction cone narrowed by delta (default) or the "
+        "normal bounds (the paper's R_nl, R_nr)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", type=Path, metavar="FILE", help="draw the directions and plan (PNG)")
@@ -98,7 +110,8 @@ def run(args) -> None:
     print(
         f"{spec.name}: target ({summary['target_mm'][0]:.1f}, {summary['target_mm'][1]:.1f}) mm, "
         f"{summary['n_configurations']} stable configurations, {summary['n_directions']} "
-        f"directions, spans R^2: {summary['spans_plane']}"
+        f"directions, spans R^2: {summary['spans_plane']}; assumed mu_p "
+        f"{summary['assumed_mu_p']:.3f}"
     )
     for i, push in enumerate(summary["plan"]):
         print(

@@ -248,10 +248,12 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     config = TranslateConfig(
         limits=args.limits,
         n_pairs=args.pairs,
-        cosine_threshold=args.cosine_threshold,
+        tolerance=args.tolerance_mm * 1e-3,
         max_stroke=args.max_stroke_mm * 1e-3,
+        assumed_mu_p=args.assumed_mu_p,
     )
-    stable = plan_configurations(spec, contacts, region, key_pairs, mu_p=args.mu_p, config=config)
+    # The plan sees the assumed friction only; --mu-p is the simulated truth.
+    stable = plan_configurations(spec, contacts, region, key_pairs, config=config)
     plan = plan_translation(stable, target, config)
     scene = build_scene(
         spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
@@ -276,6 +278,8 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "n_configurations": len(stable),
         "n_directions": len(stable.directions(config.direction_bin)),
         "spans_plane": stable.spans_plane,
+        "assumed_mu_p": round(stable.assumed_mu_p, 4),
+        "true_mu_p": args.mu_p,
         "plan": [_plan_push_json(p) for p in plan.pushes],
         "n_pushes": len(plan.pushes),
         "friction_condition_ok": all(p.friction_ok for p in plan.pushes),

@@ -57,18 +57,27 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
         "normals.px_per_mm": Field("number", 2.0, "camera scale (perception)", lo=0.25, hi=20.0),
         "planner.limits": Field(
             "choice",
-            "normal",
-            "force limits of a configuration: the normal bounds "
-            "(the paper) or the friction cone shrunk by delta",
-            choices=("normal", "friction"),
+            "friction",
+            "force limits of a configuration: the assumed friction cone shrunk by delta, or "
+            "the normal bounds (the paper)",
+            choices=("friction", "normal"),
+        ),
+        "planner.assumed_mu_p": Field(
+            "number",
+            0.0,
+            "the pusher friction the planner assumes (a lower bound on the true one); 0: the "
+            "nominal friction, tan(2 delta) for the largest perceived delta (Eq. 5)",
+            lo=0.0,
+            hi=5.0,
         ),
         "planner.max_stroke_mm": Field("number", 85.0, "widest jaw opening", lo=10.0, hi=500.0),
-        "planner.cosine_threshold": Field(
+        "planner.tolerance_mm": Field(
             "number",
-            0.005,
-            "one push when a stable direction is this close (1 - cos) to the target",
+            1.0,
+            "one push only when its direction error cannot take the object more than this off "
+            "the target; else two (Eq. 6)",
             lo=0.0,
-            hi=1.0,
+            hi=50.0,
         ),
         "planner.asynchrony_mm": Field(
             "dist", 0.0, "finger 1 touches this much later than finger 0", lo=-20.0, hi=20.0
@@ -90,7 +99,8 @@ def synthetic_contacts(spec: ObjectSpec, key: jax.Array, m: int, delta: float):
 
 def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray):
     """The chunk's true CoMs, contacts, per-CoM stable sets (or the EvtjaxError that says why
-    there are none) and physics parameters, shared by both ZMTEP experiments."""
+    there are none) and physics parameters, shared by both ZMTEP experiments. The plans see the
+    assumed friction only, never the trials' true one."""
 
     v = study.values
     n = study.chunk_size
@@ -107,12 +117,13 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
     tconfig = TranslateConfig(
         limits=v["planner.limits"],
         max_stroke=v["planner.max_stroke_mm"] * 1e-3,
-        cosine_threshold=v["planner.cosine_threshold"],
+        tolerance=v["planner.tolerance_mm"] * 1e-3,
+        assumed_mu_p=v["planner.assumed_mu_p"] or None,
     )
     octagon = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], 1)
     stable = {}
     for i in range(n):
-        cache_key = (tuple(np.round(com[i], 9)), float(params["true_mu_p"][i]))
+        cache_key = tuple(np.round(com[i], 9))
         if cache_key not in stable:
             region = PlanningRegion.from_outline(com[i] + v["region.radius_mm"] * 1e-3 * octagon)
             try:
@@ -121,14 +132,11 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
                     contacts,
                     region,
                     param_key(key, "pairs"),
-                    mu_p=float(params["true_mu_p"][i]),
                     config=tconfig,
                 )
             except EvtjaxError as err:
                 stable[cache_key] = err
-    per_trial = [
-        stable[(tuple(np.round(com[i], 9)), float(params["true_mu_p"][i]))] for i in range(n)
-    ]
+    per_trial = [stable[tuple(np.round(com[i], 9))] for i in range(n)]
     return com, config, per_trial, tconfig
 
 

@@ -96,6 +96,10 @@ class PushConfig:
     settle_time: s, simulated after the finger stops, so the outcome is read at rest.
     step_bucket: step counts are rounded up to a multiple of this (fewer MJX compiles when
         speeds or distances change between batches).
+    jaw_touch_speed: m/s, the parallel jaw's fingers touch at this speed (or the push's, if
+        lower); jaw_ramp_distance: m, over which the jaw then speeds up to the push's speed,
+        and over which it brakes at the end (push_jaw only; single-finger pushes start at
+        speed and brake over decel_distance).
     max_chunk: largest batch one MJX call runs (a batch of 2048 hung in the probe); larger
         batches run in chunks of this size, the last padded. native_chunk: the same for
         mujoco.rollout (bounds the memory of the state trajectories).
@@ -105,6 +109,8 @@ class PushConfig:
     decel_distance: float = 2e-3
     settle_time: float = 0.1
     step_bucket: int = 50
+    jaw_touch_speed: float = 0.02
+    jaw_ramp_distance: float = 10e-3
     max_chunk: int = 1024
     native_chunk: int = 512
     thresholds: OutcomeThresholds = dataclasses.field(default_factory=OutcomeThresholds)

@@ -182,6 +182,62 @@ class _Motion:
         pos = self.start[:, None, :] + s[..., None] * d
         return np.concatenate([pos, vel[..., None] * d], axis=-1)
 
+    @property
+    def initial_speed(self) -> np.ndarray:
+        """(B,) m/s at t = 0: already at speed."""
+        return self.speed
+
+
+@dataclasses.dataclass(frozen=True)
+class _RampedMotion(_Motion):
+    """The jaw's motion: both fingers touch at a low speed, then the jaw speeds up and slows
+    down uniformly, so an object caught between two fingers is never hit at full speed (at 150
+    mm/s a full-speed touch kicks it off one finger towards the other) and never outruns them.
+
+    approach: (B,) m of travel at touch_speed (until the later finger has touched).
+    touch_speed: m/s (the commanded speed where that is lower). ramp: m, the speed-up and the
+    braking distance (the inherited `decel` is unused).
+    """
+
+    approach: np.ndarray = None
+    touch_speed: float = 0.02
+    ramp: float = 10e-3
+
+    def _phases(self):
+        """Per trial (B,): v0, the two accelerations and the four phase durations (s)."""
+        v = self.speed
+        v0 = np.minimum(v, self.touch_speed)
+        rest = np.maximum(self.travel - self.approach, 1e-9)
+        ramp = np.minimum(self.ramp, rest / 2)  # a short push ramps over half its length each way
+        a_up = (v**2 - v0**2) / (2 * ramp)
+        a_dn = v**2 / (2 * ramp)
+        up_time = np.where(a_up > 0, (v - v0) / np.where(a_up > 0, a_up, 1.0), 0.0)
+        up = np.where(a_up > 0, ramp, 0.0)
+        durations = (self.approach / v0, up_time, (rest - up - ramp) / v, v / a_dn)
+        return v0, a_up, a_dn, durations
+
+    @property
+    def initial_speed(self) -> np.ndarray:
+        return np.minimum(self.speed, self.touch_speed)
+
+    @property
+    def stop_time(self) -> np.ndarray:
+        return sum(self._phases()[-1])
+
+    def profile(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v0, a_up, a_dn, durations = self._phases()
+        v, v0, a_up, a_dn = (x[:, None] for x in (self.speed, v0, a_up, a_dn))
+        lengths = np.stack(durations)[:, :, None]  # (4, B, 1)
+        ends = np.cumsum(lengths, axis=0)
+        tau = np.clip(t[None] - (ends - lengths), 0.0, lengths)  # time spent in each phase
+        s = v0 * (tau[0] + tau[1]) + 0.5 * a_up * tau[1] ** 2 + v * (tau[2] + tau[3])
+        s = s - 0.5 * a_dn * tau[3] ** 2
+        phase = np.sum(t[None] >= ends, axis=0)  # 0 touch, 1 speed-up, 2 cruise, 3 brake, 4 rest
+        zero = np.zeros_like(t)
+        vel = np.choose(phase, [v0 + zero, v0 + a_up * tau[1], v + zero, v - a_dn * tau[3], zero])
+        acc = np.choose(phase, [zero, a_up + zero, zero, -a_dn + zero, zero])
+        return s, vel, acc
+
 
 def rollout_steps(
     scene: Scene, speed: float, distance: float, config: PushConfig | None = None
@@ -314,7 +370,7 @@ def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
         [np.cos(pose0[:, 2] / 2), 0 * pose0[:, 2], 0 * pose0[:, 2], np.sin(pose0[:, 2] / 2)], 1
     )
     qpos0[:, scene.pusher_qpos] = motion.start
-    qvel0[:, scene.pusher_qvel] = motion.speed[:, None] * motion.direction  # already at speed
+    qvel0[:, scene.pusher_qvel] = motion.initial_speed[:, None] * motion.direction
     controls = motion.controls(steps, solver.timestep, solver.pusher_mass, solver.drive_kp)
     qpos, loads = simulate(scene, models, qpos0, qvel0, controls, engine, config)
     return qpos, loads, steps
@@ -376,7 +432,16 @@ def push_jaw(
     direction = world(d_obj)
     start = pose0[:, :2] + world(touch[:, 0] - gap[:, None] * d_obj)
     finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)
-    motion = _Motion(start, direction, host["speed"], gap + distance, config.decel_distance)
+    motion = _RampedMotion(
+        start,
+        direction,
+        host["speed"],
+        gap + distance,
+        config.decel_distance,
+        approach=gap + np.maximum(0.0, asynchrony),  # the later finger's travel to its touch
+        touch_speed=config.jaw_touch_speed,
+        ramp=config.jaw_ramp_distance,
+    )
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
         return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))

@@ -3,14 +3,20 @@ configurations from perceived contacts and a CoM region, the stable pushing dire
 two-push plans; evtjax.zmtep.execute runs them with the two-finger pusher
 (evtjax.sim.push.push_jaw).
 
-    region = PlanningRegion.from_outline(vertices)                     # e.g. estimate's region_mm
-    stable = plan_configurations(spec, contacts, region, key, mu_p=0.8)  # StableSet
-    plan = plan_translation(stable, target)                            # Plan: one or two pushes
+    region = PlanningRegion.from_outline(vertices)             # e.g. estimate's region_mm
+    stable = plan_configurations(spec, contacts, region, key)  # StableSet (assumed friction)
+    plan = plan_translation(stable, target)                    # Plan: one or two pushes
     result = execute.execute_plans(scene, params, [plan] * B)          # TranslationResult (B,)
 
 The per-pair geometry is one jitted vmap over the P sampled pairs (static shapes); what needs
 shapely (can the fingers reach their contacts) and the plan itself (variable length) run on the
 host. All in O and SI units; mm and degrees only in `run_cli`'s JSON.
+
+The planner knows only what a robot knows: the perceived contacts (ñ, δ), the CoM region and an
+assumed lower bound on the pusher friction (`TranslateConfig.assumed_mu_p`; by default the
+nominal one, the least that meets Eq. 5 at every perceived contact). It never sees the true
+friction: a ray within ±(α_a - δ) of ñ lies inside the true cone n ± α for every true normal n
+within δ of ñ and every α >= α_a, so what it plans holds for every true friction at least α_a.
 """
 
 from __future__ import annotations
@@ -43,8 +49,8 @@ class TranslateConfig:
     """How the modified ZMTEP plans (the issue's defaults). SI units.
 
     n_pairs: pairs of contacts evaluated; when fewer pairs exist, every pair is.
-    cosine_threshold: a stable direction within this cosine distance (1 - cos) of the target
-        allows a single push.
+    tolerance: m, one push only when its direction's error cannot take the object more than this
+        off the target at the target's distance (d |sin φ|); otherwise two pushes (Eq. 6).
     max_stroke: m, the widest jaw opening (distance between the finger centres).
     finger_radius: m, the fingers' radius (the finger centre sits this far out along -ñ).
     approach: m, the fingers start this far behind their contacts along n_d.
@@ -55,10 +61,12 @@ class TranslateConfig:
         one configuration per bin).
     clearance: m, how much thinner than the finger the swept approach may be and still clear
         the object (soft contacts and outline simplification).
-    limits: which rays bound the contact forces: "normal" (the paper's R_ñl, R_ñr, ñ turned by
-        ±δ: inside every possible friction cone when Eq. 5 holds) or "friction" (ñ turned by
-        ±(α - δ), the largest cone inside every possible friction cone; the exact friction cone
-        when δ = 0, where "normal" leaves no tolerance range at all).
+    assumed_mu_p: the pusher friction the user asserts as a lower bound (α_a = atan of it);
+        None: the nominal friction, tan(2 max δ) over the valid contacts (Eq. 5 at every one).
+    limits: which rays bound the contact forces: "friction" (ñ turned by ±(α_a - δ), the largest
+        cone inside every friction cone the assumption allows; the exact cone when δ = 0) or
+        "normal" (the paper's R_ñl, R_ñr, ñ turned by ±δ: inside every possible friction cone
+        only where Eq. 5 holds for α_a, which `StableSet.friction_ok` records).
     min_press: both fingers must move into their edges, n_d · ñ at least this (a finger that
         moves within 10 deg of its edge's tangent slides along it more than it pushes).
     max_detour: a two-push plan may travel at most this many times the target distance (two
@@ -66,22 +74,26 @@ class TranslateConfig:
     """
 
     n_pairs: int = 4096
-    cosine_threshold: float = 0.005
+    tolerance: float = 1e-3
+    assumed_mu_p: float | None = None
     max_stroke: float = 85e-3
     finger_radius: float = 5e-3
     approach: float = 10e-3
     min_normal_angle: float = math.radians(20.0)
     direction_bin: float = math.radians(1.0)
     clearance: float = 0.2e-3
-    limits: str = "normal"
+    limits: str = "friction"
     max_detour: float = 3.0
     min_press: float = math.sin(math.radians(10.0))
 
     def __post_init__(self):
         if self.n_pairs < 1:
             raise input_error("translate", "n_pairs", "at least 1", self.n_pairs)
-        if not self.cosine_threshold >= 0:
-            raise input_error("translate", "cosine_threshold", ">= 0", self.cosine_threshold)
+        if not (math.isfinite(self.tolerance) and self.tolerance >= 0):
+            raise input_error("translate", "tolerance", "a finite length >= 0 m", self.tolerance)
+        mu = self.assumed_mu_p
+        if mu is not None and not (math.isfinite(mu) and 0 < mu <= 5):
+            raise input_error("translate", "assumed_mu_p", "a friction in (0, 5]", mu)
         if not self.max_stroke > 0:
             raise input_error("translate", "max_stroke", "> 0 m", self.max_stroke)
         if self.limits not in LIMITS:
@@ -299,15 +311,16 @@ class StableSet:
     """The kept configurations of one object and CoM region (host side, numpy).
 
     configs: dict of `Configurations` fields for the K kept pairs, sorted by direction angle.
-    friction_ok: (K,) bool, Eq. 5 alpha >= 2 delta for the true mu_p and the pair's larger delta.
-    evaluated: how many pairs were tested. region: the CoM region used. mu_p: the true friction.
+    friction_ok: (K,) bool, Eq. 5 alpha_a >= 2 delta for the assumed friction and the pair's
+        larger delta. evaluated: how many pairs were tested. region: the CoM region used.
+    assumed_mu_p: the friction planned with (the asserted lower bound, or the nominal one).
     """
 
     configs: dict
     friction_ok: np.ndarray
     evaluated: int
     region: PlanningRegion
-    mu_p: float
+    assumed_mu_p: float
 
     @property
     def angles(self) -> np.ndarray:
@@ -321,11 +334,7 @@ class StableSet:
     def spans_plane(self) -> bool:
         """The stable directions positively span R^2 (every target reachable): no angular gap
         between consecutive directions reaches pi."""
-        if len(self) < 3:
-            return False
-        a = np.sort(self.angles)
-        gaps = np.diff(np.concatenate([a, a[:1] + 2 * math.pi]))
-        return bool(gaps.max() < math.pi)
+        return largest_gap(self.angles) < math.pi
 
     def preference(self) -> np.ndarray:
         """(K,) sort key, larger is better: Eq. 5 first, then the widest pair (the largest
@@ -344,25 +353,42 @@ class StableSet:
         return groups
 
 
-def plan_configurations(
-    spec: ObjectSpec,
-    contacts: Contacts,
-    region: PlanningRegion,
-    key: jax.Array,
-    *,
-    mu_p: float,
-    config: TranslateConfig = TranslateConfig(),
-) -> StableSet:
-    """The modified ZMTEP's stable pushing directions and their configurations (Sec. IV).
+def largest_gap(angles) -> float:
+    """rad, the widest angle between consecutive directions (2 pi for none): directions
+    positively span R^2 exactly when it is below pi."""
+    a = np.sort(np.mod(np.asarray(angles, dtype=float), 2 * math.pi))
+    if len(a) == 0:
+        return 2 * math.pi
+    return float(np.diff(np.concatenate([a, a[:1] + 2 * math.pi])).max())
 
-    contacts: (M,) perceived candidates. key: draws the pairs when there are more than
-    config.n_pairs. Raises EvtjaxError when no configuration survives, saying why.
-    """
-    if config.limits == "friction":
-        spread = jnp.maximum(jnp.arctan(mu_p) - contacts.delta, 0.0)
-        contacts = dataclasses.replace(
-            contacts, n_l=rotate(contacts.n, spread), n_r=rotate(contacts.n, -spread)
-        )
+
+def nominal_mu_p(contacts: Contacts) -> float:
+    """The paper's nominal pusher friction: the least mu_p with Eq. 5 (alpha >= 2 delta) at
+    every valid perceived contact, tan(2 max delta)."""
+    delta = np.asarray(contacts.delta, dtype=float)[np.asarray(contacts.valid, bool)]
+    if delta.size == 0:
+        raise EvtjaxError("translate: no valid contact candidates to take a nominal friction from")
+    return math.tan(min(2 * float(delta.max()), math.radians(89.0)))
+
+
+def assumed_mu_p(contacts: Contacts, config: TranslateConfig) -> float:
+    """The friction the planner works with: the asserted bound, else the nominal one."""
+    return nominal_mu_p(contacts) if config.assumed_mu_p is None else float(config.assumed_mu_p)
+
+
+def force_limits(contacts: Contacts, mu_p: float, limits: str) -> Contacts:
+    """The contacts with n_l, n_r set to the rays that bound each contact force: ñ ± (α_a - δ)
+    (limits "friction", empty where α_a < δ) or the normal bounds as perceived ("normal")."""
+    if limits == "normal":
+        return contacts
+    spread = jnp.maximum(jnp.arctan(mu_p) - contacts.delta, 0.0)
+    return dataclasses.replace(
+        contacts, n_l=rotate(contacts.n, spread), n_r=rotate(contacts.n, -spread)
+    )
+
+
+def _evaluate(spec, contacts, region, key, config) -> tuple[np.ndarray, dict]:
+    """Admissible pairs and their configurations (host numpy) for plan_configurations."""
     pairs = sample_pairs(key, int(np.shape(contacts.p)[0]), config.n_pairs)
     ok = admissible_pairs(spec, contacts, pairs, config)
     if not ok.any():
@@ -383,6 +409,25 @@ def plan_configurations(
         jnp.float32(config.min_press),
     )
     host = {f.name: np.asarray(getattr(out, f.name), dtype=float) for f in dataclasses.fields(out)}
+    return ok, host
+
+
+def plan_configurations(
+    spec: ObjectSpec,
+    contacts: Contacts,
+    region: PlanningRegion,
+    key: jax.Array,
+    *,
+    config: TranslateConfig = TranslateConfig(),
+) -> StableSet:
+    """The modified ZMTEP's stable pushing directions and their configurations (Sec. IV),
+    planned with the assumed friction only (config.assumed_mu_p, or the nominal one).
+
+    contacts: (M,) perceived candidates. key: draws the pairs when there are more than
+    config.n_pairs. Raises EvtjaxError when no configuration survives, saying why.
+    """
+    mu_p = assumed_mu_p(contacts, config)
+    ok, host = _evaluate(spec, force_limits(contacts, mu_p, config.limits), region, key, config)
     kept = host["kept"].astype(bool)
     unstroked = ok & host["spans"].astype(bool) & host["covers"].astype(bool)
     if not kept.any():
@@ -395,8 +440,8 @@ def plan_configurations(
         raise EvtjaxError(
             f"{spec.name}: no stable configuration: no pair of contacts has {config.limits} "
             "limits that positively span its direction with a tolerance range covering the CoM "
-            f"region ({region_area_mm2(region):.0f} mm^2; a smaller region, larger normal "
-            "bounds with limits 'normal', or limits 'friction' widen the ranges)"
+            f"region ({region_area_mm2(region):.0f} mm^2; a smaller region or a larger assumed "
+            "friction (--assumed-mu-p) widen the ranges)"
         )
     chosen = {k: v[kept] for k, v in host.items() if k not in ("kept", "spans", "covers")}
     reach = _reachable(spec, chosen, config)
@@ -405,8 +450,8 @@ def plan_configurations(
     chosen = {k: v[reach] for k, v in chosen.items()}
     order = np.argsort(np.arctan2(chosen["direction"][:, 1], chosen["direction"][:, 0]))
     chosen = {k: v[order] for k, v in chosen.items()}
-    friction_ok = np.arctan(mu_p) >= 2 * chosen["delta"]  # Eq. 5
-    return StableSet(chosen, friction_ok, len(pairs), region, float(mu_p))
+    friction_ok = np.arctan(mu_p) >= 2 * chosen["delta"] - 1e-6  # Eq. 5 (float32 deltas)
+    return StableSet(chosen, friction_ok, int(len(ok)), region, float(mu_p))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -451,12 +496,22 @@ def configuration_push(stable: StableSet, k: int, distance: float) -> PlannedPus
     )
 
 
+def single_push_miss(directions: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(K,) m, how far a single push along each unit direction (K, 2) stops from the target
+    (2,) m when it travels the target's projection on it: d |sin φ| ahead of the object, the
+    whole distance for a direction at or beyond 90 deg from the target."""
+    d_target = float(np.linalg.norm(target))
+    along = directions @ target
+    return np.where(along > 0, np.abs(cross(directions, target)), d_target)
+
+
 def plan_translation(
     stable: StableSet, target, config: TranslateConfig = TranslateConfig()
 ) -> Plan:
-    """One push when a stable direction lies within the cosine threshold of the target (the
-    widest such configuration, preferring those that meet Eq. 5), else the two stable directions
-    that positively span it with the least total distance (Eq. 6).
+    """One push when a stable direction's error cannot take the object more than
+    config.tolerance off the target at its distance (the widest such configuration, preferring
+    those that meet Eq. 5), else the two stable directions that positively span it with the
+    least total distance (Eq. 6).
 
     target: (2,) m. The single push travels the target's projection on its direction (the
     closest it can get). Raises EvtjaxError for a zero target or one no pair can reach.
@@ -467,11 +522,10 @@ def plan_translation(
         raise input_error("translate", "target", "a displacement of non-zero length", target)
     n_target = target / d_target
     d = stable.configs["direction"]
-    cosine = d @ n_target
-    near = np.flatnonzero(1.0 - cosine <= config.cosine_threshold)
+    near = np.flatnonzero(single_push_miss(d, target) <= config.tolerance)
     if near.size:
         k = near[np.argmax(stable.preference()[near])]
-        return Plan(target, (configuration_push(stable, k, d_target * cosine[k]),))
+        return Plan(target, (configuration_push(stable, k, float(d[k] @ target)),))
     best = np.array([g[0] for g in stable.directions(config.direction_bin)])
     a, b = np.meshgrid(best, best, indexing="ij")
     a, b = a.ravel(), b.ravel()
@@ -486,8 +540,9 @@ def plan_translation(
         deg = math.degrees(math.atan2(n_target[1], n_target[0]))
         raise EvtjaxError(
             f"translate: target: the direction {deg:.1f} deg is not reachable: no stable "
-            f"direction lies within the cosine threshold and no two of the {len(best)} stable "
-            f"directions positively span it within {config.max_detour:g} times its distance"
+            f"direction reaches it within the tolerance of {config.tolerance * 1e3:g} mm and no "
+            f"two of the {len(best)} stable directions positively span it within "
+            f"{config.max_detour:g} times its distance"
         )
     total = np.where(feasible, di + dj, np.inf)
     w = int(np.argmin(total))
