@@ -607,6 +607,7 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
         ],
         rows,
     )
+    lines += _asynchrony_table(r, planned)
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     for category in sorted(set(r["category"])):
         m = planned & (r["category"] == category)
@@ -623,6 +624,27 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     fig.savefig(out_dir / "translation_joint.png", dpi=110)
     plt.close(fig)
     return lines + ["![translation and rotation errors](translation_joint.png)", ""]
+
+
+def _asynchrony_table(r: dict, planned: np.ndarray) -> list[str]:
+    """Errors per commanded finger asynchrony (the paper's main error source), where a study
+    varies it."""
+    column = r.get("planner_asynchrony_mm")
+    if column is None or len(set(column[planned])) < 2:
+        return []
+    rows = []
+    for value in sorted(set(column[planned])):
+        m = planned & (column == value)
+        rel_r = np.concatenate([r["relative_rotation_deg_1"][m], r["relative_rotation_deg_2"][m]])
+        cells = [f"{value:g}"]
+        for values in (rel_r, r["translation_error_mm"][m], r["rotation_error_deg"][m]):
+            mean, std, n = mean_std(values)
+            cells.append(f"{mean:.2f} ± {std:.2f} (N={n})")
+        rows.append(cells)
+    head = ["finger asynchrony mm", "relative rotation deg", "error to target mm", "rotation deg"]
+    return ["", "### By finger asynchrony (finger 1 touches this much later)", ""] + (
+        markdown_table(head, rows)
+    )
 
 
 def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
