@@ -380,6 +380,21 @@ def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
 # Parallel-jaw pushes
 
 
+def _jaw_motion(start, direction, speed, gap, distance, asynchrony, config) -> _RampedMotion:
+    """The jaw's ramped motion: finger 0 touches after `gap`, the later finger after gap plus
+    its asynchrony (B,) m; both at the touch speed."""
+    return _RampedMotion(
+        start,
+        direction,
+        speed,
+        gap + distance,
+        config.decel_distance,
+        approach=gap + np.maximum(0.0, asynchrony),
+        touch_speed=config.jaw_touch_speed,
+        ramp=config.jaw_ramp_distance,
+    )
+
+
 def push_jaw(
     scene: Scene,
     params: PushParams,
@@ -432,16 +447,7 @@ def push_jaw(
     direction = world(d_obj)
     start = pose0[:, :2] + world(touch[:, 0] - gap[:, None] * d_obj)
     finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)
-    motion = _RampedMotion(
-        start,
-        direction,
-        host["speed"],
-        gap + distance,
-        config.decel_distance,
-        approach=gap + np.maximum(0.0, asynchrony),  # the later finger's travel to its touch
-        touch_speed=config.jaw_touch_speed,
-        ramp=config.jaw_ramp_distance,
-    )
+    motion = _jaw_motion(start, direction, host["speed"], gap, distance, asynchrony, config)
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
         return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))
