@@ -281,6 +281,11 @@ CASES = [
         "--tolerance-mm",
     ),
     (
+        "translate-cosine-threshold-2",
+        lambda c: [*TRA, "--target-mm", "40,0", "--cosine-threshold", "2"],
+        "--cosine-threshold",
+    ),
+    (
         "translate-assumed-mu-p-0",
         lambda c: [*TRA, "--target-mm", "40,0", "--assumed-mu-p", "0"],
         "--assumed-mu-p",

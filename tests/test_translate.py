@@ -246,6 +246,12 @@ def test_one_push_only_within_the_tolerance(setup):
                 np.testing.assert_allclose(reached, target, atol=1e-9)
     print(f"one push: {counts[1]}, two pushes: {counts[2]}")
     assert counts[1] > 0 and counts[2] > 0
+    # The first version's rule, where asked for: one push exactly within the cosine distance.
+    cosine = planner.TranslateConfig(cosine_threshold=0.005)
+    for angle in np.radians(np.arange(-180.0, 180.0, 1.0)):
+        target = 0.1 * np.array([math.cos(angle), math.sin(angle)])
+        expect_one = np.any(1.0 - d @ (target / 0.1) <= 0.005)
+        assert (len(planner.plan_translation(stable, target, cosine).pushes) == 1) == expect_one
     # A looser tolerance allows one push to more targets, never fewer.
     loose = planner.TranslateConfig(tolerance=5e-3)
     target = 0.18 * np.array([math.cos(0.3), math.sin(0.3)])

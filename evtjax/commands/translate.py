@@ -65,6 +65,13 @@ def add(sub) -> None:
         "off the target, else two (Eq. 6), [0, 50] mm (default 1)",
     )
     p.add_argument(
+        "--cosine-threshold",
+        type=number("a cosine threshold (1 - cos)", 0.0, 1.0),
+        default=None,
+        help="the first version's one-push rule instead of --tolerance-mm: one push when a "
+        "stable direction is this close to the target (1 - cos), [0, 1]",
+    )
+    p.add_argument(
         "--assumed-mu-p",
         type=friction,
         default=None,

@@ -249,6 +249,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         limits=args.limits,
         n_pairs=args.pairs,
         tolerance=args.tolerance_mm * 1e-3,
+        cosine_threshold=args.cosine_threshold,
         max_stroke=args.max_stroke_mm * 1e-3,
         assumed_mu_p=args.assumed_mu_p,
     )

@@ -79,6 +79,14 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
             lo=0.0,
             hi=50.0,
         ),
+        "planner.cosine_threshold": Field(
+            "number",
+            -1.0,
+            "the first version's one-push rule instead of tolerance_mm: one push when a stable "
+            "direction is this close (1 - cos) to the target; negative: off",
+            lo=-1.0,
+            hi=1.0,
+        ),
         "planner.asynchrony_mm": Field(
             "dist", 0.0, "finger 1 touches this much later than finger 0", lo=-20.0, hi=20.0
         ),
@@ -118,6 +126,9 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
         limits=v["planner.limits"],
         max_stroke=v["planner.max_stroke_mm"] * 1e-3,
         tolerance=v["planner.tolerance_mm"] * 1e-3,
+        cosine_threshold=v["planner.cosine_threshold"]
+        if v["planner.cosine_threshold"] >= 0
+        else None,
         assumed_mu_p=v["planner.assumed_mu_p"] or None,
     )
     octagon = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], 1)

@@ -51,6 +51,8 @@ class TranslateConfig:
     n_pairs: pairs of contacts evaluated; when fewer pairs exist, every pair is.
     tolerance: m, one push only when its direction's error cannot take the object more than this
         off the target at the target's distance (d |sin φ|); otherwise two pushes (Eq. 6).
+    cosine_threshold: the first version's rule instead, where given: one push when a stable
+        direction lies within this cosine distance (1 - cos) of the target (None: `tolerance`).
     max_stroke: m, the widest jaw opening (distance between the finger centres).
     finger_radius: m, the fingers' radius (the finger centre sits this far out along -ñ).
     approach: m, the fingers start this far behind their contacts along n_d.
@@ -75,6 +77,7 @@ class TranslateConfig:
 
     n_pairs: int = 4096
     tolerance: float = 1e-3
+    cosine_threshold: float | None = None
     assumed_mu_p: float | None = None
     max_stroke: float = 85e-3
     finger_radius: float = 5e-3
@@ -91,6 +94,9 @@ class TranslateConfig:
             raise input_error("translate", "n_pairs", "at least 1", self.n_pairs)
         if not (math.isfinite(self.tolerance) and self.tolerance >= 0):
             raise input_error("translate", "tolerance", "a finite length >= 0 m", self.tolerance)
+        cosine = self.cosine_threshold
+        if cosine is not None and not 0 <= cosine <= 1:
+            raise input_error("translate", "cosine_threshold", "a number in [0, 1]", cosine)
         mu = self.assumed_mu_p
         if mu is not None and not (math.isfinite(mu) and 0 < mu <= 5):
             raise input_error("translate", "assumed_mu_p", "a friction in (0, 5]", mu)
@@ -522,7 +528,10 @@ def plan_translation(
         raise input_error("translate", "target", "a displacement of non-zero length", target)
     n_target = target / d_target
     d = stable.configs["direction"]
-    near = np.flatnonzero(single_push_miss(d, target) <= config.tolerance)
+    if config.cosine_threshold is None:
+        near = np.flatnonzero(single_push_miss(d, target) <= config.tolerance)
+    else:
+        near = np.flatnonzero(1.0 - d @ n_target <= config.cosine_threshold)
     if near.size:
         k = near[np.argmax(stable.preference()[near])]
         return Plan(target, (configuration_push(stable, k, float(d[k] @ target)),))
