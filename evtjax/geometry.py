@@ -175,9 +175,10 @@ def touching_stretches(centres, samples, radius: float, tol):
     it) a disk of `radius` at each of centres (..., 2) comes within `tol` of. Stretches are
     separate when an untouched one lies between them, so a finger in a concave corner touches
     two (both walls, not the corner) and one near a convex corner or a curve touches one."""
-    xp = _xp(centres, samples)
-    gap = xp.linalg.norm(samples - centres[..., None, :], axis=-1) - radius
-    return count_runs(gap <= tol)
+    # Squared distances against (radius + tol)^2: a norm over a last axis of 2 cost most of a
+    # single_push chunk's contact sampling.
+    diff = samples - centres[..., None, :]
+    return count_runs(diff[..., 0] ** 2 + diff[..., 1] ** 2 <= (radius + tol) ** 2)
 
 
 def count_runs(near, cyclic: bool = True):

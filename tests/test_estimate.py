@@ -96,6 +96,7 @@ def hull_grid(spec, step: float) -> np.ndarray:
 # The full check of issue 10 (5 mm grid, seeds 0-4) takes about ten minutes on the 2-core
 # machine; the suite runs a 10 mm grid with seed 0. EVTJAX_FULL_GRID=1 runs the full one.
 FULL_GRID = os.environ.get("EVTJAX_FULL_GRID") == "1"
+GRID_BATCH = 128  # the 10 mm grids hold 81-108 CoMs
 
 
 @pytest.mark.parametrize("name", ["l-shape", "t-shape", "u-shape", "crescent", "c-ring"])
@@ -107,13 +108,17 @@ def test_ideal_engine_keeps_every_com_on_a_grid_over_concave_objects(name, capsy
     spec = get_object(name)
     step, seeds = (5e-3, range(5)) if FULL_GRID else (10e-3, range(1))
     com = hull_grid(spec, step)
+    # Padded (the last CoM repeated) to a multiple of GRID_BATCH, so the five objects share
+    # one compile per variant; the padding is dropped from the counts.
+    padded = np.concatenate([com, np.repeat(com[-1:], -len(com) % GRID_BATCH, axis=0)])
     lost = inconsistent = 0
     for seed in seeds:
         for mu_p in (0.12, 0.85):
             for variant in ("band", "evt1"):
-                contained, bad, _ = ideal_run(spec, com, np.full(len(com), mu_p), variant, seed)
-                lost += int(np.sum(~contained))
-                inconsistent += int(np.sum(bad))
+                mu = np.full(len(padded), mu_p)
+                contained, bad, _ = ideal_run(spec, padded, mu, variant, seed)
+                lost += int(np.sum(~contained[: len(com)]))
+                inconsistent += int(np.sum(bad[: len(com)]))
     with capsys.disabled():
         print(
             f"\n{name}: {len(com)} CoMs on a {step * 1e3:g} mm grid x {len(seeds)} seeds x 2 "

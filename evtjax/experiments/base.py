@@ -125,6 +125,7 @@ def push_config(values: Mapping) -> PushConfig:
 
 
 _SCENES: dict = {}
+_ARCS: dict = {}  # (object, edges, corner margin, d_e) -> single-contact arc lengths (m)
 
 
 def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **options):
@@ -137,6 +138,19 @@ def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **opti
     return _SCENES[key]
 
 
+def _single_contact_arc(spec: ObjectSpec, edges: str, corner_margin: float, d_e: float):
+    """The admissible arc lengths where a finger touches one wall only, once per object and
+    setting for the whole process (the distance tables cost most of a small chunk)."""
+    key = (str(spec.source), spec.name, edges, float(corner_margin), float(d_e))
+    if key not in _ARCS:
+        arc = spec.admissible_arc(corner_margin, edges)
+        point, normal, _ = spec.boundary.at(arc)
+        arc = arc[~reaches_second_contact(point, normal, spec.outline_samples(), d_e=d_e)]
+        arc.setflags(write=False)
+        _ARCS[key] = arc
+    return _ARCS[key]
+
+
 def sample_contacts(
     spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float, d_e: float = 0.0
 ):
@@ -145,9 +159,7 @@ def sample_contacts(
     finger, within d_e, can reach a second wall (objects.reaches_second_contact), with the
     inward normal (n, 2) of their segment and their edge id (n,)."""
 
-    arc = spec.admissible_arc(corner_margin, edges)
-    point, normal, _ = spec.boundary.at(arc)
-    arc = arc[~reaches_second_contact(point, normal, spec.outline_samples(), d_e=d_e)]
+    arc = _single_contact_arc(spec, edges, corner_margin, d_e)
     if arc.size == 0:
         raise input_error(
             spec.source,
