@@ -12,7 +12,7 @@ from shapely.geometry import Point, Polygon
 
 import evtjax.sim.push as sim_push
 from evtjax.objects import get_object, load_library
-from evtjax.sim.engine_study import agreement_pushes
+from evtjax.sim.engine_study import agreement_pushes, discriminating_pushes
 from evtjax.sim.push import finger_pushes, make_params, push
 from evtjax.sim.scene import SceneConfig, build_scene, physics_outline, support_pads
 
@@ -97,3 +97,24 @@ def test_native_pushes_hold_their_contacts(name):
     out = push(build_scene(spec), params, pushes, engine="mujoco")
     assert np.all(np.asarray(out.ground_contact_frac) >= HELD)
     assert np.all(np.asarray(out.finger_contact_frac) >= HELD)
+
+
+def test_discriminating_pushes_are_what_issue_14_asks_for():
+    """Inside the cone (within 0.9 alpha of the normal), mu_p in [0.05, 0.3], the push ray and
+    the normal ray passing the CoM on opposite sides, each at least 1 mm from it (angles and
+    distances recomputed here in numpy from the rays)."""
+    spec = get_object("l-shape")
+    d = discriminating_pushes(spec, 32, jax.random.PRNGKey(3))
+    assert np.all((d.mu_p >= 0.05) & (d.mu_p <= 0.3))
+    cos = np.clip(np.sum(d.normal * d.direction, axis=1), -1, 1)
+    assert np.all(np.arccos(cos) <= 0.9 * np.arctan(d.mu_p) + 1e-6)
+    r = d.com - d.contact
+
+    def signed_distance(u):
+        return u[:, 0] * r[:, 1] - u[:, 1] * r[:, 0]
+
+    push_side, normal_side = signed_distance(d.direction), signed_distance(d.normal)
+    assert np.all(push_side * normal_side < 0)
+    assert np.all(np.minimum(np.abs(push_side), np.abs(normal_side)) >= 1e-3 - 1e-12)
+    polygon = Polygon(spec.hull)
+    assert all(polygon.contains(Point(c)) for c in d.com)

@@ -51,6 +51,45 @@ def agreement_pushes(spec, n: int, key: jax.Array, max_angle: float) -> Agreemen
     return AgreementPushes(contact, normal, geometry.rotate(normal, angle), com, mu_p)
 
 
+# Issue 14's discriminating set: low pusher friction, pushes inside the cone whose ray and the
+# contact normal's ray pass on opposite sides of the CoM, so a contact that sticks turns the
+# slider one way (the push ray decides, EVT 2) and one that slips turns it the other.
+DISCRIMINATING_MU = (0.05, 0.3)
+DISCRIMINATING_CONE_SHARE = 0.9  # directions within this share of alpha of the normal
+DISCRIMINATING_MIN_ARM = 1e-3  # m, both rays at least this far from the CoM
+
+
+def discriminating_pushes(spec, n: int, key: jax.Array) -> AgreementPushes:
+    """n pushes on spec as `agreement_pushes` draws them, mu_p U[0.05, 0.3] and directions within
+    0.9 alpha of the normal, kept where the push ray and the normal ray pass the CoM on opposite
+    sides, each at least 1 mm from it (drawn in rounds of 8 n until n are kept)."""
+    rows = []
+    for k in range(1000):
+        draw = agreement_pushes(spec, 8 * n, jax.random.fold_in(key, k), math.pi / 2)
+        mu = np.asarray(
+            jax.random.uniform(
+                jax.random.fold_in(key, 10_000 + k), (8 * n,), minval=0.05, maxval=0.3
+            )
+        )
+        turn = geometry.cross(draw.normal, draw.direction)  # sin of the drawn angle
+        angle = (
+            np.arcsin(np.clip(turn, -1, 1)) * DISCRIMINATING_CONE_SHARE * np.arctan(mu) * 2 / np.pi
+        )
+        direction = geometry.rotate(draw.normal, angle)
+        arm_push = geometry.cross(direction, draw.com - draw.contact)
+        arm_normal = geometry.cross(draw.normal, draw.com - draw.contact)
+        keep = (arm_push * arm_normal < 0) & (
+            np.minimum(np.abs(arm_push), np.abs(arm_normal)) >= DISCRIMINATING_MIN_ARM
+        )
+        rows += [
+            (draw.contact[i], draw.normal[i], direction[i], draw.com[i], mu[i])
+            for i in np.flatnonzero(keep)
+        ]
+        if len(rows) >= n:
+            return AgreementPushes(*(np.array(x) for x in zip(*rows[:n], strict=True)))
+    raise RuntimeError(f"{spec.name}: fewer than {n} discriminating pushes in 1000 rounds")
+
+
 def mvt_senses(pushes: AgreementPushes) -> np.ndarray:
     """(B,) int, the sense the MVT gives each push (0: the deciding ray meets the CoM)."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
@@ -71,9 +110,11 @@ def engine_agreement(
     max_angle_deg: float = 40.0,
     pressure: str = "pads",
     progress_fn=None,
+    discriminating: bool = False,
 ) -> dict:
     """Runs the same pushes on native MuJoCo and the quasi-static engine with each limit
-    surface and compares them. Returns {"pushes": N, "exact": ..., "ellipsoid": ...} (native
+    surface and compares them (`discriminating`: issue 14's set, `discriminating_pushes`, instead
+    of the random one). Returns {"pushes": N, "exact": ..., "ellipsoid": ...} (native
     against each surface), "ellipsoid_vs_exact" (the approximation against the exact surface)
     and "per_object" (the same per object); each a `_compare` summary."""
     key = jax.random.PRNGKey(seed)
@@ -82,9 +123,11 @@ def engine_agreement(
     for i, name in enumerate(objects):
         spec = get_object(name)
         scene = build_scene(spec, SceneConfig(pressure=pressure))
-        pushes = agreement_pushes(
-            spec, n_per_object, jax.random.fold_in(key, i), math.radians(max_angle_deg)
-        )
+        key_i = jax.random.fold_in(key, i)
+        if discriminating:
+            pushes = discriminating_pushes(spec, n_per_object, key_i)
+        else:
+            pushes = agreement_pushes(spec, n_per_object, key_i, math.radians(max_angle_deg))
         params = make_params(spec, n_per_object, com=pushes.com, mu_p=pushes.mu_p)
         fp = finger_pushes(pushes.contact, pushes.direction)
         vote = mvt_senses(pushes)

@@ -28,6 +28,13 @@ def add_arguments(parser) -> None:
         default=40.0,
         help="push directions within this of the normal, [0, 89] deg (default 40)",
     )
+    parser.add_argument(
+        "--discriminating",
+        action="store_true",
+        help="issue 14's set instead: mu_p U[0.05, 0.3], pushes inside the friction cone whose "
+        "ray and the normal's pass the CoM on opposite sides (sticking and slipping turn the "
+        "slider opposite ways); --max-angle-deg does not apply",
+    )
 
 
 def run(args) -> None:
@@ -41,11 +48,13 @@ def run(args) -> None:
         seed=args.seed,
         max_angle_deg=args.max_angle_deg,
         progress_fn=progress,
+        discriminating=args.discriminating,
     )
     if args.json:
         print(json.dumps(out))
         return
-    print(f"engine agreement on the same {out['pushes']} pushes (pads)")
+    kind = "discriminating" if args.discriminating else "random"
+    print(f"engine agreement on the same {out['pushes']} {kind} pushes (pads)")
     print(
         "  a vs b                    compared  sense agree       dtheta sign agree  "
         "|a-b dtheta| deg med/p90  senses differ: MVT sides with a / b"
