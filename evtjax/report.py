@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from evtjax import region as region_ops  # noqa: E402
 from evtjax.experiments.com_estimation import LOSS_CAUSES  # noqa: E402
+from evtjax.experiments.single_push import FAILURE_CAUSES  # noqa: E402
 from evtjax.objects import ObjectSpec, load_library  # noqa: E402
 from evtjax.stats import mean_std, rate  # noqa: E402
 from evtjax.study.store import (  # noqa: E402
@@ -241,7 +242,54 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
         *_failure_against_delta_minus_alpha(r, cut_band, cut_evt1, out_dir),
         *_sense_against_mvt_lines(r),
         *evt2_lines(r),
+        *_why_it_failed_lines(r),
     ]
+
+
+def _why_it_failed_lines(r: dict, listed: int = 20) -> list[str]:
+    """Why each cut happened (single_push.failure_causes), per variant: the cause's share of the
+    cuts, and up to `listed` unexplained cuts, each with the `evtjax push` command that reruns
+    it."""
+    if "cause_band" not in r:
+        return []
+    rows = []
+    for cause in FAILURE_CAUSES:
+        cells = [cause]
+        for variant in ("band", "evt1"):
+            c = r[f"cause_{variant}"]
+            cells.append(rate_cell(c[c != ""] == cause))
+        rows.append(cells)
+    lines = ["## Why it failed (each cut of the true CoM, by cause)", ""]
+    if not ((r["cause_band"] != "") | (r["cause_evt1"] != "")).any():
+        return lines + ["No update cut the true CoM away.", ""]
+    lines += markdown_table(["cause", "band (+C_n) cuts", "EVT 1 (C_p) cuts"], rows)
+    unexplained = np.flatnonzero(
+        (r["cause_band"] == "unexplained") | (r["cause_evt1"] == "unexplained")
+    )
+    if unexplained.size:
+        lines += ["", f"Unexplained cuts ({unexplained.size}; up to {listed} listed):", ""]
+        lines += [f"- `{_push_command(r, i)}`" for i in unexplained[:listed]]
+    return lines + [""]
+
+
+def _push_command(r: dict, i: int) -> str:
+    """The `evtjax push` command that reruns trial i of a single_push table."""
+    engine = str(r["physics_engine"][i])
+    parts = [
+        f"evtjax push --object {r['object'][i]}",
+        f"--contact-mm={r['actual_contact_x_mm'][i]:.3f},{r['actual_contact_y_mm'][i]:.3f}",
+        f"--direction-deg={r['actual_direction_deg'][i]:.3f}",
+        f"--com-mm={r['com_x_mm'][i]:.3f},{r['com_y_mm'][i]:.3f}",
+        *([f"--config {r['block_config'][i]}"] if r["block_config"][i] else []),
+        f"--mu-p {r['true_mu_p'][i]:.4f} --mu-g {r['true_mu_g'][i]:.4f}",
+        f"--speed-mm-s {r['physics_speed_mm_s'][i]:g} --distance-mm {r['physics_distance_mm'][i]:g}",
+        f"--pressure {r['physics_pressure'][i]}",
+    ]
+    if engine == "mvt":  # the ideal engine simulates nothing: the quasi-static one is its physics
+        parts.append("--engine quasistatic")
+    else:
+        parts.append(f"--engine {engine}")
+    return " ".join(parts)
 
 
 def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray) -> list[str]:

@@ -619,3 +619,70 @@ def test_sigkill_mid_run_releases_the_lock_and_the_next_run_repairs(fault_study,
     assert not (out / RESULTS).exists()  # written only when a run ends
     assert main(["run", str(study.path), "--out", str(out), "--quiet", "--no-report"]) == 0
     assert results_bytes(out) == results_bytes(clean)
+
+
+def test_every_failure_gets_its_cause_and_unexplained_ones_a_command():
+    """single_push.failure_causes on constructed trials, one per cause (checked in order: a
+    tipped push also touching two walls counts as broken), and the report's list of unexplained
+    cuts: each line a command that `evtjax push` parses."""
+    import shlex
+
+    from evtjax.cli import build_parser, join_negative_values
+    from evtjax.experiments.single_push import FAILURE_CAUSES, failure_causes
+    from evtjax.report import _why_it_failed_lines
+
+    n = 10
+    c = dict(
+        contact_offset_mm=np.zeros(n),
+        direction_error_deg=np.zeros(n),
+        sense=np.ones(n, int),
+        mvt_sense=np.ones(n, int),
+        ground_contact_frac=np.ones(n),
+        finger_contact_frac=np.ones(n),
+        push_inside_cone=np.ones(n, bool),
+        slid_mm=np.zeros(n),
+        broken=np.zeros(n, bool),
+        contact_lost=np.zeros(n, bool),
+        finger_contacts=np.ones(n, int),
+        evt1_sound=np.ones(n, bool),
+        kept_band=np.zeros(n, bool),
+        kept_evt1=np.zeros(n, bool),
+    )
+    c["broken"][0] = True
+    c["finger_contacts"][0] = 2  # tipped and two walls: broken is checked first
+    c["contact_lost"][1] = True
+    c["finger_contacts"][2] = 2  # two walls in a notch
+    c["contact_offset_mm"][3] = 2.5  # beyond d_e = 2 mm
+    c["evt1_sound"][4] = False  # C_p where alpha < delta - theta_e
+    c["sense"][5], c["finger_contact_frac"][5] = -1, 0.5  # against the MVT, finger not held
+    c["sense"][6], c["slid_mm"][6] = -1, 3.0  # against the MVT, slid 3 mm inside the cone
+    c["sense"][7] = -1  # against the MVT, no departure named
+    c["kept_band"][9] = c["kept_evt1"][9] = True  # nothing cut
+    band, evt1 = failure_causes(c, 2e-3, np.radians(3.0))
+    expected = [*FAILURE_CAUSES[:4], "evt1_alpha", *FAILURE_CAUSES[5:], "unexplained", ""]
+    assert list(evt1) == expected
+    # The band rule has no alpha limit: its trial 4 is a cut nobody explains.
+    assert list(band) == [*expected[:4], "unexplained", *expected[5:]]
+
+    table = dict(c, cause_band=band, cause_evt1=evt1)
+    table.update(
+        object=np.full(n, "l-shape"),
+        actual_contact_x_mm=np.full(n, -10.0),
+        actual_contact_y_mm=np.full(n, -60.0),
+        actual_direction_deg=np.full(n, 90.0),
+        com_x_mm=np.full(n, 1.0),
+        com_y_mm=np.full(n, -2.0),
+        block_config=np.array(["A"] + [""] * (n - 1)),
+        true_mu_p=np.full(n, 0.2),
+        true_mu_g=np.full(n, 0.4),
+        physics_speed_mm_s=np.full(n, 50.0),
+        physics_distance_mm=np.full(n, 50.0),
+        physics_pressure=np.full(n, "pads"),
+        physics_engine=np.full(n, "mujoco"),
+    )
+    lines = _why_it_failed_lines(table)
+    commands = [ln.strip("- `") for ln in lines if ln.startswith("- `evtjax push")]
+    assert len(commands) == 3  # trials 4 (band), 7 (both), 8 (both)
+    for command in commands:
+        args = build_parser().parse_args(join_negative_values(shlex.split(command)[1:]))
+        assert args.object == "l-shape" and args.engine == "mujoco" and args.mu_p == 0.2

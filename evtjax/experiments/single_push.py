@@ -152,7 +152,64 @@ def _run_single_push(
             study, spec, params, draws
         )
     out.update(_rule_columns(params, draws, actual_contact, actual_direction, sense))
+    out["cause_band"], out["cause_evt1"] = failure_causes(out, draws.d_e, draws.theta_e)
+    # What `evtjax push` needs besides the per-trial columns to rerun a trial (the report's
+    # list of unexplained failures).
+    v, n = study.values, len(sense)
+    out["physics_engine"] = np.full(n, v["physics.engine"])
+    out["physics_pressure"] = np.full(n, v["physics.pressure"])
+    out["physics_distance_mm"] = np.full(n, float(v["physics.distance_mm"]))
     return out
+
+
+# Why a rule cut the true CoM away, in the order checked (issue 14's categories). The first five
+# are assumptions the rules need that did not hold; "sense_against_mvt_contacts" and
+# "sense_against_mvt_slip" are the physics disagreeing with the quasi-static MVT on the true
+# quantities, with the departure named (the contacts not held in at least 99% of the steps, or
+# the contact sliding over 1 mm inside the cone); a disagreement without one is "unexplained".
+FAILURE_CAUSES = (
+    "broken",
+    "contact_lost",
+    "multi_contact",
+    "execution_beyond_bounds",
+    "evt1_alpha",
+    "sense_against_mvt_contacts",
+    "sense_against_mvt_slip",
+    "unexplained",
+)
+HELD_FRAC = 0.99
+SLIP_MM = 1.0
+
+
+def failure_causes(c: dict, d_e: float, theta_e: float) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) str per variant: '' where its rule kept the true CoM, else the first of
+    FAILURE_CAUSES that holds, from a chunk's columns (outcome and rule columns)."""
+    beyond = (np.abs(c["contact_offset_mm"]) > d_e * 1e3 + 1e-9) | (
+        np.abs(np.radians(c["direction_error_deg"])) > theta_e + 1e-9
+    )
+    against = (c["sense"] != 0) & (c["sense"] != c["mvt_sense"])
+    held = np.minimum(c["ground_contact_frac"], c["finger_contact_frac"]) >= HELD_FRAC
+    slipped = c["push_inside_cone"] & (np.abs(c["slid_mm"]) > SLIP_MM)
+    checks = dict(
+        broken=np.asarray(c["broken"], bool),
+        contact_lost=np.asarray(c["contact_lost"], bool),
+        multi_contact=np.asarray(c["finger_contacts"]) > 1,
+        execution_beyond_bounds=beyond,
+        sense_against_mvt_contacts=against & ~held,
+        sense_against_mvt_slip=against & held & slipped,
+    )
+    causes = []
+    for variant, kept in (("band", c["kept_band"]), ("evt1", c["kept_evt1"])):
+        # C_p below delta - theta_e is outside its sound range; the band rule has no such limit.
+        below = ~np.asarray(c["evt1_sound"], bool) if variant == "evt1" else np.zeros_like(beyond)
+        open_ = ~np.asarray(kept, bool)
+        cause = np.where(open_, "unexplained", "").astype(object)
+        for name in FAILURE_CAUSES[:-1]:
+            hit = open_ & (below if name == "evt1_alpha" else checks[name])
+            cause[hit] = name
+            open_ &= ~hit
+        causes.append(cause.astype(str))
+    return causes[0], causes[1]
 
 
 def _draw(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray):
