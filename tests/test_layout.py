@@ -53,7 +53,7 @@ STAGES = {
         "friction_condition",
         "registry",
     ),
-    "study": ("store", "loading", "runner"),
+    "study": ("store", "loading", "runner", "cluster"),
     "estimate": ("contacts", "algorithm1", "push_sources", "output", "baselines"),
     "zmtep": ("planner", "execute"),
     "replay": ("dataset", "analysis", "report", "sim_to_real"),

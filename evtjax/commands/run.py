@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
+from evtjax.commands.flags import count
 from evtjax.errors import EvtjaxError
 
 
@@ -21,6 +23,18 @@ def add(sub) -> None:
     p.add_argument(
         "--chunks", metavar="A:B", help="run only chunks A..B-1 (half-open, like a slice)"
     )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=count("workers", 1, 1024),
+        metavar="N",
+        help="run the chunks as tasks on a local Dask cluster of N worker processes (the cluster extra)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the chunks as tasks on an existing Dask scheduler, e.g. tcp://10.0.0.5:8786",
+    )
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -29,7 +43,7 @@ def add(sub) -> None:
 def run(args) -> None:
     from evtjax.report import write_report
     from evtjax.study.loading import load_studies
-    from evtjax.study.runner import parse_chunks, run_study
+    from evtjax.study.runner import parse_chunks
     from evtjax.study.store import check_run_dir, is_complete, locked
 
     studies = load_studies(args.study)  # the whole file is validated before anything is written
@@ -42,7 +56,7 @@ def run(args) -> None:
     complete = True
     fresh = []
     # The lock also proves --out writable before the first chunk is computed.
-    with locked(args.out):
+    with locked(args.out), _runner(args) as run_one:
         for study in studies:
             check_run_dir(study, args.out / study.name if suite else args.out)
         if suite:
@@ -51,19 +65,10 @@ def run(args) -> None:
             write_suite_index(args.out, studies)
         for study, chunks in zip(studies, ranges, strict=True):
             out = args.out / study.name if suite else args.out
-            clipped = (
-                f" (chunk_size {study.chunk_size_requested} clipped to the trials)"
-                if study.chunk_size_requested not in (None, study.chunk_size)
-                else ""
-            )
-            print(
-                f"study {study.name}: {study.experiment}, {len(study.objects)} objects x "
-                f"{study.trials} trials, {study.n_chunks} chunks of {study.chunk_size}{clipped}",
-                file=sys.stderr,
-            )
+            _describe(study)
             bar = _Bar(enabled=not args.quiet)
             try:
-                manifest = run_study(
+                manifest = run_one(
                     study,
                     out,
                     chunks=chunks,
@@ -75,6 +80,8 @@ def run(args) -> None:
             done = len(manifest["chunks_done"])
             complete &= is_complete(manifest)
             print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
+            for chunk, error in sorted(manifest.get("chunks_failed", {}).items(), key=_by_index):
+                print(f"chunk {chunk} failed twice, left pending: {error}", file=sys.stderr)
             if suite and not args.no_report and done:
                 write_report(out)
                 fresh.append(out)
@@ -82,6 +89,40 @@ def run(args) -> None:
             path = write_report(args.out, fresh_parts=tuple(fresh))
             note = "" if complete else " (partial: not every chunk is done)"
             print(f"wrote {path}{note}", file=sys.stderr)
+
+
+def _by_index(item: tuple[str, str]) -> int:
+    return int(item[0])
+
+
+def _describe(study) -> None:
+    clipped = (
+        f" (chunk_size {study.chunk_size_requested} clipped to the trials)"
+        if study.chunk_size_requested not in (None, study.chunk_size)
+        else ""
+    )
+    print(
+        f"study {study.name}: {study.experiment}, {len(study.objects)} objects x "
+        f"{study.trials} trials, {study.n_chunks} chunks of {study.chunk_size}{clipped}",
+        file=sys.stderr,
+    )
+
+
+@contextlib.contextmanager
+def _runner(args):
+    """run_study in process, or, with --workers / --scheduler, on one Dask cluster for every
+    part of the file (Dask is imported only then)."""
+    if args.workers is None and args.scheduler is None:
+        from evtjax.study.runner import run_study
+
+        yield run_study
+        return
+    from evtjax.study.cluster import connect, run_study_on_cluster
+
+    with connect(workers=args.workers, scheduler=args.scheduler) as client:
+        where = args.scheduler or f"a local cluster of {args.workers} worker processes"
+        print(f"running chunks on {where}", file=sys.stderr)
+        yield lambda *a, **kw: run_study_on_cluster(*a, client=client, **kw)
 
 
 class _Bar:

@@ -116,18 +116,9 @@ def run_study(
     runner prints nothing; `evtjax run` draws a bar). Returns the manifest.
     """
     with locked(out_dir) as out_dir:
-        manifest = _open_run(study, out_dir)
-        for line in _check_chunks(out_dir, manifest, repair=True):
-            if on_repair is not None:
-                on_repair(f"{out_dir / CHUNK_DIR}: recomputing {line}")
-        _check_unlisted(out_dir, manifest)
-        if not (out_dir / MANIFEST).exists():
-            _write_json(out_dir / MANIFEST, manifest)
+        manifest, todo = open_for_run(study, out_dir, chunks, on_repair)
         experiment = EXPERIMENTS[study.experiment]
         library = load_library()
-        selected = chunks if chunks is not None else range(study.n_chunks)
-        done = set(manifest["chunks_done"])
-        todo = [c for c in selected if c not in done]
         total, trials_done = sum(len(study.chunk_trials(c)) for c in todo), 0
         if progress_fn is not None:
             progress_fn(0, total, "")
@@ -137,14 +128,10 @@ def run_study(
                     break
                 columns = _run_chunk(study, experiment, library[study.chunk_object(chunk)], chunk)
                 record = _write_chunk(out_dir, study.text_hash, chunk, columns)
-                manifest["chunks"][str(chunk)] = record
-                manifest["chunks_done"] = sorted(set(manifest["chunks_done"]) | {chunk})
-                manifest["updated"] = datetime.now(UTC).isoformat(timespec="seconds")
-                _write_json(out_dir / MANIFEST, manifest)
+                record_chunk(out_dir, manifest, chunk, record)
                 trials_done += record["rows"]
                 if progress_fn is not None:
-                    label = f"chunk {chunk + 1}/{study.n_chunks} {study.chunk_object(chunk)}"
-                    progress_fn(trials_done, total, label)
+                    progress_fn(trials_done, total, chunk_label(study, chunk))
                 if on_chunk is not None:
                     on_chunk(chunk)
         except KeyboardInterrupt:
@@ -152,6 +139,41 @@ def run_study(
             raise
         _finish_results(out_dir, manifest)
     return manifest
+
+
+def open_for_run(
+    study: Study,
+    out_dir: Path,
+    chunks: range | None,
+    on_repair: Callable[[str], None] | None,
+) -> tuple[dict, list[int]]:
+    """The checked (and repaired) manifest of a locked out_dir and the chunks still to run."""
+    manifest = _open_run(study, out_dir)
+    for line in _check_chunks(out_dir, manifest, repair=True):
+        if on_repair is not None:
+            on_repair(f"{out_dir / CHUNK_DIR}: recomputing {line}")
+    _check_unlisted(out_dir, manifest)
+    if not (out_dir / MANIFEST).exists():
+        _write_json(out_dir / MANIFEST, manifest)
+    selected = chunks if chunks is not None else range(study.n_chunks)
+    done = set(manifest["chunks_done"])
+    return manifest, [c for c in selected if c not in done]
+
+
+def record_chunk(out_dir: Path, manifest: dict, chunk: int, record: dict) -> None:
+    """Records a written chunk in the manifest (and clears a failure an earlier run noted)."""
+    manifest["chunks"][str(chunk)] = record
+    manifest["chunks_done"] = sorted(set(manifest["chunks_done"]) | {chunk})
+    failed = manifest.get("chunks_failed", {})
+    failed.pop(str(chunk), None)
+    if not failed:
+        manifest.pop("chunks_failed", None)
+    manifest["updated"] = datetime.now(UTC).isoformat(timespec="seconds")
+    _write_json(out_dir / MANIFEST, manifest)
+
+
+def chunk_label(study: Study, chunk: int) -> str:
+    return f"chunk {chunk + 1}/{study.n_chunks} {study.chunk_object(chunk)}"
 
 
 def _run_chunk(study: Study, experiment, spec, chunk: int) -> dict[str, np.ndarray]:

@@ -92,10 +92,15 @@ def _write_table(path: Path, table) -> dict:
     return record
 
 
-def _write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -> dict:
+def chunk_table(study_hash: str, chunk: int, columns: Mapping) -> pa.Table:
+    """A chunk's columns as the Arrow table of its file, with the study and chunk in its metadata
+    (built where the chunk ran: in process, or on a Dask worker, which sends it as Arrow IPC)."""
     table = pa.table({k: np.asarray(v) for k, v in columns.items()})
-    table = table.replace_schema_metadata({META_STUDY: study_hash, META_CHUNK: str(chunk)})
-    return _write_table(chunk_file(out_dir, chunk), table)
+    return table.replace_schema_metadata({META_STUDY: study_hash, META_CHUNK: str(chunk)})
+
+
+def _write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -> dict:
+    return _write_table(chunk_file(out_dir, chunk), chunk_table(study_hash, chunk, columns))
 
 
 def _write_results(out_dir: Path, manifest: dict) -> dict | None:
@@ -284,6 +289,7 @@ def validate_manifest(m, path: Path) -> None:
     devices = m.get("devices")
     if not (isinstance(devices, list) and all(isinstance(d, str) for d in devices)):
         raise input_error(path, "devices", "a list of device names", devices)
+    _validate_failed(m.get("chunks_failed", {}), path)
     done = m.get("chunks_done")
     if not isinstance(done, list):
         raise input_error(path, "chunks_done", "a list of chunk indices", done)
@@ -329,6 +335,15 @@ def validate_manifest(m, path: Path) -> None:
         and isinstance(results.get("chunks"), list)
     ):
         raise input_error(path, "results", '{"rows": N, "sha256": ..., "chunks": [...]}', results)
+
+
+def _validate_failed(failed, path: Path) -> None:
+    """chunks_failed (written by a run on a Dask cluster): chunk index -> the error of its last try."""
+    if not (
+        isinstance(failed, dict)
+        and all(k.isdigit() and isinstance(v, str) for k, v in failed.items())
+    ):
+        raise input_error(path, "chunks_failed", '{"<chunk>": "<error>", ...}', failed)
 
 
 def _new_manifest(study: Study) -> dict:
