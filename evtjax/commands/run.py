@@ -53,6 +53,10 @@ def run(args) -> None:
             f"{args.study}: --chunks applies to single studies, not to a file of parts"
         )
     ranges = [parse_chunks(args.chunks, study.n_chunks) for study in studies]
+    if args.workers is not None or args.scheduler is not None:
+        from evtjax.study.cluster import require_distributed
+
+        require_distributed()  # before --out is created
     complete = True
     fresh = []
     # The lock also proves --out writable before the first chunk is computed.

@@ -25,6 +25,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
+import jax
 import pyarrow as pa
 
 from evtjax.errors import EvtjaxError
@@ -61,7 +62,8 @@ MISSING = (
 )
 
 
-def _distributed():
+def require_distributed():
+    """The `distributed` module; EvtjaxError (one line: how to install it) when it is missing."""
     try:
         import distributed
     except ImportError:
@@ -73,7 +75,7 @@ def _distributed():
 def connect(workers: int | None = None, scheduler: str | None = None):
     """A Dask client: of a new LocalCluster of `workers` processes (one thread each, WORKER_ENV),
     closed on exit, or of the existing scheduler at `scheduler` (e.g. tcp://10.0.0.5:8786)."""
-    distributed = _distributed()
+    distributed = require_distributed()
     if scheduler is not None:
         try:
             client = distributed.Client(scheduler, timeout="20s")
@@ -114,13 +116,14 @@ def compute_chunk(study: Study, chunk: int) -> tuple[bytes, dict]:
     with pa.ipc.new_stream(sink, table.schema) as writer:
         writer.write_table(table)
     try:
-        worker = _distributed().get_worker().address
+        worker = require_distributed().get_worker().address
     except ValueError:  # called outside a worker (a test calling it directly)
         worker = "in-process"
     info = {
         "worker": worker,
         "host": socket.gethostname(),
         "pid": os.getpid(),
+        "worker_devices": len(jax.local_devices()),  # 1 when WORKER_ENV reached JAX in time
         "compute_s": round(time.perf_counter() - start, 3),
     }
     return sink.getvalue().to_pybytes(), info
@@ -156,7 +159,7 @@ def run_study_on_cluster(
     worker counts in its label; `on_failure(chunk, error)` hears each chunk given up after its
     retry. `compute` is the task (tests pass one that fails or dies). Returns the manifest, whose
     `chunks_failed` lists the chunks of this run that failed twice with their errors."""
-    distributed = _distributed()
+    distributed = require_distributed()
     with locked(out_dir) as out_dir:
         manifest, todo = open_for_run(study, out_dir, chunks, on_repair)
         total, trials_done, failed = sum(len(study.chunk_trials(c)) for c in todo), 0, {}
@@ -197,5 +200,5 @@ def _note_failures(out_dir: Path, manifest: dict, failed: dict[str, str]) -> Non
 
 
 def _cluster_label(client, count: int, todo: int, last: str) -> str:
-    workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    workers = len(client.nthreads())
     return f"{count}/{todo} chunks, {workers} workers" + (f", {last}" if last else "")
