@@ -59,8 +59,9 @@ def run(args) -> None:
         require_distributed()  # before --out is created
     complete = True
     fresh = []
-    # The lock also proves --out writable before the first chunk is computed.
-    with locked(args.out), _runner(args) as run_one:
+    # The lock also proves --out writable before the first chunk is computed; a cluster is
+    # reached first, so that a wrong --scheduler leaves no directory behind.
+    with _runner(args) as run_one, locked(args.out):
         for study in studies:
             check_run_dir(study, args.out / study.name if suite else args.out)
         if suite:

@@ -78,7 +78,7 @@ def connect(workers: int | None = None, scheduler: str | None = None):
     distributed = require_distributed()
     if scheduler is not None:
         try:
-            client = distributed.Client(scheduler, timeout="20s")
+            client = distributed.Client(scheduler, timeout="5s")
         except (OSError, TimeoutError) as err:
             raise EvtjaxError(f"--scheduler {scheduler}: cannot connect ({err})") from None
         with client:
@@ -138,7 +138,10 @@ def _write_arrived(out_dir: Path, manifest: dict, chunk: int, payload: bytes, in
 
 
 def _error_text(future) -> str:
-    err = future.exception()
+    try:
+        err = future.exception()
+    except Exception as cancelled:  # cancelled from elsewhere: no exception of its own
+        err = cancelled
     return f"{type(err).__name__}: {err}".strip()
 
 
