@@ -62,7 +62,7 @@ def test_workers_2_gives_the_in_process_bytes_from_two_workers(tiny, tmp_path):
     # Two distinct worker processes ran chunks, so a silent in-process fallback fails here.
     assert len({r["worker"] for r in records}) == 2 and all(r["host"] for r in records)
     assert {r["worker"] for r in records}.isdisjoint({"in-process"})
-    assert all(r["worker_devices"] == 1 for r in records)  # WORKER_ENV reached XLA
+    assert all(r["worker_devices"] == 1 for r in records)  # worker_env() reached XLA
 
 
 def test_bad_flag_values_give_one_line(tiny, tmp_path, capsys):

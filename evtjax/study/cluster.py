@@ -43,18 +43,23 @@ from evtjax.study.store import (
     locked,
 )
 
-# The environment of each local worker process: one XLA CPU device and one thread for XLA's
-# Eigen kernels and for OpenMP/BLAS, so N workers use about N cores. These settings change how
-# much runs at once, not what a trial computes (the results are byte-identical to an in-process
-# run; tests/test_cluster.py checks it). XLA reads XLA_FLAGS once, when JAX starts its CPU
-# backend, which in a worker happens at its first chunk, after the environment is set.
-WORKER_ENV = {
-    "XLA_FLAGS": "--xla_force_host_platform_device_count=1 --xla_cpu_multi_thread_eigen=false "
-    "intra_op_parallelism_threads=1",
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-}
+# The environment of each local worker process: one XLA CPU device (the client's other XLA flags
+# kept) and one OpenMP/BLAS thread, so N workers do not each split their batches over every core.
+# Neither changes what a trial computes (checked on quick's com_estimation part, where the
+# QP-EVT baseline is the sensitive column). --xla_cpu_multi_thread_eigen=false does change it: the
+# QP-EVT baseline's errors move in their 7th digit, so the workers keep the client's Eigen setting.
+# XLA reads XLA_FLAGS once, when JAX starts its CPU backend: in a worker, at its first chunk, after
+# the Nanny has set this environment.
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def worker_env() -> dict[str, str]:
+    """THREAD_ENV and the client's XLA_FLAGS with one CPU device."""
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(DEVICE_FLAG)]
+    return {**THREAD_ENV, "XLA_FLAGS": " ".join([*flags, f"{DEVICE_FLAG}=1"])}
+
+
 RETRIES = 1  # a chunk is tried at most twice, whether its task raised or its worker died
 MISSING = (
     '--workers/--scheduler: need Dask\'s distributed scheduler (pip install -e ".[cluster]"), '
@@ -73,7 +78,7 @@ def require_distributed():
 
 @contextlib.contextmanager
 def connect(workers: int | None = None, scheduler: str | None = None):
-    """A Dask client: of a new LocalCluster of `workers` processes (one thread each, WORKER_ENV),
+    """A Dask client: of a new LocalCluster of `workers` processes (one thread each, worker_env()),
     closed on exit, or of the existing scheduler at `scheduler` (e.g. tcp://10.0.0.5:8786)."""
     distributed = require_distributed()
     if scheduler is not None:
@@ -93,7 +98,7 @@ def connect(workers: int | None = None, scheduler: str | None = None):
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
-            env=WORKER_ENV,
+            env=worker_env(),
             silence_logs=logging.CRITICAL,
         )
     with cluster, distributed.Client(cluster) as client:
@@ -123,7 +128,7 @@ def compute_chunk(study: Study, chunk: int) -> tuple[bytes, dict]:
         "worker": worker,
         "host": socket.gethostname(),
         "pid": os.getpid(),
-        "worker_devices": len(jax.local_devices()),  # 1 when WORKER_ENV reached JAX in time
+        "worker_devices": len(jax.local_devices()),  # 1 when worker_env() reached JAX in time
         "compute_s": round(time.perf_counter() - start, 3),
     }
     return sink.getvalue().to_pybytes(), info
