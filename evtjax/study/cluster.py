@@ -46,8 +46,8 @@ from evtjax.study.store import (
 # The environment of each local worker process: one XLA CPU device (the client's other XLA flags
 # kept) and one OpenMP/BLAS thread, so N workers do not each split their batches over every core.
 # Neither changes what a trial computes (checked on quick's com_estimation part, where the
-# QP-EVT baseline is the sensitive column). --xla_cpu_multi_thread_eigen=false does change it: the
-# QP-EVT baseline's errors move in their 7th digit, so the workers keep the client's Eigen setting.
+# QP-EVT baseline is the sensitive column). --xla_cpu_multi_thread_eigen=false does change it:
+# the QP-EVT errors change (by up to 6e-5 mm on quick), so workers keep the client's Eigen setting.
 # XLA reads XLA_FLAGS once, when JAX starts its CPU backend: in a worker, at its first chunk, after
 # the Nanny has set this environment.
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
