@@ -382,6 +382,11 @@ CASES = [
     # --- run: the study file
     ("run-study-dir", lambda c: ["run", c.directory(), "--out", c.path("o")], "a-dir"),
     (
+        "run-workers-0",
+        lambda c: ["run", c.study(), "--out", c.path("o"), "--workers", "0"],
+        "--workers",
+    ),
+    (
         "run-study-missing",
         lambda c: ["run", c.path("absent.toml"), "--out", c.path("o")],
         "absent.toml",
