@@ -25,6 +25,7 @@ LAYERS = (
     ("zmtep", "replay"),
     ("experiments",),
     ("study",),
+    ("calibration",),
     ("report",),
     ("commands",),
     ("cli",),

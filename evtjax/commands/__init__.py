@@ -2,5 +2,16 @@
 turns them into typed configs, calls the library and prints. Nothing below this package sees an
 argparse Namespace, and the library never prints."""
 
-COMMANDS = ("objects", "estimate", "run", "report", "merge", "replay", "push", "translate", "bench")
+COMMANDS = (
+    "objects",
+    "estimate",
+    "run",
+    "report",
+    "merge",
+    "replay",
+    "push",
+    "translate",
+    "calibrate",
+    "bench",
+)
 # (commands.flags and commands.trial are shared helpers, not subcommands.)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from evtjax.commands.flags import add_estimate_flags, png_path, print_json
+from evtjax.commands.flags import add_estimate_flags, calibration_flags, png_path, print_json
 
 
 def add(sub) -> None:
@@ -21,6 +21,7 @@ def run(args) -> None:
     from evtjax.objects import get_object
 
     get_object(args.object)  # a typo in the name is refused before perception starts
+    calibration_flags(args, need_target=True)
     plot = None if args.plot is None else png_path(args.plot, "--plot")
     from evtjax.commands import trial
 
@@ -54,3 +55,12 @@ def run(args) -> None:
         f"estimate ({ex:.1f}, {ey:.1f}) mm, error {summary['error_mm']:.2f} mm, "
         f"contained {summary['contained']}"
     )
+    if "calibration" in summary:
+        c = summary["calibration"]
+        chosen = ", ".join(f"{p['variant']} x{p['band_scale']:g}" for p in c["pushes"])
+        print(
+            f"calibrated for containment >= {c['target_containment']:g}: pushes {chosen}; "
+            f"predicted containment {c['predicted_containment']:.6f}; area "
+            f"{c['area_mm2']:.1f} mm2 against {c['uncalibrated_area_mm2']:.1f} uncalibrated "
+            f"(cost {c['area_cost_mm2']:+.1f} mm2)"
+        )

@@ -254,6 +254,42 @@ def add_estimate_flags(p) -> None:
         action="store_true",
         help="skip perception: candidates on the true outline with exact normals",
     )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        metavar="CALIB.json",
+        help="failure rates from `evtjax calibrate`: with --target-containment, Algorithm 1 "
+        "chooses each push's variant and band from them",
+    )
+    p.add_argument(
+        "--target-containment",
+        type=target_probability,
+        metavar="P",
+        help="with --calibration: keep the final region's containment at least P, in (0, 1), "
+        "by the union bound of the per-push upper bounds",
+    )
+
+
+def target_probability(text: str) -> float:
+    """A probability strictly between 0 and 1."""
+    value = number("a probability in (0, 1)", 0.0, 1.0, lo_open=True)(text)
+    if value >= 1.0:
+        raise _fail("a probability in (0, 1)", text)
+    return value
+
+
+def calibration_flags(args, need_target: bool) -> None:
+    """--calibration and --target-containment: the file readable, and (for estimate) both or
+    neither; EvtjaxError naming the flag otherwise."""
+    if args.target_containment is not None and args.calibration is None:
+        raise EvtjaxError("--target-containment: needs --calibration CALIB.json")
+    if args.calibration is None:
+        return
+    readable_file(args.calibration, "calibration file (--calibration)")
+    if need_target and args.target_containment is None:
+        raise EvtjaxError("--calibration: needs --target-containment P for estimate")
+    if args.target_containment is not None and args.method == "qp-uniform":
+        raise EvtjaxError("--target-containment: qp-uniform keeps no region (use evt or evt1)")
 
 
 def true_com(spec, com_mm, blocks: str | None, flag: str = "--blocks", default: str | None = "A"):

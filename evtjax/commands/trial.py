@@ -56,6 +56,7 @@ class SingleEstimate:
     contacts: Contacts
     method: str
     qp: object = None  # baselines.QPRecord for the QP methods
+    calibration: dict | None = None  # --calibration: the choice, its prediction and cost
 
     def summary(self) -> dict:
         """The JSON of `evtjax estimate --json` (keys are an interface: keep them). For the QP
@@ -99,7 +100,16 @@ class SingleEstimate:
             # is the one before it, and the trial stopped there).
             "inconsistent": bool(r.inconsistent[0]),
             "inconsistent_at_push": int(r.inconsistent_at[0]) + 1 if r.inconsistent[0] else None,
+            **self._calibration_keys(),
         }
+
+    def _calibration_keys(self) -> dict:
+        """With --calibration: the predicted containment (the union bound over the pushes
+        made) and what the choice cost in area against the uncalibrated algorithm."""
+        if self.calibration is None:
+            return {}
+        c = self.calibration
+        return {"predicted_containment": c["predicted_containment"], "calibration": c}
 
     def _head(self, pushes: list[dict]) -> dict:
         """The summary's first keys, the same for every method."""
@@ -182,6 +192,10 @@ def run_single_estimate(args) -> SingleEstimate:
         d_e=args.d_e_mm * 1e-3,
         theta_e=math.radians(args.theta_e_deg),
     )
+    uncalibrated = config
+    schedule = _calibrated_schedule(args, spec, contacts, config)
+    if schedule is not None:
+        config = dataclasses.replace(config, schedule=schedule[0])
     grid = region.make_grid([spec.hull])[0]
     coms = com[None]
     if args.engine == "mvt":
@@ -218,7 +232,61 @@ def run_single_estimate(args) -> SingleEstimate:
         qp = baselines.qp_evt(
             record, history.stacked(config.pushes), grid, spec, coms, key_qp, qp_config
         )
-    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method, qp)
+    calibration = None
+    if schedule is not None:
+        baseline = run_algorithm1(spec, grid, batched, coms, push_fn, key_pushes, uncalibrated)
+        calibration = _calibration_json(args, schedule, record, baseline)
+    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method, qp, calibration)
+
+
+def _calibrated_schedule(args, spec, contacts, config):
+    """With --target-containment: (per-push (variant, scale), per-push upper bounds) from the
+    calibration file, for the friction the algorithm may assume (translate's --assumed-mu-p;
+    none, the worst delta - alpha, for estimate). None without it."""
+    if getattr(args, "target_containment", None) is None:
+        return None
+    from evtjax import calibration
+
+    calib = calibration.load_calibration(args.calibration)
+    mu_a = getattr(args, "assumed_mu_p", None)
+    alpha = math.atan(mu_a) if mu_a is not None else 0.0
+    return calibration.estimate_schedule(
+        calib, spec, contacts, config, alpha, args.target_containment
+    )
+
+
+def _calibration_json(args, schedule, record: EstimateRecord, baseline: EstimateRecord) -> dict:
+    """The calibrated choice per push, its predicted containment over the pushes made, and its
+    area and error against the uncalibrated run (same perception and execution errors)."""
+    (variants, uppers), made = schedule, np.flatnonzero(record.pushed[0])
+    area, _ = _final_area_error(record)
+    base_area, base_error = _final_area_error(baseline)
+    return {
+        "file": str(args.calibration),
+        "target_containment": args.target_containment,
+        "predicted_containment": round(1.0 - float(sum(uppers[t] for t in made)), 6),
+        "predicted_containment_all_pushes": round(1.0 - float(sum(uppers)), 6),
+        "pushes": [
+            {"variant": v, "band_scale": k, "upper": round(float(u), 6)}
+            for (v, k), u in zip(variants, uppers, strict=True)
+        ],
+        "area_mm2": area,
+        "uncalibrated_area_mm2": base_area,
+        "area_cost_mm2": round(area - base_area, 3),
+        "uncalibrated_error_mm": base_error,
+        "uncalibrated_n_pushes": int(baseline.n_pushes[0]),
+    }
+
+
+def _final_area_error(rec: EstimateRecord) -> tuple[float, float]:
+    """Trial 0's region area (mm^2) and error (mm) after its last push (before any push if none)."""
+    made = np.flatnonzero(rec.pushed[0])
+    if not made.size:
+        return round(float(rec.initial_area[0]) * 1e6, 3), round(
+            float(rec.initial_error[0]) * 1e3, 3
+        )
+    t = made[-1]
+    return round(float(rec.area[0, t]) * 1e6, 3), round(float(rec.error[0, t]) * 1e3, 3)
 
 
 def contact_candidates(args, spec, key):

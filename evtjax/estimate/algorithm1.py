@@ -41,6 +41,10 @@ class EstimateConfig:
     d_e: m, theta_e: rad, the assumed execution error bounds; applied errors are drawn uniformly
         within `applied_scale` times them. theta_pt: rad, the pure-translation threshold.
     weights: (w_split, w_direction) of Eq. 2/3 and Eq. 4.
+    schedule: None (every round runs `variant` with d_e, theta_e), or one (variant, scale) per
+        round, chosen on the host before the rounds (evtjax.calibration): round t updates with
+        that variant and a band widened to scale * d_e, scale * theta_e (the applied execution
+        errors stay within the unscaled bounds).
     """
 
     variant: str = "band"
@@ -52,6 +56,14 @@ class EstimateConfig:
     weights: tuple[float, float] = (0.5, 0.5)
     stop_fraction: float = 0.99
     applied_scale: float = 1.0
+    schedule: tuple[tuple[str, float], ...] | None = None
+
+    def round_rule(self, t: int) -> tuple[str, float, float]:
+        """Round t's update rule: (variant, d_e m, theta_e rad)."""
+        if self.schedule is None:
+            return self.variant, self.d_e, self.theta_e
+        variant, scale = self.schedule[t]
+        return variant, scale * self.d_e, scale * self.theta_e
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -66,6 +78,20 @@ class EstimateConfig:
             raise EvtjaxError(
                 f"theta_e: expected 0 to 90 deg, got {math.degrees(self.theta_e):g} deg"
             )
+        if self.schedule is not None:
+            if len(self.schedule) < self.pushes:
+                raise EvtjaxError(
+                    f"schedule: expected one (variant, scale) per push ({self.pushes}), "
+                    f"got {len(self.schedule)}"
+                )
+            for variant, scale in self.schedule:
+                if variant not in VARIANTS or not 1.0 <= float(scale) < math.inf:
+                    raise EvtjaxError(
+                        f"schedule: expected (one of {', '.join(VARIANTS)}, scale >= 1), "
+                        f"got {(variant, scale)!r}"
+                    )
+                if not scale * self.theta_e < math.pi / 2:
+                    raise EvtjaxError(f"schedule: scale {scale:g} widens theta_e past 90 deg")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,7 +294,6 @@ def run_algorithm1(
     batch = com.shape[0]
     contacts = single_contact_candidates(spec, contacts, config.d_e)
     regions = initial_regions(grid, spec, batch)
-    rule = (config.variant, config.d_e, config.theta_e)
     weights = jnp.asarray(config.weights, jnp.float32)
     area0, _, error0, _ = region_stats(grid, regions, com)
     rec = {
@@ -281,6 +306,7 @@ def run_algorithm1(
     valid = np.asarray(contacts.valid, bool).copy()
     for t in range(config.pushes):
         contacts = dataclasses.replace(contacts, valid=jnp.asarray(valid))
+        rule = config.round_rule(t)
         best, score, worst_keep = choose_pushes(
             grid, regions, contacts, *rule, weights, config.stop_fraction
         )
@@ -290,7 +316,7 @@ def run_algorithm1(
         contact, direction = p_all[rows, best], n_all[rows, best]
         result = push_fn(contact, direction, *_execution_errors(key, t, batch, config))
         regions, emptied, applied = _update_regions(
-            grid, regions, contacts, best, result, active, config
+            grid, regions, contacts, best, result, active, rule
         )
         inconsistent_at[emptied] = t
         stopped |= emptied
@@ -346,8 +372,9 @@ def _execution_errors(key: jax.Array, t: int, batch: int, config: EstimateConfig
     return offset, turn
 
 
-def _update_regions(grid, regions, contacts, best, result: PushResult, active, config):
-    """The regions after the round's observed senses, for the trials that pushed and whose
+def _update_regions(grid, regions, contacts, best, result: PushResult, active, rule):
+    """The regions after the round's observed senses (rule: the round's variant, d_e, theta_e),
+    for the trials that pushed and whose
     rollout is not broken; (B,) whether the update would have emptied the region (then it stays
     as it was) and (B,) which trials were updated."""
     applied = active & ~np.asarray(result.broken, bool)
@@ -358,9 +385,7 @@ def _update_regions(grid, regions, contacts, best, result: PushResult, active, c
         jnp.asarray(best),
         jnp.asarray(result.sense),
         jnp.asarray(applied),
-        config.variant,
-        config.d_e,
-        config.theta_e,
+        *rule,
     )
     return regions, np.asarray(emptied), applied
 
