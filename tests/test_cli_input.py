@@ -246,6 +246,69 @@ CASES = [
     ("estimate-plot-suffix", lambda c: [*EST, "--plot", c.path("p.txt")], "--plot"),
     ("estimate-plot-read-only", lambda c: [*EST, "--plot", c.read_only() + "/p.png"], "ro"),
     ("estimate-plot-under-file", lambda c: [*EST, "--plot", c.file() + "/p.png"], "a-file"),
+    # --- estimate and translate: calibration (issue 18)
+    (
+        "estimate-calibration-missing",
+        lambda c: [*EST, "--calibration", c.path("none.json"), "--target-containment", "0.9"],
+        "none.json",
+    ),
+    (
+        "estimate-calibration-dir",
+        lambda c: [*EST, "--calibration", c.directory("c.json"), "--target-containment", "0.9"],
+        "c.json",
+    ),
+    (
+        "estimate-calibration-not-one",
+        lambda c: [*EST, "--calibration", c.file("c.json", b"{}"), "--target-containment", "0.9"],
+        "c.json: format",
+    ),
+    (
+        "estimate-calibration-without-target",
+        lambda c: [*EST, "--calibration", c.file("c.json", b"{}")],
+        "--target-containment",
+    ),
+    (
+        "estimate-target-1",
+        lambda c: [*EST, "--calibration", c.file("c.json", b"{}"), "--target-containment", "1"],
+        "--target-containment",
+    ),
+    (
+        "estimate-target-nan",
+        lambda c: [*EST, "--target-containment", "nan"],
+        "--target-containment",
+    ),
+    (
+        "estimate-target-without-calibration",
+        lambda c: [*EST, "--target-containment", "0.9"],
+        "--calibration",
+    ),
+    (
+        "translate-calibration-missing",
+        lambda c: [*TRA, "--target-mm", "40,0", "--calibration", c.path("none.json")],
+        "none.json",
+    ),
+    (
+        "translate-target-0",
+        lambda c: [*TRA, "--target-mm", "40,0", "--target-containment", "0"],
+        "--target-containment",
+    ),
+    # --- calibrate
+    (
+        "calibrate-not-a-run",
+        lambda c: ["calibrate", c.directory(), "--out", c.path("c.json")],
+        "a-dir",
+    ),
+    ("calibrate-no-dir", lambda c: ["calibrate", "--out", c.path("c.json")], "RUN_DIR"),
+    (
+        "calibrate-out-read-only",
+        lambda c: ["calibrate", c.run_dir(), "--out", c.read_only() + "/c.json"],
+        "ro",
+    ),
+    (
+        "calibrate-out-under-file",
+        lambda c: ["calibrate", c.run_dir(), "--out", c.file() + "/c.json"],
+        "a-file",
+    ),
     # --- translate: numbers
     ("translate-target-1e6", lambda c: [*TRA, "--target-mm=1e6,0"], "--target-mm"),
     ("translate-target-nan", lambda c: [*TRA, "--target-mm", "nan,0"], "--target-mm"),

@@ -288,6 +288,9 @@ def calibration_flags(args, need_target: bool) -> None:
     readable_file(args.calibration, "calibration file (--calibration)")
     if need_target and args.target_containment is None:
         raise EvtjaxError("--calibration: needs --target-containment P for estimate")
+    from evtjax.calibration import load_calibration
+
+    load_calibration(args.calibration)  # another format or version: refused before any work
     if args.target_containment is not None and args.method == "qp-uniform":
         raise EvtjaxError("--target-containment: qp-uniform keeps no region (use evt or evt1)")
 

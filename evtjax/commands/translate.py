@@ -9,6 +9,7 @@ from pathlib import Path
 from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
     add_estimate_flags,
+    calibration_flags,
     count,
     friction,
     number,
@@ -101,6 +102,7 @@ def run(args) -> None:
     from evtjax.objects import get_object
 
     get_object(args.object)
+    calibration_flags(args, need_target=False)
     if args.region_from is not None:
         readable_file(args.region_from, "region file (--region-from)")
     plot = None if args.plot is None else png_path(args.plot, "--plot")

@@ -1,0 +1,251 @@
+"""Calibration (issue 18): binned failure counts and their bounds, the union-bound choice of
+Algorithm 1's pushes, and the files' refusals. The bounds are checked against
+scipy.stats.beta.ppf (the one-sided Clopper–Pearson upper bound is the beta quantile), the
+counts exactly; one tiny study on the MVT engine (32 single pushes) feeds the commands."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from evtjax import calibration, region
+from evtjax.cli import main
+from evtjax.errors import EvtjaxError
+from evtjax.estimate.algorithm1 import EstimateConfig, run_algorithm1
+from evtjax.estimate.contacts import outline_contacts
+from evtjax.estimate.push_sources import mvt_push_fn
+from evtjax.objects import get_object
+
+KEY = {"category": "convex_polygonal", "edge": "straight", "d_e_mm": 2.0, "theta_e_deg": 3.0}
+
+
+def _beta_upper(k: int, n: int) -> float:
+    """One-sided 95% Clopper–Pearson upper bound, from the beta quantile directly."""
+    return 1.0 if k == n else float(stats.beta.ppf(0.95, k + 1, n - k))
+
+
+def _rows(x, failed, **extra) -> dict:
+    n = len(x)
+    cols = {k: np.full(n, v, dtype=object if isinstance(v, str) else float) for k, v in KEY.items()}
+    cols |= {"applied_scale": np.ones(n), "delta_minus_alpha_deg": np.asarray(x, float)}
+    return cols | {"failed": np.asarray(failed, bool)} | extra
+
+
+def test_synthetic_table_recovers_counts_and_bounds():
+    # Bins of delta - alpha at -10, -5, 0, 5 deg (edges every 2.5 deg) with known counts.
+    planted = {-8.0: (200, 0), -4.0: (150, 3), 1.0: (100, 10), 6.0: (50, 20)}
+    x = np.concatenate([np.full(n, v) for v, (n, _) in planted.items()])
+    failed = np.concatenate([np.arange(n) < k for n, k in planted.values()])
+    bins = calibration.bin_rule("evt1", _rows(x, failed))
+    found = {b["bin"]: b for b in bins}
+    edges = calibration.DELTA_MINUS_ALPHA_EDGES_DEG
+    for v, (n, k) in planted.items():
+        b = found[int(calibration.bin_index([v], edges)[0])]
+        assert (b["n"], b["failures"]) == (n, k)
+        assert b["lo"] <= v < b["hi"]
+        assert b["upper"] == pytest.approx(_beta_upper(k, n), rel=1e-9)
+    assert sum(b["n"] for b in bins) == len(x)
+    mono = [b["upper_monotone"] for b in sorted(bins, key=lambda b: b["bin"])]
+    assert all(a <= b for a, b in zip(mono, mono[1:], strict=False))
+    # The monotone bound of a bin is the pooled bound of it and every later bin (or more).
+    b1 = found[int(calibration.bin_index([1.0], edges)[0])]
+    assert b1["upper_monotone"] >= _beta_upper(30, 150)
+    assert b1["upper_monotone"] == pytest.approx(max(_beta_upper(33, 300), _beta_upper(30, 150)))
+
+
+def test_known_rates_lie_under_their_bounds():
+    # Rates growing with delta - alpha, drawn with a fixed seed (N = 40,000): each bin's true
+    # rate lies below its bound and inside the two-sided interval of what was counted.
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-20.0, 20.0, 40_000)
+    rate = np.clip(0.002 + 0.01 * (x + 20.0) / 40.0, 0, 1)
+    failed = rng.uniform(size=x.size) < rate
+    bins = calibration.bin_rule("band", _rows(x, failed))
+    for b in bins:
+        if b["n"] < 100 or b["lo"] is None or b["hi"] is None:
+            continue
+        k, n = b["failures"], b["n"]
+        mid = 0.002 + 0.01 * ((b["lo"] + b["hi"]) / 2 + 20.0) / 40.0  # the bin's mean rate
+        assert mid <= b["upper_monotone"]
+        lo = 0.0 if k == 0 else stats.beta.ppf(0.0005, k, n - k + 1)
+        assert lo <= mid <= stats.beta.ppf(0.9995, k + 1, n - k)  # 99.9% two-sided
+
+
+def test_monotone_the_other_way_for_alpha_over_delta():
+    # ZMTEP: the failure rate only grows as alpha / delta shrinks.
+    bounds = calibration.monotone_bounds([10, 0, 40, 100], [5, 0, 2, 0], grows=False)
+    assert all(a >= b for a, b in zip(bounds, bounds[1:], strict=False))
+    # The largest ratio's rate is at most the pooled rate of all four bins (7 in 150), the
+    # next one's at most that of the first three (7 in 50), the empty bin's that of the first.
+    assert bounds[3] == pytest.approx(_beta_upper(7, 150))
+    assert bounds[2] == pytest.approx(_beta_upper(7, 50))
+    assert bounds[1] == bounds[0] == pytest.approx(_beta_upper(5, 10))
+
+
+def test_union_bound_choice_meets_the_target_at_least_cost():
+    costs, uppers = [1.0, 2.0, 3.0], [0.01, 0.002, 0.0001]
+    for target, rounds in ((0.99, 8), (0.999, 8), (0.9, 8), (0.99, 3)):
+        chosen = calibration.choose_schedule(costs, uppers, rounds, target)
+        assert len(chosen) == rounds
+        assert sum(uppers[i] for i in chosen) <= 1 - target
+        total = sum(costs[i] for i in chosen)
+        uniform = [
+            rounds * c for c, u in zip(costs, uppers, strict=True) if rounds * u <= 1 - target
+        ]
+        assert total <= min(uniform)
+    # 0.99 over 8 pushes: 4 pushes at 0.002 and 4 at 0.0001 (0.0084), cheaper than 8 at 0.0001.
+    assert sorted(calibration.choose_schedule(costs, uppers, 8, 0.99)) == [1] * 4 + [2] * 4
+    with pytest.raises(EvtjaxError, match="cannot be met"):
+        calibration.choose_schedule(costs, uppers, 8, 0.99999)
+
+
+TINY = """\
+# Issue 18's calibration test: 32 single pushes on the MVT engine.
+name = "calib_tiny"
+experiment = "single_push"
+objects = ["rectangle"]
+trials = 32
+chunk_size = 16
+seed = 4
+
+[physics]
+engine = "mvt"
+
+[true]
+mu_p = {uniform = [0.02, 0.04]}
+
+[assumed]
+delta_deg = 3.0
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("calib")
+    study = root / "tiny.toml"
+    study.write_text(TINY)
+    assert main(["run", str(study), "--out", str(root / "run")]) == 0
+    assert main(["calibrate", str(root / "run"), "--out", str(root / "calib.json")]) == 0
+    return root
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_calibrate_records_the_sources(tiny_run):
+    calib = json.loads((tiny_run / "calib.json").read_text())
+    assert calib["format_version"] == calibration.FORMAT_VERSION
+    (source,) = calib["sources"]
+    manifest = json.loads((tiny_run / "run" / "manifest.json").read_text())
+    assert source["study_sha256"] == manifest["study_sha256"]
+    assert (source["seed"], source["engine"], source["rows"]) == (4, "mvt", 32)
+    assert source["versions"]["evtjax"] == manifest["versions"]["evtjax"]
+    band = calib["rules"]["band"]
+    assert sum(b["n"] for b in band) == 32  # MVT engine: the band rule is sound, no failures
+    assert sum(b["failures"] for b in band) == 0
+    filled = [b for b in band if b["n"]]
+    assert [b["upper"] for b in filled] == [pytest.approx(_beta_upper(0, 32))]
+
+
+def test_unfinished_run_is_refused(tiny_run, capsys):
+    part = tiny_run / "part"
+    assert main(["run", str(tiny_run / "tiny.toml"), "--out", str(part), "--chunks", "0:1"]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", str(part), "--out", str(tiny_run / "x.json")]) == 2
+    line = _one_line(capsys)
+    assert str(part) in line and "not a finished run (1/2 chunks done" in line
+    assert not (tiny_run / "x.json").exists()
+
+
+def _estimate(calib: Path, *extra) -> list[str]:
+    return [
+        "estimate",
+        "--object",
+        "rectangle",
+        "--com-mm",
+        "10,5",
+        "--engine",
+        "mvt",
+        "--exact-normals",
+        "--calibration",
+        str(calib),
+        *extra,
+    ]
+
+
+def test_other_format_version_or_bins_refused(tiny_run, tmp_path, capsys):
+    calib = json.loads((tiny_run / "calib.json").read_text())
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(calib | {"format_version": 2}))
+    assert main(_estimate(other, "--target-containment", "0.5")) == 2
+    assert _one_line(capsys).endswith(f"{other}: format_version: expected 1, got 2")
+    # The file's bins are for d_e 2 mm: an estimate assuming 5 mm is refused, naming the field.
+    assert (
+        main(_estimate(tiny_run / "calib.json", "--target-containment", "0.5", "--d-e-mm", "5"))
+        == 2
+    )
+    line = _one_line(capsys)
+    assert f"{tiny_run / 'calib.json'}: rules.band.d_e_mm: expected a bin for 5.0" in line
+
+
+def test_estimate_meets_the_target_by_the_union_bound(tiny_run, capsys):
+    argv = _estimate(tiny_run / "calib.json", "--target-containment", "0.8", "--pushes", "2")
+    assert main([*argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    c = out["calibration"]
+    assert [p["upper"] for p in c["pushes"]] == [pytest.approx(_beta_upper(0, 32), abs=1e-6)] * 2
+    assert out["predicted_containment"] == c["predicted_containment"]
+    made = out["n_pushes"]
+    assert out["predicted_containment"] == pytest.approx(1 - made * _beta_upper(0, 32), abs=1e-5)
+    assert out["predicted_containment"] >= 0.8
+    assert c["area_cost_mm2"] == pytest.approx(c["area_mm2"] - c["uncalibrated_area_mm2"], abs=1e-3)
+    # 32 pushes bound one push's failure at 0.089: three pushes cannot keep 0.8.
+    assert (
+        main(_estimate(tiny_run / "calib.json", "--target-containment", "0.8", "--pushes", "3"))
+        == 2
+    )
+    assert "cannot be met" in _one_line(capsys)
+
+
+def test_estimate_flags_go_together(tiny_run, capsys):
+    assert main(_estimate(tiny_run / "calib.json")) == 2
+    assert _one_line(capsys).endswith("--calibration: needs --target-containment P for estimate")
+    argv = ["estimate", "--object", "rectangle", "--engine", "mvt", "--target-containment", "0.9"]
+    assert main(argv) == 2
+    assert _one_line(capsys).endswith("--target-containment: needs --calibration CALIB.json")
+    assert main(_estimate(tiny_run / "calib.json", "--target-containment", "1")) == 2
+    assert "--target-containment" in _one_line(capsys)
+
+
+def test_without_calibration_nothing_changes(capsys):
+    # No calibration keys in the JSON; and a schedule of the variant at scale 1 for every push
+    # is the uncalibrated run, field for field (the schedule path changes nothing by itself).
+    argv = ["estimate", "--object", "rectangle", "--com-mm", "10,5", "--engine", "mvt"]
+    assert main([*argv, "--exact-normals", "--pushes", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert "predicted_containment" not in out and "calibration" not in out
+    spec = get_object("triangle")
+    grid = region.make_grid([spec.hull], n=64)[0]
+    com = np.array([[0.004, -0.002], [-0.01, 0.003]])
+    contacts = jax.tree.map(lambda x: jnp.broadcast_to(x, (2, *x.shape)), outline_contacts(spec))
+    push_fn = mvt_push_fn(spec, com, np.array([0.1, 0.6]))
+    base = EstimateConfig(variant="evt1", pushes=3)
+    scheduled = dataclasses.replace(base, schedule=(("evt1", 1.0),) * 3)
+    a, b = (
+        run_algorithm1(spec, grid, contacts, com, push_fn, jax.random.key(2), c)
+        for c in (base, scheduled)
+    )
+    for field in dataclasses.fields(a):
+        if field.name != "regions":
+            np.testing.assert_array_equal(getattr(a, field.name), getattr(b, field.name))
+    np.testing.assert_array_equal(a.regions.bits, b.regions.bits)
