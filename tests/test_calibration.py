@@ -249,3 +249,53 @@ def test_without_calibration_nothing_changes(capsys):
         if field.name != "regions":
             np.testing.assert_array_equal(getattr(a, field.name), getattr(b, field.name))
     np.testing.assert_array_equal(a.regions.bits, b.regions.bits)
+
+
+def _zmtep_calibration(tmp_path: Path) -> dict:
+    """A calibration file with zmtep_push bins only: 40 pushes at alpha / delta 1.2 of which 8
+    rotated, 200 at 3.5 with none."""
+    ratio = np.r_[np.full(40, 1.2), np.full(200, 3.5)]
+    failed = np.r_[np.arange(40) < 8, np.zeros(200, bool)]
+    rows = {"category": np.full(240, "convex_polygonal"), "alpha_over_delta": ratio}
+    calib = {
+        "format": calibration.FORMAT,
+        "format_version": calibration.FORMAT_VERSION,
+        "bin_edges": {
+            "delta_minus_alpha_deg": list(calibration.DELTA_MINUS_ALPHA_EDGES_DEG),
+            "alpha_over_delta": list(calibration.ALPHA_OVER_DELTA_EDGES),
+        },
+        "rules": {"zmtep_push": calibration.bin_rule("zmtep_push", rows | {"failed": failed})},
+    }
+    path = tmp_path / "zmtep.json"
+    calibration.write_calibration(path, calib)
+    return calibration.load_calibration(path)
+
+
+def test_translate_prefers_the_highest_calibrated_success(tmp_path):
+    from evtjax.zmtep.planner import PlanningRegion, StableSet, TranslateConfig, plan_translation
+
+    calib = _zmtep_calibration(tmp_path)
+    alpha = np.radians(10.0)
+    delta = np.radians([10.0 / 1.2, 10.0 / 3.5])  # alpha / delta 1.2 and 3.5
+    success = calibration.configuration_success(calib, "convex_polygonal", alpha, delta)
+    # 1.2 lies in the bin [1, 1.5): its rate is at most the pooled one of it and the bins below
+    # (8 in 40); 3.5 in [3, 4): pooled with everything below it (8 in 240).
+    assert success == pytest.approx([1 - _beta_upper(8, 40), 1 - _beta_upper(8, 240)])
+    with pytest.raises(EvtjaxError, match=r"rules\.zmtep_push\.category: expected a bin for"):
+        calibration.configuration_success(calib, "concave_curved", alpha, delta)
+    # Two configurations along the target: the wider one is the uncalibrated choice, the one
+    # with the larger alpha / delta the calibrated one.
+    configs = {
+        "direction": np.array([[1.0, 0.0], [1.0, 0.0]]),
+        "width": np.array([0.08, 0.05]),
+        "contacts": np.zeros((2, 2, 2)),
+        "margin": np.array([0.01, 0.01]),
+        "delta": delta,
+    }
+    region = PlanningRegion.from_outline(np.array([[0, 0], [0.01, 0], [0, 0.01]]), "test")
+    stable = StableSet(configs, np.array([True, True]), 2, region, float(np.tan(alpha)))
+    target = np.array([0.08, 0.0])
+    assert plan_translation(stable, target, TranslateConfig()).pushes[0].width == 0.08
+    calibrated = dataclasses.replace(stable, success=success)
+    (push,) = plan_translation(calibrated, target, TranslateConfig()).pushes
+    assert (push.width, push.success) == (0.05, pytest.approx(success[1]))

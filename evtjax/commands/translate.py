@@ -133,3 +133,8 @@ def run(args) -> None:
         f"  against the target: {summary['translation_error_mm']:.2f} mm, "
         f"{summary['rotation_error_deg']:+.2f} deg"
     )
+    if "predicted_success" in summary:
+        print(
+            f"  calibrated: predicted success {summary['predicted_success']:.4f} (pushes "
+            f"{', '.join(f'{s:.4f}' for s in summary['calibration']['push_success'])})"
+        )

@@ -323,6 +323,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     )
     # The plan sees the assumed friction only; --mu-p is the simulated truth.
     stable = plan_configurations(spec, contacts, region, key_pairs, config=config)
+    stable = _calibrated_stable(args, spec, stable)
     plan = plan_translation(stable, target, config)
     scene = build_scene(
         spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=config.max_stroke)
@@ -356,8 +357,39 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "speed_mm_s": args.speed_mm_s,
         "asynchrony_mm": args.asynchrony_mm,
         **_execution_json(result, len(plan.pushes)),
+        **_success_json(args, stable, plan),
     }
     return summary, spec, stable, plan
+
+
+def _calibrated_stable(args, spec: ObjectSpec, stable: StableSet) -> StableSet:
+    """With --calibration: the stable set ranked by each configuration's calibrated success
+    (a push translating within 2 deg at alpha_assumed / delta), else as it was."""
+    if args.calibration is None:
+        return stable
+    from evtjax import calibration
+
+    calib = calibration.load_calibration(args.calibration)
+    success = calibration.configuration_success(
+        calib, spec.category, math.atan(stable.assumed_mu_p), stable.configs["delta"]
+    )
+    return dataclasses.replace(stable, success=success)
+
+
+def _success_json(args, stable: StableSet, plan: Plan) -> dict:
+    """With --calibration: `predicted_success`, the union bound over the plan's pushes of their
+    calibrated failure bounds, and the best any stable configuration had."""
+    if stable.success is None:
+        return {}
+    failure = sum(1.0 - p.success for p in plan.pushes)
+    return {
+        "predicted_success": round(max(0.0, 1.0 - failure), 6),
+        "calibration": {
+            "file": str(args.calibration),
+            "push_success": [round(p.success, 6) for p in plan.pushes],
+            "best_configuration_success": round(float(np.max(stable.success)), 6),
+        },
+    }
 
 
 def _planning_region(args, spec: ObjectSpec, key: jax.Array):

@@ -320,6 +320,8 @@ class StableSet:
     friction_ok: (K,) bool, Eq. 5 alpha_a >= 2 delta for the assumed friction and the pair's
         larger delta. evaluated: how many pairs were tested. region: the CoM region used.
     assumed_mu_p: the friction planned with (the asserted lower bound, or the nominal one).
+    success: None, or (K,) calibrated lower bounds on each configuration's success (a push
+        that translates; evtjax.calibration), which then rank the configurations first.
     """
 
     configs: dict
@@ -327,6 +329,7 @@ class StableSet:
     evaluated: int
     region: PlanningRegion
     assumed_mu_p: float
+    success: np.ndarray | None = None
 
     @property
     def angles(self) -> np.ndarray:
@@ -343,9 +346,12 @@ class StableSet:
         return largest_gap(self.angles) < math.pi
 
     def preference(self) -> np.ndarray:
-        """(K,) sort key, larger is better: Eq. 5 first, then the widest pair (the largest
-        tolerance range, Sec. IV)."""
-        return self.friction_ok * 1e3 + self.configs["width"]
+        """(K,) sort key, larger is better: the calibrated success where there is one, then
+        Eq. 5, then the widest pair (the largest tolerance range, Sec. IV)."""
+        key = self.friction_ok * 1e3 + self.configs["width"]
+        if self.success is None:
+            return key
+        return np.asarray(self.success, float) * 1e6 + key
 
     def directions(self, bin_width: float) -> list[np.ndarray]:
         """The stable directions, binned by angle: one index array (into the configurations)
@@ -471,6 +477,7 @@ class PlannedPush:
     contacts: (2, 2) m. direction: (2,) unit n_d. distance: m, travel after touching.
     width: m, the stroke it needs. margin: m, the tolerance range's margin around the region.
     friction_ok: Eq. 5 holds for this configuration.
+    success: its calibrated success bound (None without a calibration).
     """
 
     contacts: np.ndarray
@@ -479,6 +486,7 @@ class PlannedPush:
     width: float
     margin: float
     friction_ok: bool
+    success: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -499,6 +507,7 @@ def configuration_push(stable: StableSet, k: int, distance: float) -> PlannedPus
         width=float(c["width"][k]),
         margin=float(c["margin"][k]),
         friction_ok=bool(stable.friction_ok[k]),
+        success=None if stable.success is None else float(stable.success[k]),
     )
 
 
@@ -517,7 +526,8 @@ def plan_translation(
     """One push when a stable direction's error cannot take the object more than
     config.tolerance off the target at its distance (the widest such configuration, preferring
     those that meet Eq. 5), else the two stable directions that positively span it with the
-    least total distance (Eq. 6).
+    least total distance (Eq. 6). With a calibrated stable set (`success`), the configurations
+    most likely to translate come first in both cases.
 
     target: (2,) m. The single push travels the target's projection on its direction (the
     closest it can get). Raises EvtjaxError for a zero target or one no pair can reach.
@@ -554,6 +564,9 @@ def plan_translation(
             f"{config.max_detour:g} times its distance"
         )
     total = np.where(feasible, di + dj, np.inf)
+    if stable.success is not None:  # calibrated: the pair least likely to fail, then the shortest
+        failure = 2.0 - stable.success[a] - stable.success[b]
+        total = np.where(feasible, failure * 1e6 + di + dj, np.inf)
     w = int(np.argmin(total))
     return Plan(
         target, (configuration_push(stable, a[w], di[w]), configuration_push(stable, b[w], dj[w]))
