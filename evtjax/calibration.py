@@ -392,7 +392,8 @@ def estimate_schedule(calib: dict, spec, contacts, config, alpha: float, target:
     """(schedule, per-round upper bounds): Algorithm 1's (variant, scale) per push for
     `config` (its d_e, theta_e, pushes) meeting `target` by the union bound."""
     options = estimate_options(calib, spec, contacts, config.d_e, config.theta_e, alpha)
-    costs = [o["cost"] + 1e-6 * o["scale"] for o in options]  # ties: the narrower d_e
+    # Ties: the narrower d_e, then C_p (inside +C_n, so it cuts at least as much).
+    costs = [o["cost"] + 1e-6 * o["scale"] + 1e-9 * (o["variant"] == "band") for o in options]
     chosen = choose_schedule(costs, [o["upper"] for o in options], config.pushes, target)
     schedule = tuple((options[i]["variant"], options[i]["scale"]) for i in chosen)
     return schedule, [options[i]["upper"] for i in chosen]
