@@ -4,7 +4,8 @@ variant and band per push under a union bound; ZMTEP's configuration by calibrat
 
 Bins are keyed by what the algorithm knows when it decides: for the region rules (band +C_n,
 evt1 C_p; single_push runs, pushes along the estimated normal) the category, the edge kind, the
-assumed d_e and theta_e, the execution errors' `applied_scale` and delta - alpha; for one ZMTEP
+assumed d_e and theta_e, the execution errors' `applied_scale`, the true normal's
+`normal_error_scale` and delta - alpha; for one ZMTEP
 push (friction_condition runs) the category and alpha / delta; for a ZMTEP plan (translation
 runs) the category and its number of pushes. Each bin keeps its own count, failures and bound
 (`upper`), and `upper_monotone`, made monotone where the theory says the rate can only grow
@@ -37,13 +38,13 @@ REGION_RULES = ("band", "evt1")
 # towards larger values of it).
 RULES = {
     "band": (
-        ("category", "edge", "d_e_mm", "theta_e_deg", "applied_scale"),
+        ("category", "edge", "d_e_mm", "theta_e_deg", "applied_scale", "normal_error_scale"),
         "delta_minus_alpha_deg",
         DELTA_MINUS_ALPHA_EDGES_DEG,
         True,
     ),
     "evt1": (
-        ("category", "edge", "d_e_mm", "theta_e_deg", "applied_scale"),
+        ("category", "edge", "d_e_mm", "theta_e_deg", "applied_scale", "normal_error_scale"),
         "delta_minus_alpha_deg",
         DELTA_MINUS_ALPHA_EDGES_DEG,
         True,
@@ -172,6 +173,8 @@ def _single_push_rows(study, table: dict, library) -> dict[str, dict]:
         "d_e_mm": np.full(n, float(v["assumed.d_e_mm"])),
         "theta_e_deg": np.full(n, float(v["assumed.theta_e_deg"])),
         "applied_scale": np.full(n, float(v["assumed.applied_scale"])),
+        # Above 1 the true normal may leave the perceived bound: another condition.
+        "normal_error_scale": np.full(n, float(v["true.normal_error_scale"])),
         "delta_minus_alpha_deg": table["delta_minus_alpha_deg"][keep],
     }
     return {
@@ -358,6 +361,8 @@ def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, al
     the friction half angle the algorithm may assume (0: none, the worst delta - alpha). The
     cost is the band's half spread (rad): the rays of C_p, and of [n_r, n_l] for +C_n."""
     valid = np.asarray(contacts.valid, bool)
+    if not valid.any():
+        raise EvtjaxError(f"{spec.name}: no valid contact candidates to choose pushes from")
     delta = np.asarray(contacts.delta, float)[valid]
     edges = np.asarray(contacts.edge_id)[valid]
     kinds = {("straight" if spec.edges[int(e)].straight else "curved") for e in edges}
@@ -372,6 +377,7 @@ def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, al
                 "d_e_mm": scale * d_e * 1e3,
                 "theta_e_deg": scale * math.degrees(theta_e),
                 "applied_scale": 1.0 / scale,
+                "normal_error_scale": 1.0,  # the true normal within the perceived bound
             }
             try:
                 upper = max(
@@ -384,7 +390,7 @@ def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, al
             spread = scale * theta_e if variant == "evt1" else max(delta.max(), scale * theta_e)
             options.append({"variant": variant, "scale": scale, "upper": upper, "cost": spread})
     if not options:
-        raise first_error or EvtjaxError("no valid contact candidates to calibrate")
+        raise first_error
     return options
 
 

@@ -34,7 +34,8 @@ def _beta_upper(k: int, n: int) -> float:
 def _rows(x, failed, **extra) -> dict:
     n = len(x)
     cols = {k: np.full(n, v, dtype=object if isinstance(v, str) else float) for k, v in KEY.items()}
-    cols |= {"applied_scale": np.ones(n), "delta_minus_alpha_deg": np.asarray(x, float)}
+    cols |= {"applied_scale": np.ones(n), "normal_error_scale": np.ones(n)}
+    cols |= {"delta_minus_alpha_deg": np.asarray(x, float)}
     return cols | {"failed": np.asarray(failed, bool)} | extra
 
 
