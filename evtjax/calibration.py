@@ -89,12 +89,11 @@ def bin_rule(rule: str, rows: dict[str, np.ndarray]) -> list[dict]:
     failed = np.asarray(rows["failed"], bool)
     index = np.zeros(len(failed), int) if quantity is None else bin_index(rows[quantity], edges)
     n_bins = 1 if quantity is None else len(edges) + 1
-    groups = sorted({tuple(_plain(rows[k][i]) for k in keys) for i in range(len(failed))})
+    groups, group_of, values = _key_groups(rows, keys, len(failed))
     bins = []
-    for group in groups:
-        member = np.ones(len(failed), bool)
-        for k, value in zip(keys, group, strict=True):
-            member &= np.array([_plain(v) == value for v in rows[k]])
+    for g, codes in enumerate(groups):
+        member = group_of == g
+        group = tuple(_plain(values[j][c]) for j, c in enumerate(codes))
         n = np.bincount(index[member], minlength=n_bins)
         k_fail = np.bincount(index[member], weights=failed[member], minlength=n_bins).astype(int)
         upper = np.array([upper_bound(int(a), int(b)) for a, b in zip(k_fail, n, strict=True)])
@@ -109,6 +108,23 @@ def bin_rule(rule: str, rows: dict[str, np.ndarray]) -> list[dict]:
                 entry |= {"lo": _finite_or_none(lo), "hi": _finite_or_none(hi)}
             bins.append(entry)
     return bins
+
+
+def _key_groups(rows: dict, keys, n: int):
+    """The distinct combinations of the key columns (floats to 6 digits): (G, K) codes, (n,)
+    each row's combination, and per key its sorted values (vectorised: a million rows)."""
+    codes, values = [], []
+    for k in keys:
+        col = np.asarray(rows[k])
+        col = np.round(col.astype(float), 6) if col.dtype.kind == "f" else col
+        col = col.astype(str) if col.dtype.kind in "OUS" else col
+        u, inverse = np.unique(col, return_inverse=True)
+        codes.append(inverse.reshape(-1))
+        values.append(u)
+    if not n:
+        return np.zeros((0, len(keys)), int), np.zeros(0, int), values
+    groups, group_of = np.unique(np.stack(codes, 1), axis=0, return_inverse=True)
+    return groups, group_of.reshape(-1), values
 
 
 def _plain(v):
