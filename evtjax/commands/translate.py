@@ -9,6 +9,7 @@ from pathlib import Path
 from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
     add_estimate_flags,
+    calibration_flags,
     count,
     friction,
     number,
@@ -101,6 +102,7 @@ def run(args) -> None:
     from evtjax.objects import get_object
 
     get_object(args.object)
+    calibration_flags(args, need_target=False)
     if args.region_from is not None:
         readable_file(args.region_from, "region file (--region-from)")
     plot = None if args.plot is None else png_path(args.plot, "--plot")
@@ -131,3 +133,8 @@ def run(args) -> None:
         f"  against the target: {summary['translation_error_mm']:.2f} mm, "
         f"{summary['rotation_error_deg']:+.2f} deg"
     )
+    if "predicted_success" in summary:
+        print(
+            f"  calibrated: predicted success {summary['predicted_success']:.4f} (pushes "
+            f"{', '.join(f'{s:.4f}' for s in summary['calibration']['push_success'])})"
+        )
