@@ -68,7 +68,10 @@ def discriminating_pushes(spec, n: int, key: jax.Array) -> AgreementPushes:
         draw = agreement_pushes(spec, 8 * n, jax.random.fold_in(key, k), math.pi / 2)
         mu = np.asarray(
             jax.random.uniform(
-                jax.random.fold_in(key, 10_000 + k), (8 * n,), minval=0.05, maxval=0.3
+                jax.random.fold_in(key, 10_000 + k),
+                (8 * n,),
+                minval=DISCRIMINATING_MU[0],
+                maxval=DISCRIMINATING_MU[1],
             )
         )
         turn = geometry.cross(draw.normal, draw.direction)  # sin of the drawn angle
