@@ -201,6 +201,13 @@ def _delete_chunk(out: Path) -> None:
 
 EST = ["estimate", "--object", "rectangle", "--engine", "mvt", "--exact-normals"]
 TRA = ["translate", "--object", "rectangle", "--blocks", "A", "--exact-normals", "--engine", "mvt"]
+
+
+def _translate_flag(case: str, flag: str, value: str):
+    """A translate case with a valid target and one bad flag value, the message naming the flag."""
+    return (case, lambda c: [*TRA, "--target-mm", "40,0", flag, value], flag)
+
+
 PUSH = ["push", "--object", "rectangle", "--contact-mm", "0,-40"]
 
 # (case id, argv builder, what the one line must name). A builder gets the Ctx.
@@ -287,11 +294,7 @@ CASES = [
         lambda c: [*TRA, "--target-mm", "40,0", "--calibration", c.path("none.json")],
         "none.json",
     ),
-    (
-        "translate-target-0",
-        lambda c: [*TRA, "--target-mm", "40,0", "--target-containment", "0"],
-        "--target-containment",
-    ),
+    _translate_flag("translate-target-0", "--target-containment", "0"),
     # --- calibrate
     (
         "calibrate-not-a-run",
@@ -313,59 +316,19 @@ CASES = [
     ("translate-target-1e6", lambda c: [*TRA, "--target-mm=1e6,0"], "--target-mm"),
     ("translate-target-nan", lambda c: [*TRA, "--target-mm", "nan,0"], "--target-mm"),
     ("translate-target-2001", lambda c: [*TRA, "--target-mm", "-2001,0"], "--target-mm"),
-    (
-        "translate-asynchrony-nan",
-        lambda c: [*TRA, "--target-mm", "40,0", "--asynchrony-mm", "nan"],
-        "--asynchrony-mm",
-    ),
-    (
-        "translate-asynchrony-100",
-        lambda c: [*TRA, "--target-mm", "40,0", "--asynchrony-mm", "100"],
-        "--asynchrony-mm",
-    ),
-    (
-        "translate-stroke-zero",
-        lambda c: [*TRA, "--target-mm", "40,0", "--max-stroke-mm", "0"],
-        "--max-stroke-mm",
-    ),
-    (
-        "translate-stroke-inf",
-        lambda c: [*TRA, "--target-mm", "40,0", "--max-stroke-mm", "inf"],
-        "--max-stroke-mm",
-    ),
-    (
-        "translate-tolerance-negative",
-        lambda c: [*TRA, "--target-mm", "40,0", "--tolerance-mm", "-1"],
-        "--tolerance-mm",
-    ),
-    (
-        "translate-tolerance-nan",
-        lambda c: [*TRA, "--target-mm", "40,0", "--tolerance-mm", "nan"],
-        "--tolerance-mm",
-    ),
-    (
-        "translate-cosine-threshold-2",
-        lambda c: [*TRA, "--target-mm", "40,0", "--cosine-threshold", "2"],
-        "--cosine-threshold",
-    ),
-    (
-        "translate-assumed-mu-p-0",
-        lambda c: [*TRA, "--target-mm", "40,0", "--assumed-mu-p", "0"],
-        "--assumed-mu-p",
-    ),
-    (
-        "translate-assumed-mu-p-10",
-        lambda c: [*TRA, "--target-mm", "40,0", "--assumed-mu-p", "10"],
-        "--assumed-mu-p",
-    ),
+    _translate_flag("translate-asynchrony-nan", "--asynchrony-mm", "nan"),
+    _translate_flag("translate-asynchrony-100", "--asynchrony-mm", "100"),
+    _translate_flag("translate-stroke-zero", "--max-stroke-mm", "0"),
+    _translate_flag("translate-stroke-inf", "--max-stroke-mm", "inf"),
+    _translate_flag("translate-tolerance-negative", "--tolerance-mm", "-1"),
+    _translate_flag("translate-tolerance-nan", "--tolerance-mm", "nan"),
+    _translate_flag("translate-cosine-threshold-2", "--cosine-threshold", "2"),
+    _translate_flag("translate-assumed-mu-p-0", "--assumed-mu-p", "0"),
+    _translate_flag("translate-assumed-mu-p-10", "--assumed-mu-p", "10"),
     ("translate-pairs-0", lambda c: [*TRA, "--target-mm", "40,0", "--pairs", "0"], "--pairs"),
     ("translate-pairs-1e9", lambda c: [*TRA, "--target-mm", "40,0", "--pairs", "1e9"], "--pairs"),
     ("translate-mu-p-10", lambda c: [*TRA, "--target-mm", "40,0", "--mu-p", "10"], "--mu-p"),
-    (
-        "translate-speed-huge",
-        lambda c: [*TRA, "--target-mm", "40,0", "--speed-mm-s", "1e9"],
-        "--speed-mm-s",
-    ),
+    _translate_flag("translate-speed-huge", "--speed-mm-s", "1e9"),
     ("translate-seed-huge", lambda c: [*TRA, "--target-mm", "40,0", "--seed", "1e30"], "--seed"),
     ("translate-target-missing", lambda c: TRA, "--target-mm"),
     # --- translate: paths
