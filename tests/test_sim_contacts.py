@@ -18,6 +18,9 @@ from evtjax.sim.scene import SceneConfig, build_scene, physics_outline, support_
 
 LOAD_RTOL, LOAD_ATOL = 1e-6, 1e-9  # N: sensors against mj_contactForce, the same solver step
 HELD = 0.99  # issue 14's goal for both fractions
+# A quasi-static turn this large over a 20 mm push is no near-translation whose sense a
+# hundredth of a degree per millimetre decides.
+DECISIVE_DEG = 0.5
 
 
 @pytest.mark.parametrize("name", sorted(load_library()))
@@ -85,9 +88,9 @@ def test_native_loads_are_the_solver_contact_forces(monkeypatch, pressure):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 14, open: MuJoCo's convex soft contacts chatter (a sliding contact is pushed "
-    "apart in proportion to mu x slip, so the slider hops on its pads and runs ahead of the "
-    "finger); both fractions are 0.3-0.8 on the shipped settings",
+    reason="issue 14, open: with the floating finger tip the finger's contact is loaded in "
+    "95-99% of the steps, but the slider still hops off its pads (MuJoCo's convex contacts push "
+    "a sliding contact apart in proportion to mu x slip): the ground holds it in about 85%",
 )
 # A convex polygon, a concave one and the notched U: the goal fails on all ten objects alike
 # today (the suite's time is better spent elsewhere until it holds).
@@ -118,3 +121,22 @@ def test_discriminating_pushes_are_what_issue_14_asks_for():
     assert np.all(np.minimum(np.abs(push_side), np.abs(normal_side)) >= 1e-3 - 1e-12)
     polygon = Polygon(spec.hull)
     assert all(polygon.contains(Point(c)) for c in d.com)
+
+
+# The L and the hexagon: with the finger fixed in height MuJoCo turned the other way on one
+# decisive push of each (5 and 7 of them in these 8); the rectangle's 4 agreed either way.
+@pytest.mark.parametrize("name", ["l-shape", "hexagon"])
+def test_discriminating_pushes_turn_as_the_quasistatic_engine_says(name):
+    """Inside the cone, with the push ray and the normal ray on opposite sides of the CoM (a
+    sticking contact turns the slider one way, a slipping one the other): native MuJoCo turns
+    the way the quasi-static engine does wherever that one turns decisively."""
+    spec = get_object(name)
+    d = discriminating_pushes(spec, 8, jax.random.PRNGKey(100))
+    params = make_params(spec, 8, com=d.com, mu_p=d.mu_p)
+    pushes = finger_pushes(d.contact, d.direction, distance=0.02)
+    scene = build_scene(spec)
+    qs = np.degrees(np.asarray(push(scene, params, pushes, engine="quasistatic").dtheta))
+    native = np.degrees(np.asarray(push(scene, params, pushes, engine="mujoco").dtheta))
+    decisive = np.abs(qs) >= DECISIVE_DEG
+    assert decisive.sum() >= 4
+    np.testing.assert_array_equal(np.sign(native[decisive]), np.sign(qs[decisive]))

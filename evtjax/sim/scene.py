@@ -12,7 +12,8 @@ Layout, all in the object frame O at the canonical pose (z = 0 on the support pl
 - the pusher: one vertical capsule (or sphere) finger, or a parallel-jaw pair of fingers on one
   body, driven along x and y by position + velocity actuators on two slide joints. The pusher body
   is heavy (100 kg) so contact loads barely slow it (probe notes: a mocap pusher is wrong for
-  friction and sinks into the slider).
+  friction and sinks into the slider). Each finger hangs from it on a free vertical slide (a
+  light, gravity-compensated tip), so its contact carries no vertical friction (`tip_mass`).
 Every contact is an explicit `<pair>` (all geoms have contype = conaffinity = 0), so μ_p and μ_g are
 set independently per trial through `pair_friction`.
 """
@@ -60,8 +61,11 @@ class SolverConfig:
     contact_timeconst: s, the contacts' soft-constraint time constant (solref, damping ratio 1).
     MuJoCo's default 20 ms lets a 0.1 kg slider sink 0.4 mm into the finger; 4 ms keeps
     penetration near 0.1 mm and stays at >= 2 timesteps, MuJoCo's stability rule.
-    Euler, not implicitfast: with implicitfast and 10 Newton iterations native MuJoCo let the
-    slider bounce (penetration 4-10 mm) in this scene; Euler matched 100 iterations.
+    ground_timeconst, ground_dampratio: the slider-ground contacts' solref. At 4 ms a sliding
+    slider hops off its pads every other step (MuJoCo's convex contacts push a sliding contact
+    apart at about mu x its slip speed) and stands on the ground in 55% of the steps; at 10 ms
+    in about 85% (issue 14's probes), sinking 0.03 mm. Softer and overdamped (15 ms, 1.5) held
+    92% but, with the floating tip, let a slider pressed by the stopped finger sink for ever.
     """
 
     timestep: float = 2e-3
@@ -74,6 +78,8 @@ class SolverConfig:
     pusher_mass: float = 100.0
     drive_kp: float = 1e6
     contact_timeconst: float = 4e-3
+    ground_timeconst: float = 0.01
+    ground_dampratio: float = 1.0
 
     @property
     def drive_kv(self) -> float:
@@ -91,6 +97,14 @@ class SceneConfig:
     of pad_radius m) or "corners" (the prisms' contacts with the plane).
     outline_tolerance: m, how far the physics outline may deviate from the asset's polyline
     (curved edges are simplified so concave curves give fewer convex pieces).
+    tip_mass: kg, each finger a light tip on a free vertical slide of the pusher (gravity
+    compensated, +-3 mm, a 1 N/m centring spring); 0 fixes the fingers to the pusher body.
+    Planar pushing has no vertical friction at the finger, but a finger fixed in height spent
+    87-100% of its friction cone on vertical friction against the slider's step-to-step rocking
+    (0.003 deg) and slid inside the cone (issue 14: on 48 discriminating pushes its initial sense
+    agreed with the quasi-static engine's in 27% and its contact was loaded in 42% of the steps;
+    with a 10 g tip 65% and 95%). A lighter tip (5 g) wandered and let a fast push tilt the
+    slider by 0.5 deg; heavier ones (50-200 g) again resist the rocking (50%, 35%).
     """
 
     pusher: str = "finger"
@@ -102,6 +116,7 @@ class SceneConfig:
     pad_radius: float = 1e-3
     pad_min_cell_fraction: float = 0.2
     outline_tolerance: float = 1e-4
+    tip_mass: float = 0.01
     solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
 
     def __post_init__(self):
@@ -119,6 +134,8 @@ class SceneConfig:
             raise EvtjaxError(f"scene: finger_radius: expected > 0 m, got {self.finger_radius}")
         if self.pads_n < 1:
             raise EvtjaxError(f"scene: pads_n: expected >= 1, got {self.pads_n}")
+        if not self.tip_mass >= 0:
+            raise EvtjaxError(f"scene: tip_mass: expected >= 0 kg, got {self.tip_mass}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity: engines cache per scene
@@ -421,17 +438,38 @@ def _finger_geoms_xml(spec: ObjectSpec, config: SceneConfig, n_fingers: int) -> 
         finger = f'type="capsule" size="{_f(r)} {_f(h / 2)}"'
     else:
         finger = f'type="sphere" size="{_f(r)}"'
-    return "\n".join(
+    geoms = [
         f'      <geom name="finger{k}" {finger} pos="{_f(k * 0.05)} 0 0" contype="0" '
         f'conaffinity="0" rgba="0.8 0.2 0.2 1"/>'
         for k in range(n_fingers)
+    ]
+    if not config.tip_mass:
+        return "\n".join(geoms)
+    m, travel = config.tip_mass, min(_TIP_TRAVEL, h / 4)
+    inertia = _f(0.4 * m * r * r)  # a solid sphere's; the tip only slides
+    return "\n".join(
+        f'      <body name="tip{k}" gravcomp="1">\n'
+        f'        <joint name="tip{k}" type="slide" axis="0 0 1" limited="true" '
+        f'range="{_f(-travel)} {_f(travel)}" stiffness="{_f(_TIP_SPRING)}"/>\n'
+        f'        <inertial pos="0 0 0" mass="{_f(m)}" diaginertia="{inertia} {inertia} {inertia}"/>\n'
+        f"  {geom}\n"
+        f"      </body>"
+        for k, geom in enumerate(geoms)
     )
+
+
+# The floating tip's travel either way (m, at most a quarter of the object's height) and its
+# centring spring (N/m: 3 mN at the stop, against push forces of 0.1-1 N).
+_TIP_TRAVEL = 3e-3
+_TIP_SPRING = 1.0
 
 
 def _pairs_xml(config: SceneConfig, n_fingers: int, n_pieces: int, ground: list[str]) -> str:
     """Every contact as an explicit <pair>: each finger with each prism, the ground with each
     ground geom (frictions are set per trial through pair_friction)."""
-    solref = f"{_f(config.solver.contact_timeconst)} 1"
+    solver = config.solver
+    solref = f"{_f(solver.contact_timeconst)} 1"
+    ground_solref = f"{_f(solver.ground_timeconst)} {_f(solver.ground_dampratio)}"
     finger_pairs = "\n".join(
         f'    <pair name="push{f}_{k}" geom1="finger{f}" geom2="piece{k}" condim="3" '
         f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{solref}"/>'
@@ -440,7 +478,7 @@ def _pairs_xml(config: SceneConfig, n_fingers: int, n_pieces: int, ground: list[
     )
     ground_pairs = "\n".join(
         f'    <pair name="ground_{g}" geom1="ground" geom2="{g}" condim="3" '
-        f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{solref}"/>'
+        f'friction="0.4 0.4 0.005 0.0001 0.0001" solref="{ground_solref}"/>'
         for g in ground
     )
     return f"{finger_pairs}\n{ground_pairs}"
