@@ -240,11 +240,40 @@ def stick_twist(slider, c, v_p, t0, iterations):
     t_ellipsoid = -(about_c @ (k * base)) / (about_c @ (k * about_c))
     if slider.limit_surface == "ellipsoid":
         xi = base + t_ellipsoid * about_c
-    else:
-        t0 = jnp.where(jnp.isfinite(t0), t0, t_ellipsoid)
-        xi = _minimize(slider, base, about_c[:, None], t0[None], iterations)
-    g, _ = resistance(slider, xi)
-    return xi, g[:2]
+        return xi, (k * xi)[:2]
+    t = _line_minimum(slider, c, v_p, jnp.where(jnp.isfinite(t0), t0, t_ellipsoid), iterations)
+    xi = base + t * about_c
+    vx = v_p[0] + t * (c[1] - slider.r[:, 1])
+    vy = v_p[1] + t * (slider.r[:, 0] - c[0])
+    inv = jax.lax.rsqrt(vx * vx + vy * vy + slider.smoothing**2)
+    return xi, jnp.stack([slider.w @ (vx * inv), slider.w @ (vy * inv)])
+
+
+def _line_minimum(slider, c, v_p, t, iterations):
+    """() the t of least exact dissipation on the sticking line of `stick_twist`, by Newton's
+    method from t with the step-length search of `_minimize`. Along the line each support's
+    velocity is v_i = v_p + t a_i, a_i = (c_y - r_iy, r_ix - c_x), so the slope and curvature
+    are sums over the supports, with no 3 x 3 Hessian."""
+    ax, ay = c[1] - slider.r[:, 1], slider.r[:, 0] - c[0]  # (S,)
+    w, s2 = slider.w, slider.smoothing**2
+    # The curvature's numerator w_i (|a_i|^2 |v_i|^2 - (a_i . v_i)^2 + |a_i|^2 s^2) is
+    # constant along the line (Lagrange's identity: the cross product a_i x v_i is).
+    bend = w * ((ax * v_p[1] - ay * v_p[0]) ** 2 + (ax * ax + ay * ay) * s2)
+
+    def newton(t, _):
+        vx, vy = v_p[0] + t * ax, v_p[1] + t * ay
+        inv = jax.lax.rsqrt(vx * vx + vy * vy + s2)
+        slope = w @ ((ax * vx + ay * vy) * inv)
+        step = slope / jnp.maximum(bend @ (inv * inv * inv), 1e-12)
+        step = jnp.clip(step, -0.5, 0.5)  # the trust radius of `_minimize`
+        candidates = t - _STEP_LENGTHS * step  # (K,)
+        cx = v_p[0] + candidates[:, None] * ax
+        cy = v_p[1] + candidates[:, None] * ay
+        power = jnp.sqrt(cx * cx + cy * cy + s2) @ w
+        return candidates[jnp.argmin(power)], None
+
+    t, _ = jax.lax.scan(newton, t, None, length=iterations)
+    return t
 
 
 def plane_twist(slider, w, xi0, iterations):
