@@ -66,6 +66,9 @@ def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
     return grid[[polygon.contains(Point(p)) for p in grid]]
 
 
+_LOAD_TOL = 1e-6  # |A w - b| (the CoM / the points' size, and the load sum) to stop at
+
+
 def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> jax.Array:
     """(S,) load fractions w >= 0 with sum w = 1 and sum w p = com, of least norm: the dual
     (w = max(0, A^T y) for the three balance equations A w = b) solved by semismooth Newton with
@@ -91,21 +94,22 @@ def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> j
         damping = (1e-7 + jnp.linalg.norm(residual)) * eye
         step = jnp.linalg.solve((a * active) @ a.T + damping, residual)
         candidates = y - jnp.array([1.0, 0.5, 0.25, 0.0625, 0.0])[:, None] * step
-        return candidates[jnp.argmin(jax.vmap(dual)(candidates))]
+        return candidates[jnp.argmin(jax.vmap(dual)(candidates))], jnp.linalg.norm(residual)
 
-    # Stop at a fixed point (an iteration that returns y itself would return it for ever), so
-    # the answer is the one `iterations` iterations give, and a group of trials stops when all
-    # of its CoMs have (under vmap, at once: well inside the hull after a few iterations).
+    # Stop one iteration after the balance holds to _LOAD_TOL: in float32 y then drifts in its
+    # last bits for ever (residual 1e-9 to 2e-8) and never reaches a fixed point, so a group
+    # would run all `iterations`, as long as all its steps. Under vmap the group stops when all
+    # of its CoMs have (well inside the hull: after a few iterations; on the rim: up to 100).
     def go_on(state):
-        k, y, y_last = state
-        return (k < iterations) & jnp.any(y != y_last)
+        k, _, residual = state
+        return (k < iterations) & (residual > _LOAD_TOL)
 
     def iterate(state):
         k, y, _ = state
-        return k + 1, newton(y), y
+        return k + 1, *newton(y)
 
     y0 = jnp.linalg.solve(a @ a.T + 1e-7 * eye, b)
-    _, y, _ = jax.lax.while_loop(go_on, iterate, (0, y0, jnp.full_like(y0, jnp.nan)))
+    _, y, _ = jax.lax.while_loop(go_on, iterate, (0, y0, jnp.full((), jnp.inf, y0.dtype)))
     return jnp.maximum(0.0, a.T @ y)
 
 
@@ -265,8 +269,7 @@ def _line_minimum(slider, c, v_p, t, iterations):
         inv = jax.lax.rsqrt(vx * vx + vy * vy + s2)
         slope = w @ ((ax * vx + ay * vy) * inv)
         step = slope / jnp.maximum(bend @ (inv * inv * inv), 1e-12)
-        step = jnp.clip(step, -0.5, 0.5)  # the trust radius of `_minimize`
-        candidates = t - _STEP_LENGTHS * step  # (K,)
+        candidates = t - _STEP_LENGTHS * jnp.clip(step, -0.5, 0.5)  # (K,) as in `_minimize`
         cx = v_p[0] + candidates[:, None] * ax
         cy = v_p[1] + candidates[:, None] * ay
         power = jnp.sqrt(cx * cx + cy * cy + s2) @ w
