@@ -96,20 +96,23 @@ def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> j
         candidates = y - jnp.array([1.0, 0.5, 0.25, 0.0625, 0.0])[:, None] * step
         return candidates[jnp.argmin(jax.vmap(dual)(candidates))], jnp.linalg.norm(residual)
 
-    # Stop one iteration after the balance holds to _LOAD_TOL: in float32 y then drifts in its
-    # last bits for ever (residual 1e-9 to 2e-8) and never reaches a fixed point, so a group
-    # would run all `iterations`, as long as all its steps. Under vmap the group stops when all
-    # of its CoMs have (well inside the hull: after a few iterations; on the rim: up to 100).
+    # Stop at a fixed point (the step search sees no lower dual: with few supports loaded the
+    # dual's float32 resolution ends the descent at residuals up to about 2e-5), or one
+    # iteration after the balance holds to _LOAD_TOL: with all supports loaded y drifts in its
+    # last bits for ever (residuals 1e-9 to 2e-8), and waiting for a fixed point ran all
+    # `iterations`, as long as a whole push. Under vmap a group stops when all its CoMs have.
     def go_on(state):
-        k, _, residual = state
-        return (k < iterations) & (residual > _LOAD_TOL)
+        k, y, y_last, residual = state
+        return (k < iterations) & jnp.any(y != y_last) & (residual > _LOAD_TOL)
 
     def iterate(state):
-        k, y, _ = state
-        return k + 1, *newton(y)
+        k, y, _, _ = state
+        y_new, residual = newton(y)
+        return k + 1, y_new, y, residual
 
     y0 = jnp.linalg.solve(a @ a.T + 1e-7 * eye, b)
-    _, y, _ = jax.lax.while_loop(go_on, iterate, (0, y0, jnp.full((), jnp.inf, y0.dtype)))
+    nan, inf = jnp.full_like(y0, jnp.nan), jnp.full((), jnp.inf, y0.dtype)
+    _, y, _, _ = jax.lax.while_loop(go_on, iterate, (0, y0, nan, inf))
     return jnp.maximum(0.0, a.T @ y)
 
 
