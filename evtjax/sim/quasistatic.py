@@ -66,6 +66,9 @@ def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
     return grid[[polygon.contains(Point(p)) for p in grid]]
 
 
+_LOAD_TOL = 1e-6  # |A w - b| (the CoM / the points' size, and the load sum) to stop at
+
+
 def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> jax.Array:
     """(S,) load fractions w >= 0 with sum w = 1 and sum w p = com, of least norm: the dual
     (w = max(0, A^T y) for the three balance equations A w = b) solved by semismooth Newton with
@@ -91,21 +94,25 @@ def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> j
         damping = (1e-7 + jnp.linalg.norm(residual)) * eye
         step = jnp.linalg.solve((a * active) @ a.T + damping, residual)
         candidates = y - jnp.array([1.0, 0.5, 0.25, 0.0625, 0.0])[:, None] * step
-        return candidates[jnp.argmin(jax.vmap(dual)(candidates))]
+        return candidates[jnp.argmin(jax.vmap(dual)(candidates))], jnp.linalg.norm(residual)
 
-    # Stop at a fixed point (an iteration that returns y itself would return it for ever), so
-    # the answer is the one `iterations` iterations give, and a group of trials stops when all
-    # of its CoMs have (under vmap, at once: well inside the hull after a few iterations).
+    # Stop at a fixed point (the step search sees no lower dual: with few supports loaded the
+    # dual's float32 resolution ends the descent at residuals up to about 2e-5), or one
+    # iteration after the balance holds to _LOAD_TOL: with all supports loaded y drifts in its
+    # last bits for ever (residuals 1e-9 to 2e-8), and waiting for a fixed point ran all
+    # `iterations`, as long as a whole push. Under vmap a group stops when all its CoMs have.
     def go_on(state):
-        k, y, y_last = state
-        return (k < iterations) & jnp.any(y != y_last)
+        k, y, y_last, residual = state
+        return (k < iterations) & jnp.any(y != y_last) & (residual > _LOAD_TOL)
 
     def iterate(state):
-        k, y, _ = state
-        return k + 1, newton(y), y
+        k, y, _, _ = state
+        y_new, residual = newton(y)
+        return k + 1, y_new, y, residual
 
     y0 = jnp.linalg.solve(a @ a.T + 1e-7 * eye, b)
-    _, y, _ = jax.lax.while_loop(go_on, iterate, (0, y0, jnp.full_like(y0, jnp.nan)))
+    nan, inf = jnp.full_like(y0, jnp.nan), jnp.full((), jnp.inf, y0.dtype)
+    _, y, _, _ = jax.lax.while_loop(go_on, iterate, (0, y0, nan, inf))
     return jnp.maximum(0.0, a.T @ y)
 
 
@@ -240,11 +247,39 @@ def stick_twist(slider, c, v_p, t0, iterations):
     t_ellipsoid = -(about_c @ (k * base)) / (about_c @ (k * about_c))
     if slider.limit_surface == "ellipsoid":
         xi = base + t_ellipsoid * about_c
-    else:
-        t0 = jnp.where(jnp.isfinite(t0), t0, t_ellipsoid)
-        xi = _minimize(slider, base, about_c[:, None], t0[None], iterations)
-    g, _ = resistance(slider, xi)
-    return xi, g[:2]
+        return xi, (k * xi)[:2]
+    t = _line_minimum(slider, c, v_p, jnp.where(jnp.isfinite(t0), t0, t_ellipsoid), iterations)
+    xi = base + t * about_c
+    vx = v_p[0] + t * (c[1] - slider.r[:, 1])
+    vy = v_p[1] + t * (slider.r[:, 0] - c[0])
+    inv = jax.lax.rsqrt(vx * vx + vy * vy + slider.smoothing**2)
+    return xi, jnp.stack([slider.w @ (vx * inv), slider.w @ (vy * inv)])
+
+
+def _line_minimum(slider, c, v_p, t, iterations):
+    """() the t of least exact dissipation on the sticking line of `stick_twist`, by Newton's
+    method from t with the step-length search of `_minimize`. Along the line each support's
+    velocity is v_i = v_p + t a_i, a_i = (c_y - r_iy, r_ix - c_x), so the slope and curvature
+    are sums over the supports, with no 3 x 3 Hessian."""
+    ax, ay = c[1] - slider.r[:, 1], slider.r[:, 0] - c[0]  # (S,)
+    w, s2 = slider.w, slider.smoothing**2
+    # The curvature's numerator w_i (|a_i|^2 |v_i|^2 - (a_i . v_i)^2 + |a_i|^2 s^2) is
+    # constant along the line (Lagrange's identity: the cross product a_i x v_i is).
+    bend = w * ((ax * v_p[1] - ay * v_p[0]) ** 2 + (ax * ax + ay * ay) * s2)
+
+    def newton(t, _):
+        vx, vy = v_p[0] + t * ax, v_p[1] + t * ay
+        inv = jax.lax.rsqrt(vx * vx + vy * vy + s2)
+        slope = w @ ((ax * vx + ay * vy) * inv)
+        step = slope / jnp.maximum(bend @ (inv * inv * inv), 1e-12)
+        candidates = t - _STEP_LENGTHS * jnp.clip(step, -0.5, 0.5)  # (K,) as in `_minimize`
+        cx = v_p[0] + candidates[:, None] * ax
+        cy = v_p[1] + candidates[:, None] * ay
+        power = jnp.sqrt(cx * cx + cy * cy + s2) @ w
+        return candidates[jnp.argmin(power)], None
+
+    t, _ = jax.lax.scan(newton, t, None, length=iterations)
+    return t
 
 
 def plane_twist(slider, w, xi0, iterations):
