@@ -89,8 +89,8 @@ def test_native_loads_are_the_solver_contact_forces(monkeypatch, pressure):
 @pytest.mark.xfail(
     strict=True,
     reason="issue 14, open: with the floating finger tip the finger's contact is loaded in "
-    "95-99% of the steps, but the slider still hops off its pads (MuJoCo's convex contacts push "
-    "a sliding contact apart in proportion to mu x slip): the ground holds it in about 85%",
+    "about 90-99% of the steps, but the slider still hops off its pads (MuJoCo's convex contacts "
+    "push a sliding contact apart in proportion to mu x slip): the ground holds it in about 75%",
 )
 # A convex polygon, a concave one and the notched U: the goal fails on all ten objects alike
 # today (the suite's time is better spent elsewhere until it holds).
@@ -123,8 +123,8 @@ def test_discriminating_pushes_are_what_issue_14_asks_for():
     assert all(polygon.contains(Point(c)) for c in d.com)
 
 
-# The L and the hexagon: with the finger fixed in height MuJoCo turned the other way on one
-# decisive push of each (5 and 7 of them in these 8); the rectangle's 4 agreed either way.
+# The L and the hexagon: with the finger fixed in height MuJoCo turned the other way on 3 of
+# the L's 5 decisive pushes in these 8 and on 2 of the hexagon's 7 (the rectangle: 1 of 4).
 @pytest.mark.parametrize("name", ["l-shape", "hexagon"])
 def test_discriminating_pushes_turn_as_the_quasistatic_engine_says(name):
     """Inside the cone, with the push ray and the normal ray on opposite sides of the CoM (a

@@ -63,9 +63,10 @@ class SolverConfig:
     penetration near 0.1 mm and stays at >= 2 timesteps, MuJoCo's stability rule.
     ground_timeconst, ground_dampratio: the slider-ground contacts' solref. At 4 ms a sliding
     slider hops off its pads every other step (MuJoCo's convex contacts push a sliding contact
-    apart at about mu x its slip speed) and stands on the ground in 55% of the steps; at 10 ms
-    in about 85% (issue 14's probes), sinking 0.03 mm. Softer and overdamped (15 ms, 1.5) held
-    92% but, with the floating tip, let a slider pressed by the stopped finger sink for ever.
+    apart at about mu x its slip speed): evt2_sliding's pushes stand on the ground in a median
+    76% of their steps. At 10 ms they did in 94%, but the slider then tipped onto its edge in
+    1.9% of those pushes (penetration over 2 mm: broken) against 0.04%, for the same agreement
+    with the MVT (99.9% inside the cone), so the stiffer ground stays (issue 14).
     """
 
     timestep: float = 2e-3
@@ -78,7 +79,7 @@ class SolverConfig:
     pusher_mass: float = 100.0
     drive_kp: float = 1e6
     contact_timeconst: float = 4e-3
-    ground_timeconst: float = 0.01
+    ground_timeconst: float = 4e-3
     ground_dampratio: float = 1.0
 
     @property
