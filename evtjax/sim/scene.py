@@ -102,10 +102,11 @@ class SceneConfig:
     compensated, +-3 mm, a 1 N/m centring spring); 0 fixes the fingers to the pusher body.
     Planar pushing has no vertical friction at the finger, but a finger fixed in height spent
     87-100% of its friction cone on vertical friction against the slider's step-to-step rocking
-    (0.003 deg) and slid inside the cone (issue 14: on 48 discriminating pushes its initial sense
-    agreed with the quasi-static engine's in 27% and its contact was loaded in 42% of the steps;
-    with a 10 g tip 65% and 95%). A lighter tip (5 g) wandered and let a fast push tilt the
-    slider by 0.5 deg; heavier ones (50-200 g) again resist the rocking (50%, 35%).
+    (0.003 deg) and slid inside the cone. On issue 14's 240 discriminating pushes (`evtjax bench
+    engines --discriminating`) the tip took MuJoCo's agreement with the quasi-static engine from
+    22.5% to 48.3% (initial sense) and from 65% to 79% (sign of dtheta). A lighter tip (5 g)
+    wandered and let a fast push tilt the slider by 0.5 deg; heavier ones (50-200 g) again
+    resist the rocking.
     """
 
     pusher: str = "finger"
