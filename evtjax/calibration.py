@@ -1,6 +1,6 @@
-"""Measured failure rates as decisions: binned failure counts of each rule from finished study
-runs, with one-sided 95% Clopper–Pearson upper bounds, and the choices they drive (Algorithm 1's
-variant and band per push under a union bound; ZMTEP's configuration by calibrated success).
+"""Measured failure rates from finished study runs: binned failure counts of each rule, with
+one-sided 95% Clopper–Pearson upper bounds, written as a calibration file. The choices they drive
+(Algorithm 1's variant and band per push, ZMTEP's configuration) are evtjax.calibrated's.
 
 Bins are keyed by what the algorithm knows when it decides: for the region rules (band +C_n,
 evt1 C_p; single_push runs, pushes along the estimated normal) the category, the edge kind, the
@@ -20,38 +20,22 @@ from pathlib import Path
 
 import numpy as np
 
-from evtjax.errors import EvtjaxError, input_error
+from evtjax.calibrated import (
+    ALPHA_OVER_DELTA_EDGES,
+    CONFIDENCE,
+    DELTA_MINUS_ALPHA_EDGES_DEG,
+    FORMAT,
+    FORMAT_VERSION,
+    PLAN_MAX_ROTATION_DEG,
+    RULES,
+    bin_index,
+    key_value,
+)
+from evtjax.errors import EvtjaxError
 from evtjax.objects import load_library
 from evtjax.stats import clopper_pearson
 from evtjax.study.loading import load_studies
 from evtjax.study.store import is_complete, read_manifest, read_results, versions
-
-FORMAT = "evtjax-calibration"
-FORMAT_VERSION = 1
-CONFIDENCE = 0.95  # one-sided
-DELTA_MINUS_ALPHA_EDGES_DEG = tuple(float(x) for x in np.arange(-30.0, 30.1, 2.5))
-ALPHA_OVER_DELTA_EDGES = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
-# A ZMTEP push translated when |rotation| stays within this (friction_condition's default).
-PLAN_MAX_ROTATION_DEG = 2.0
-REGION_RULES = ("band", "evt1")
-# rule -> (key fields besides the bin, the binned quantity, its edges, the rate only grows
-# towards larger values of it).
-RULES = {
-    "band": (
-        ("category", "edge", "d_e_mm", "theta_e_deg", "applied_scale", "normal_error_scale"),
-        "delta_minus_alpha_deg",
-        DELTA_MINUS_ALPHA_EDGES_DEG,
-        True,
-    ),
-    "evt1": (
-        ("category", "edge", "d_e_mm", "theta_e_deg", "applied_scale", "normal_error_scale"),
-        "delta_minus_alpha_deg",
-        DELTA_MINUS_ALPHA_EDGES_DEG,
-        True,
-    ),
-    "zmtep_push": (("category",), "alpha_over_delta", ALPHA_OVER_DELTA_EDGES, False),
-    "zmtep_plan": (("category", "n_pushes"), None, (), True),
-}
 
 
 def upper_bound(k: int, n: int, confidence: float = CONFIDENCE) -> float:
@@ -60,12 +44,6 @@ def upper_bound(k: int, n: int, confidence: float = CONFIDENCE) -> float:
     if n == 0:
         return 1.0
     return clopper_pearson(k, n, 1.0 - 2.0 * (1.0 - confidence)).high
-
-
-def bin_index(values: np.ndarray, edges) -> np.ndarray:
-    """(n,) bin of each value: 0 below edges[0], i for edges[i-1] <= v < edges[i], len(edges)
-    from the last edge up."""
-    return np.searchsorted(np.asarray(edges, float), np.asarray(values, float), side="right")
 
 
 def monotone_bounds(n, k, grows: bool) -> np.ndarray:
@@ -93,7 +71,7 @@ def bin_rule(rule: str, rows: dict[str, np.ndarray]) -> list[dict]:
     bins = []
     for g, codes in enumerate(groups):
         member = group_of == g
-        group = tuple(_plain(values[j][c]) for j, c in enumerate(codes))
+        group = tuple(key_value(values[j][c]) for j, c in enumerate(codes))
         n = np.bincount(index[member], minlength=n_bins)
         k_fail = np.bincount(index[member], weights=failed[member], minlength=n_bins).astype(int)
         upper = np.array([upper_bound(int(a), int(b)) for a, b in zip(k_fail, n, strict=True)])
@@ -125,17 +103,6 @@ def _key_groups(rows: dict, keys, n: int):
         return np.zeros((0, len(keys)), int), np.zeros(0, int), values
     groups, group_of = np.unique(np.stack(codes, 1), axis=0, return_inverse=True)
     return groups, group_of.reshape(-1), values
-
-
-def _plain(v):
-    """A key value as JSON keeps it: str, int, or a float rounded to 6 digits."""
-    if isinstance(v, str | np.str_):
-        return str(v)
-    if isinstance(v, bool | np.bool_):
-        return bool(v)
-    if isinstance(v, int | np.integer):
-        return int(v)
-    return round(float(v), 6)
 
 
 def _finite_or_none(x: float):
@@ -268,172 +235,6 @@ def calibrate(run_dirs: list[Path]) -> dict:
         "sources": sources,
         "rules": rules,
     }
-
-
-# ---------------------------------------------------------------------------------------------
-# Reading a calibration file
-
-
-def load_calibration(path: Path) -> dict:
-    """A calibration file, checked: its format, format version and bin edges must be this
-    module's (a file of another version is refused, naming the field)."""
-    path = Path(path)
-    try:
-        calib = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise EvtjaxError(f"{path}: no such calibration file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise EvtjaxError(f"{path}: cannot read the calibration file ({err})") from None
-    except json.JSONDecodeError as err:
-        raise EvtjaxError(f"{path}: not valid JSON: {err}") from None
-    if not isinstance(calib, dict) or calib.get("format") != FORMAT:
-        got = calib.get("format") if isinstance(calib, dict) else type(calib).__name__
-        raise input_error(path, "format", f'"{FORMAT}" (from `evtjax calibrate`)', got)
-    if calib.get("format_version") != FORMAT_VERSION:
-        raise input_error(path, "format_version", str(FORMAT_VERSION), calib.get("format_version"))
-    edges = calib.get("bin_edges")
-    want = {
-        "delta_minus_alpha_deg": list(DELTA_MINUS_ALPHA_EDGES_DEG),
-        "alpha_over_delta": list(ALPHA_OVER_DELTA_EDGES),
-    }
-    for name, values in want.items():
-        if not isinstance(edges, dict) or edges.get(name) != values:
-            raise input_error(path, f"bin_edges.{name}", f"{values}", None)
-    if not isinstance(calib.get("rules"), dict):
-        raise input_error(path, "rules", "an object of rule bins", calib.get("rules"))
-    calib["_path"] = str(path)
-    return calib
-
-
-def rule_bound(calib: dict, rule: str, key: dict, value: float | None = None) -> float:
-    """The monotone upper bound of `rule`'s bin for `key` (its key fields) and the binned
-    `value`; EvtjaxError naming the file and the field when the file has no such bin."""
-    path = calib["_path"]
-    keys, quantity, edges, _ = RULES[rule]
-    bins = calib["rules"].get(rule)
-    if not bins:
-        raise input_error(path, f"rules.{rule}", f"bins of {rule} (calibrate on a run of it)")
-    matching = bins
-    for name in keys:
-        want = _plain(key[name])
-        have = sorted({b[name] for b in matching}, key=str)
-        matching = [b for b in matching if _same(b[name], want)]
-        if not matching:
-            raise input_error(path, f"rules.{rule}.{name}", f"a bin for {want!r}", have)
-    b = 0 if quantity is None else int(bin_index([value], edges)[0])
-    found = [m for m in matching if m["bin"] == b]
-    if not found:
-        raise input_error(path, f"rules.{rule}.bin", f"bin {b}", None)
-    return float(found[0]["upper_monotone"])
-
-
-def _same(have, want) -> bool:
-    if isinstance(want, float) and isinstance(have, int | float):
-        return math.isclose(float(have), want, rel_tol=1e-6, abs_tol=1e-9)
-    return have == want
-
-
-# ---------------------------------------------------------------------------------------------
-# Algorithm 1: a variant and band per push under a union bound
-
-BAND_LADDER = (1.0, 1.5, 2.0, 3.0)  # d_e and theta_e widened by these factors
-
-
-def choose_schedule(costs, uppers, rounds: int, target: float) -> list[int]:
-    """Option index per round, the least total cost whose per-round upper bounds sum to at most
-    1 - target (the union bound keeps the final region's containment at least target): one
-    option for every round, or a cheaper one for the first rounds and another for the rest.
-    EvtjaxError when no option meets it."""
-    costs, uppers = np.asarray(costs, float), np.asarray(uppers, float)
-    budget = 1.0 - target
-    best, best_cost = None, math.inf
-    for b in range(len(costs)):
-        if rounds * uppers[b] > budget:
-            continue
-        for a in range(len(costs)):
-            m = 0
-            if a != b and uppers[a] > uppers[b] and costs[a] < costs[b]:
-                m = min(rounds, int((budget - rounds * uppers[b]) / (uppers[a] - uppers[b])))
-            elif a != b:
-                continue
-            cost = m * costs[a] + (rounds - m) * costs[b]
-            if cost < best_cost:
-                best, best_cost = [a] * m + [b] * (rounds - m), cost
-    if best is None:
-        least = float(uppers.min()) if len(uppers) else 1.0
-        raise EvtjaxError(
-            f"--target-containment: {target:g} cannot be met: the least per-push upper bound "
-            f"in the calibration is {least:.3g}, and {rounds} pushes need at most "
-            f"{budget / rounds:.3g} each (calibrate on more trials, or use fewer --pushes)"
-        )
-    return best
-
-
-def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, alpha: float):
-    """Algorithm 1's options (variant, band scale) with their per-push upper bounds and costs.
-
-    contacts: the trial's candidates (M,); a push's bound is the largest over the valid ones
-    (the choice is made before the rounds, whichever candidate each round picks). alpha: rad,
-    the friction half angle the algorithm may assume (0: none, the worst delta - alpha). The
-    cost is the band's half spread (rad): the rays of C_p, and of [n_r, n_l] for +C_n."""
-    valid = np.asarray(contacts.valid, bool)
-    if not valid.any():
-        raise EvtjaxError(f"{spec.name}: no valid contact candidates to choose pushes from")
-    delta = np.asarray(contacts.delta, float)[valid]
-    edges = np.asarray(contacts.edge_id)[valid]
-    kinds = {("straight" if spec.edges[int(e)].straight else "curved") for e in edges}
-    x = {kind: [] for kind in kinds}
-    for e, dl in zip(edges, delta, strict=True):
-        x["straight" if spec.edges[int(e)].straight else "curved"].append(dl)
-    options, first_error = [], None
-    for variant in REGION_RULES:
-        for scale in BAND_LADDER:
-            key = {
-                "category": spec.category,
-                "d_e_mm": scale * d_e * 1e3,
-                "theta_e_deg": scale * math.degrees(theta_e),
-                "applied_scale": 1.0 / scale,
-                "normal_error_scale": 1.0,  # the true normal within the perceived bound
-            }
-            try:
-                upper = max(
-                    rule_bound(calib, variant, key | {"edge": kind}, math.degrees(max(v) - alpha))
-                    for kind, v in x.items()
-                )
-            except EvtjaxError as err:
-                first_error = first_error or err
-                continue
-            spread = scale * theta_e if variant == "evt1" else max(delta.max(), scale * theta_e)
-            options.append({"variant": variant, "scale": scale, "upper": upper, "cost": spread})
-    if not options:
-        raise first_error
-    return options
-
-
-def estimate_schedule(calib: dict, spec, contacts, config, alpha: float, target: float):
-    """(schedule, per-round upper bounds): Algorithm 1's (variant, scale) per push for
-    `config` (its d_e, theta_e, pushes) meeting `target` by the union bound."""
-    options = estimate_options(calib, spec, contacts, config.d_e, config.theta_e, alpha)
-    # Ties: the narrower d_e, then C_p (inside +C_n, so it cuts at least as much).
-    costs = [o["cost"] + 1e-6 * o["scale"] + 1e-9 * (o["variant"] == "band") for o in options]
-    chosen = choose_schedule(costs, [o["upper"] for o in options], config.pushes, target)
-    schedule = tuple((options[i]["variant"], options[i]["scale"]) for i in chosen)
-    return schedule, [options[i]["upper"] for i in chosen]
-
-
-# ---------------------------------------------------------------------------------------------
-# ZMTEP: calibrated success of the stable configurations
-
-
-def configuration_success(calib: dict, category: str, alpha: float, delta) -> np.ndarray:
-    """(K,) lower bounds on each configuration's success (one push translating within
-    2 deg), from the zmtep_push bins at alpha / delta: alpha (rad) the assumed friction's half
-    angle, delta (K,) rad the configurations' larger normal bound."""
-    delta = np.asarray(delta, float)
-    ratio = alpha / np.maximum(delta, 1e-9)
-    return np.array(
-        [1.0 - rule_bound(calib, "zmtep_push", {"category": category}, r) for r in ratio]
-    )
 
 
 def write_calibration(path: Path, calib: dict) -> None:

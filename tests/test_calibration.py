@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evtjax import calibration, region
+from evtjax import calibrated, calibration, region
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.estimate.algorithm1 import EstimateConfig, run_algorithm1
@@ -93,7 +93,7 @@ def test_monotone_the_other_way_for_alpha_over_delta():
 def test_union_bound_choice_meets_the_target_at_least_cost():
     costs, uppers = [1.0, 2.0, 3.0], [0.01, 0.002, 0.0001]
     for target, rounds in ((0.99, 8), (0.999, 8), (0.9, 8), (0.99, 3)):
-        chosen = calibration.choose_schedule(costs, uppers, rounds, target)
+        chosen = calibrated.choose_schedule(costs, uppers, rounds, target)
         assert len(chosen) == rounds
         assert sum(uppers[i] for i in chosen) <= 1 - target
         total = sum(costs[i] for i in chosen)
@@ -102,9 +102,9 @@ def test_union_bound_choice_meets_the_target_at_least_cost():
         ]
         assert total <= min(uniform)
     # 0.99 over 8 pushes: 4 pushes at 0.002 and 4 at 0.0001 (0.0084), cheaper than 8 at 0.0001.
-    assert sorted(calibration.choose_schedule(costs, uppers, 8, 0.99)) == [1] * 4 + [2] * 4
+    assert sorted(calibrated.choose_schedule(costs, uppers, 8, 0.99)) == [1] * 4 + [2] * 4
     with pytest.raises(EvtjaxError, match="cannot be met"):
-        calibration.choose_schedule(costs, uppers, 8, 0.99999)
+        calibrated.choose_schedule(costs, uppers, 8, 0.99999)
 
 
 TINY = """\
@@ -269,7 +269,7 @@ def _zmtep_calibration(tmp_path: Path) -> dict:
     }
     path = tmp_path / "zmtep.json"
     calibration.write_calibration(path, calib)
-    return calibration.load_calibration(path)
+    return calibrated.load_calibration(path)
 
 
 def test_translate_prefers_the_highest_calibrated_success(tmp_path):
@@ -278,12 +278,12 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
     calib = _zmtep_calibration(tmp_path)
     alpha = np.radians(10.0)
     delta = np.radians([10.0 / 1.2, 10.0 / 3.5])  # alpha / delta 1.2 and 3.5
-    success = calibration.configuration_success(calib, "convex_polygonal", alpha, delta)
+    success = calibrated.configuration_success(calib, "convex_polygonal", alpha, delta)
     # 1.2 lies in the bin [1, 1.5): its rate is at most the pooled one of it and the bins below
     # (8 in 40); 3.5 in [3, 4): pooled with everything below it (8 in 240).
     assert success == pytest.approx([1 - _beta_upper(8, 40), 1 - _beta_upper(8, 240)])
     with pytest.raises(EvtjaxError, match=r"rules\.zmtep_push\.category: expected a bin for"):
-        calibration.configuration_success(calib, "concave_curved", alpha, delta)
+        calibrated.configuration_success(calib, "concave_curved", alpha, delta)
     # Two configurations along the target: the wider one is the uncalibrated choice, the one
     # with the larger alpha / delta the calibrated one.
     configs = {
@@ -297,6 +297,6 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
     stable = StableSet(configs, np.array([True, True]), 2, region, float(np.tan(alpha)))
     target = np.array([0.08, 0.0])
     assert plan_translation(stable, target, TranslateConfig()).pushes[0].width == 0.08
-    calibrated = dataclasses.replace(stable, success=success)
-    (push,) = plan_translation(calibrated, target, TranslateConfig()).pushes
+    ranked = dataclasses.replace(stable, success=success)
+    (push,) = plan_translation(ranked, target, TranslateConfig()).pushes
     assert (push.width, push.success) == (0.05, pytest.approx(success[1]))

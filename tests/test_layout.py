@@ -23,6 +23,7 @@ LAYERS = (
     ("voting", "sim"),
     ("estimate",),
     ("zmtep", "replay"),
+    ("calibrated",),
     ("experiments",),
     ("study",),
     ("calibration",),

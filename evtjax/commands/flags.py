@@ -288,7 +288,7 @@ def calibration_flags(args, need_target: bool) -> None:
     readable_file(args.calibration, "calibration file (--calibration)")
     if need_target and args.target_containment is None:
         raise EvtjaxError("--calibration: needs --target-containment P for estimate")
-    from evtjax.calibration import load_calibration
+    from evtjax.calibrated import load_calibration
 
     load_calibration(args.calibration)  # another format or version: refused before any work
     if args.target_containment is not None and args.method == "qp-uniform":

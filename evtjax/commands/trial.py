@@ -245,12 +245,12 @@ def _calibrated_schedule(args, spec, contacts, config):
     none, the worst delta - alpha, for estimate). None without it."""
     if getattr(args, "target_containment", None) is None:
         return None
-    from evtjax import calibration
+    from evtjax import calibrated
 
-    calib = calibration.load_calibration(args.calibration)
+    calib = calibrated.load_calibration(args.calibration)
     mu_a = getattr(args, "assumed_mu_p", None)
     alpha = math.atan(mu_a) if mu_a is not None else 0.0
-    return calibration.estimate_schedule(
+    return calibrated.estimate_schedule(
         calib, spec, contacts, config, alpha, args.target_containment
     )
 
@@ -258,13 +258,15 @@ def _calibrated_schedule(args, spec, contacts, config):
 def _calibration_json(args, schedule, record: EstimateRecord, baseline: EstimateRecord) -> dict:
     """The calibrated choice per push, its predicted containment over the pushes made, and its
     area and error against the uncalibrated run (same perception and execution errors)."""
-    (variants, uppers), made = schedule, np.flatnonzero(record.pushed[0])
+    from evtjax.calibrated import predicted_containment
+
+    variants, uppers = schedule
     area, _ = _final_area_error(record)
     base_area, base_error = _final_area_error(baseline)
     return {
         "file": str(args.calibration),
         "target_containment": args.target_containment,
-        "predicted_containment": round(1.0 - float(sum(uppers[t] for t in made)), 6),
+        "predicted_containment": round(float(predicted_containment(uppers, record.pushed)[0]), 6),
         "predicted_containment_all_pushes": round(1.0 - float(sum(uppers)), 6),
         "pushes": [
             {"variant": v, "band_scale": k, "upper": round(float(u), 6)}
@@ -367,13 +369,11 @@ def _calibrated_stable(args, spec: ObjectSpec, stable: StableSet) -> StableSet:
     (a push translating within 2 deg at alpha_assumed / delta), else as it was."""
     if args.calibration is None:
         return stable
-    from evtjax import calibration
+    from evtjax import calibrated
 
-    calib = calibration.load_calibration(args.calibration)
-    success = calibration.configuration_success(
-        calib, spec.category, math.atan(stable.assumed_mu_p), stable.configs["delta"]
+    return calibrated.calibrated_stable(
+        calibrated.load_calibration(args.calibration), spec.category, stable
     )
-    return dataclasses.replace(stable, success=success)
 
 
 def _success_json(args, stable: StableSet, plan: Plan) -> dict:
@@ -381,9 +381,10 @@ def _success_json(args, stable: StableSet, plan: Plan) -> dict:
     calibrated failure bounds, and the best any stable configuration had."""
     if stable.success is None:
         return {}
-    failure = sum(1.0 - p.success for p in plan.pushes)
+    from evtjax.calibrated import plan_success
+
     return {
-        "predicted_success": round(max(0.0, 1.0 - failure), 6),
+        "predicted_success": round(plan_success(p.success for p in plan.pushes), 6),
         "calibration": {
             "file": str(args.calibration),
             "push_success": [round(p.success, 6) for p in plan.pushes],

@@ -42,7 +42,7 @@ class EstimateConfig:
         within `applied_scale` times them. theta_pt: rad, the pure-translation threshold.
     weights: (w_split, w_direction) of Eq. 2/3 and Eq. 4.
     schedule: None (every round runs `variant` with d_e, theta_e), or one (variant, scale) per
-        round, chosen on the host before the rounds (evtjax.calibration): round t updates with
+        round, chosen on the host before the rounds (evtjax.calibrated): round t updates with
         that variant and a band widened to scale * d_e, scale * theta_e (the applied execution
         errors stay within the unscaled bounds).
     """

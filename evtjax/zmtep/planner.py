@@ -321,7 +321,7 @@ class StableSet:
         larger delta. evaluated: how many pairs were tested. region: the CoM region used.
     assumed_mu_p: the friction planned with (the asserted lower bound, or the nominal one).
     success: None, or (K,) calibrated lower bounds on each configuration's success (a push
-        that translates; evtjax.calibration), which then rank the configurations first.
+        that translates; evtjax.calibrated), which then rank the configurations first.
     """
 
     configs: dict
