@@ -13,10 +13,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from evtjax import region as region_ops  # noqa: E402
-from evtjax.experiments.com_estimation import LOSS_CAUSES  # noqa: E402
+from evtjax.experiments.com_estimation import CALIBRATED, LOSS_CAUSES  # noqa: E402
 from evtjax.experiments.single_push import FAILURE_CAUSES  # noqa: E402
 from evtjax.objects import ObjectSpec, load_library  # noqa: E402
-from evtjax.stats import mean_std, rate  # noqa: E402
+from evtjax.stats import Rate, mean_std, rate  # noqa: E402
 from evtjax.study.store import (  # noqa: E402
     MANIFEST,
     SUITE,
@@ -449,7 +449,74 @@ def _rate_or_dash(r: dict, column: str, mask: np.ndarray) -> str:
 
 
 def _methods(results: dict) -> list[str]:
-    return [k[: -len("_n_pushes")] for k in results if k.endswith("_n_pushes")]
+    """Algorithm 1's and the baselines' column prefixes; the calibrated run has its own section
+    (Held-out validation), since a chunk whose target was refused leaves its columns blank."""
+    found = [k[: -len("_n_pushes")] for k in results if k.endswith("_n_pushes")]
+    return [m for m in found if m not in (CALIBRATED, "calibrated")]
+
+
+def _consistency_cell(observed: Rate, predicted: float) -> str:
+    """A prediction is violated when the observed rate's two-sided 95% interval lies wholly
+    below it; otherwise consistent."""
+    if observed.n == 0 or not np.isfinite(predicted):
+        return "—"
+    return "yes" if observed.high >= predicted else "**no** (violated)"
+
+
+def _mean_pair(r: dict, column: str, methods: tuple[str, str], m, fmt: str = "{:.2f}") -> str:
+    """'a / b': the column's mean over `m` for each of two column prefixes."""
+    if not m.any():
+        return "—"
+    return " / ".join(fmt.format(np.mean(r[f"{p}_{column}"][m])) for p in methods)
+
+
+def _held_out_com_lines(r: dict) -> list[str]:
+    """Calibrated Algorithm 1 against its prediction, per category and target, and its cost
+    against the uncalibrated run on the same trials (same execution errors)."""
+    if "predicted_containment" not in r:
+        return []
+    base = "evt" if "evt_n_pushes" in r else "evt1"
+    pair = (CALIBRATED, base)
+    rows, refused = [], sorted(set(r["calibration_refused"]) - {""})
+    for category in sorted(set(r["category"])):
+        for target in sorted(set(r["target_containment"])):
+            cond = (r["category"] == category) & (r["target_containment"] == target)
+            m = cond & (r["calibration_refused"] == "")
+            observed = rate(r[f"{CALIBRATED}_contained"][m].astype(bool))
+            predicted = float(np.mean(r["predicted_containment"][m])) if m.any() else np.nan
+            rows.append(
+                [
+                    category.replace("_", " "),
+                    f"{target:g}",
+                    int(m.sum()),
+                    int((cond & ~m).sum()),
+                    f"{predicted:.4f}" if m.any() else "—",
+                    str(observed) if m.any() else "—",
+                    _consistency_cell(observed, predicted),
+                    rate_cell(r[f"{base}_contained"][m].astype(bool)),
+                    _mean_pair(r, "error_mm", pair, m),
+                    _mean_pair(r, "area_mm2", pair, m, "{:.0f}"),
+                    _mean_pair(r, "n_pushes", pair, m),
+                ]
+            )
+    head = ["category", "target", "N", "refused", "predicted containment (mean)"]
+    head += ["observed containment (95% CI)", "consistent", f"{base} (uncalibrated) containment"]
+    head += ["error mm cal / uncal", "area mm2 cal / uncal", "pushes cal / uncal"]
+    lines = [
+        "## Held-out validation",
+        "",
+        f"Algorithm 1 calibrated (calibration file sha256 `{r['calibration_sha256'][0][:12]}…`, "
+        f"schedule `{r['calibrated_schedule'][0] or 'refused'}` in the first trial) against the uncalibrated `{base}` on the same trials. Predicted: "
+        "1 − the sum of the per-push upper bounds over the pushes made (a lower bound on the "
+        "containment); consistent: the observed rate's two-sided 95% Clopper–Pearson interval "
+        "reaches the prediction (not wholly below it).",
+        "",
+        *markdown_table(head, rows),
+    ]
+    if refused:
+        lines += ["Refused by the calibration file (no calibrated run on those trials):", ""]
+        lines += [f"- {reason}" for reason in refused] + [""]
+    return lines
 
 
 def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
@@ -507,6 +574,7 @@ def com_estimation_section(results: dict, valid: np.ndarray, out_dir: Path) -> l
         *_loss_cause_lines(r, methods),
         *_error_against_pushes(r, methods, out_dir),
         *_final_regions(r, methods, out_dir),
+        *_held_out_com_lines(r),
     ]
 
 

@@ -20,8 +20,10 @@ class Field:
     """One settable key of a study file.
 
     kind: "dist" (a number, {uniform = [lo, hi]} or {grid = [v, ...]}, drawn per trial),
-    "number", "int", "choice" (one of `choices`), "choices" (a list of them), "bool".
-    lo/hi bound every number the field can take (inclusive).
+    "number", "int", "choice" (one of `choices`), "choices" (a list of them), "bool", "path" (a
+    file, relative to the study file or absolute; parsed to the absolute path as a string).
+    lo/hi bound every number the field can take (inclusive). A default of None makes the field
+    optional: left out, its value is None.
     """
 
     kind: str

@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax.errors import input_error
+from evtjax.calibrated import load_calibration
+from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec, reaches_second_contact, sample_in_convex_polygon
 from evtjax.schema import Field, Study
 from evtjax.sim.config import LIMIT_SURFACES, PushConfig, QuasistaticConfig
@@ -43,6 +44,20 @@ def validate_block_objects(study: Study, library) -> None:
                     "objects with lead-block configurations when true.com = 'blocks'",
                     name,
                 )
+
+
+def check_calibration(study: Study, field: str) -> dict | None:
+    """The calibration file a study names in `field` (None when it names none), read and checked
+    as the commands' --calibration is; EvtjaxError naming the study file and the field."""
+    path = study.values[field]
+    if path is None:
+        return None
+    try:
+        return load_calibration(path)
+    except EvtjaxError as err:
+        raise input_error(
+            study.path, field, f"a calibration file from `evtjax calibrate` ({err})", path
+        ) from None
 
 
 @dataclasses.dataclass(frozen=True)

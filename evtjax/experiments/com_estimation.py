@@ -4,14 +4,19 @@ whether the true CoM stays in the region.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from evtjax import geometry, region
+from evtjax.calibrated import estimate_schedule, predicted_containment
+from evtjax.errors import EvtjaxError, input_error
 from evtjax.estimate import baselines
 from evtjax.estimate.algorithm1 import EstimateConfig, initial_regions, region_stats, run_algorithm1
 from evtjax.estimate.contacts import outline_contacts
@@ -21,18 +26,22 @@ from evtjax.experiments.base import (
     ERROR_FIELDS,
     Experiment,
     cached_scene,
+    check_calibration,
     deg,
     engine_choices,
     physics_fields,
     push_config,
     sample_coms,
     trial_physics_params,
+    validate_block_objects,
 )
 from evtjax.objects import ObjectSpec, load_library
 from evtjax.perception import Camera, perceive
 from evtjax.schema import Field, Study, column_name, param_key
 
 ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
+# The columns of Algorithm 1 calibrated by algorithm.calibration (beside the uncalibrated ones).
+CALIBRATED = "evt_calibrated"
 
 
 def fields() -> dict[str, Field]:
@@ -58,6 +67,20 @@ def fields() -> dict[str, Field]:
             0.99,
             "stop when no sense would shrink the region below this fraction",
             lo=0.5,
+            hi=1.0,
+        ),
+        "algorithm.calibration": Field(
+            "path",
+            None,
+            "a calibration file (`evtjax calibrate`): Algorithm 1 also runs calibrated as "
+            "`evtjax estimate --calibration --target-containment` does (columns evt_calibrated_*, "
+            "predicted_containment), on the trials and execution errors of evt (else evt1)",
+        ),
+        "algorithm.target_containment": Field(
+            "number",
+            None,
+            "with algorithm.calibration: the final region's containment to keep, in (0, 1)",
+            lo=0.0,
             hi=1.0,
         ),
         "algorithm.grid": Field(
@@ -187,10 +210,99 @@ def _run_com_estimation(
         )
         _qp_columns(out, "qp_uniform", qp, np.asarray(error0))
         out["qp_uniform_broken_pushes"] = qp.broken.sum(axis=1)
+    if v["algorithm.calibration"] is not None:
+        calibrated = (spec, grid, contacts, batched, com, push_fn, np.arctan(params["true_mu_p"]))
+        out |= _calibrated_columns(study, out, key, *calibrated)
     out["broken"] = np.zeros(n, bool)
-    for method in methods:
+    for method in methods + ((CALIBRATED,) if CALIBRATED in _prefixes(out) else ()):
         out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
+
+
+def _prefixes(out: dict) -> set[str]:
+    return {k[: -len("_n_pushes")] for k in out if k.endswith("_n_pushes")}
+
+
+def _calibrated_columns(study, out, key, spec, grid, contacts, batched, com, push_fn, alpha):
+    """Algorithm 1 calibrated as `evtjax estimate --calibration --target-containment` is (the
+    schedule from the chunk's candidates, no friction assumed), with the key of the uncalibrated
+    run it is compared with: the same execution errors. Per trial the predicted containment (the
+    union bound over the pushes made) and the target; a target the file cannot support is
+    recorded in `calibration_refused` (the calibrated columns then blank)."""
+    v = study.values
+    base = "evt" if "evt" in v["algorithm.methods"] else "evt1"
+    n = study.chunk_size
+    path = v["algorithm.calibration"]
+    cols = {
+        "target_containment": np.full(n, v["algorithm.target_containment"]),
+        "calibration_sha256": np.full(n, hashlib.sha256(Path(path).read_bytes()).hexdigest()),
+    }
+    cfg = _estimate_config(study, base)
+    try:
+        schedule, uppers = estimate_schedule(
+            check_calibration(study, "algorithm.calibration"),
+            spec,
+            contacts,
+            cfg,
+            0.0,
+            v["algorithm.target_containment"],
+        )
+    except EvtjaxError as err:
+        blank = {k: _blank(c) for k, c in out.items() if k.startswith(f"{base}_")}
+        cols |= {f"{CALIBRATED}_{k[len(base) + 1 :]}": c for k, c in blank.items()}
+        reason = str(err).removeprefix("--target-containment: ")
+        return cols | {
+            "predicted_containment": np.full(n, np.nan),
+            "calibration_refused": np.full(n, reason),
+            "calibrated_schedule": np.full(n, ""),
+        }
+    cfg = dataclasses.replace(cfg, schedule=schedule)
+    rec = run_algorithm1(spec, grid, batched, com, push_fn, param_key(key, f"pushes/{base}"), cfg)
+    _algorithm1_columns(cols, CALIBRATED, rec, loss_causes(spec, rec, batched, cfg, alpha), grid)
+    chosen = ", ".join(f"{variant} x{scale:g}" for variant, scale in schedule)
+    return cols | {
+        "predicted_containment": predicted_containment(uppers, rec.pushed),
+        "calibration_refused": np.full(n, ""),
+        "calibrated_schedule": np.full(n, chosen),
+    }
+
+
+def _blank(column: np.ndarray) -> np.ndarray:
+    """A column of the same type with nothing in it (NaN, False, 0 or '')."""
+    column = np.asarray(column)
+    if column.dtype.kind == "f":
+        return np.full(column.shape, np.nan)
+    if column.dtype.kind in "US":
+        return np.full(column.shape, "")
+    return np.zeros_like(column)
+
+
+def validate(study: Study, library) -> None:
+    """Beyond the fields: the lead-block objects, and a calibration with its target (both or
+    neither, as `evtjax estimate` asks), the target in (0, 1), an EVT-CoM method to calibrate."""
+    validate_block_objects(study, library)
+    v = study.values
+    target, path = v["algorithm.target_containment"], v["algorithm.calibration"]
+    if target is not None and path is None:
+        raise input_error(
+            study.path, "algorithm.target_containment", "algorithm.calibration beside it"
+        )
+    if path is None:
+        return
+    if target is None:
+        raise input_error(
+            study.path, "algorithm.calibration", "algorithm.target_containment beside it"
+        )
+    if not 0.0 < target < 1.0:
+        raise input_error(study.path, "algorithm.target_containment", "a number in (0, 1)", target)
+    if not {"evt", "evt1"} & set(v["algorithm.methods"]):
+        raise input_error(
+            study.path,
+            "algorithm.methods",
+            "evt or evt1 among them with algorithm.calibration (the run it is compared with)",
+            list(v["algorithm.methods"]),
+        )
+    check_calibration(study, "algorithm.calibration")
 
 
 def _estimate_config(study: Study, method: str) -> EstimateConfig:
@@ -268,13 +380,14 @@ def loss_causes(
             math.atan2(geometry.cross(estimate, normal[0]), float(np.dot(estimate, normal[0])))
         )
         delta = float(np.asarray(contacts.delta)[i, k])
+        variant, _, theta_e = config.round_rule(t)  # a calibrated run's rule differs per push
         if rec.finger_contacts[i, t] > 1:
             cause[i] = "multi_contact"
         elif rec.sense[i, t] != rec.predicted[i, t]:
             cause[i] = "sense_against_mvt"
         elif off > delta + 1e-6:
             cause[i] = "normal_outside_bound"
-        elif config.variant == "evt1" and alpha[i] < delta - config.theta_e:
+        elif variant == "evt1" and alpha[i] < delta - theta_e:
             cause[i] = "evt1_alpha"
         else:
             cause[i] = "unexplained"
@@ -304,5 +417,6 @@ EXPERIMENT = Experiment(
     description="Algorithm 1 per trial: error after each push and containment of the true CoM",
     fields=fields(),
     run_chunk=_run_com_estimation,
+    validate=validate,
     conditions=("object", "category", column_name("true.mu_p")),
 )

@@ -161,6 +161,9 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
 
 
 def _parse_value(field: Field, value, path: Path, name: str):
+    if value is None and field.default is None:  # an optional field left out (TOML has no null)
+        return None
+
     def number(v, where=name):
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise input_error(path, where, "a number", v)
@@ -207,4 +210,8 @@ def _parse_value(field: Field, value, path: Path, name: str):
                 raise input_error(path, f"{name}.uniform", "lo <= hi", args)
             return ("uniform", *numbers)
         return ("grid", numbers)
+    if field.kind == "path":
+        if not isinstance(value, str) or not value.strip():
+            raise input_error(path, name, "a file path (relative to the study file)", value)
+        return str((path.parent / value).resolve())
     raise AssertionError(f"unknown field kind {field.kind}")
