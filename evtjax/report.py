@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from evtjax import region as region_ops  # noqa: E402
+from evtjax.calibrated import PLAN_MAX_ROTATION_DEG  # noqa: E402
 from evtjax.experiments.com_estimation import CALIBRATED, LOSS_CAUSES  # noqa: E402
 from evtjax.experiments.single_push import FAILURE_CAUSES  # noqa: E402
 from evtjax.objects import ObjectSpec, load_library  # noqa: E402
@@ -463,11 +464,11 @@ def _consistency_cell(observed: Rate, predicted: float) -> str:
     return "yes" if observed.high >= predicted else "**no** (violated)"
 
 
-def _mean_pair(r: dict, column: str, methods: tuple[str, str], m, fmt: str = "{:.2f}") -> str:
-    """'a / b': the column's mean over `m` for each of two column prefixes."""
+def _mean_pair(r: dict, columns: tuple[str, str], m, fmt: str = "{:.2f}") -> str:
+    """'a / b': the means over `m` of two columns."""
     if not m.any():
         return "—"
-    return " / ".join(fmt.format(np.mean(r[f"{p}_{column}"][m])) for p in methods)
+    return " / ".join(fmt.format(np.mean(r[c][m])) for c in columns)
 
 
 def _held_out_com_lines(r: dict) -> list[str]:
@@ -476,7 +477,7 @@ def _held_out_com_lines(r: dict) -> list[str]:
     if "predicted_containment" not in r:
         return []
     base = "evt" if "evt_n_pushes" in r else "evt1"
-    pair = (CALIBRATED, base)
+    pair = [(f"{CALIBRATED}_{c}", f"{base}_{c}") for c in ("error_mm", "area_mm2", "n_pushes")]
     rows, refused = [], sorted(set(r["calibration_refused"]) - {""})
     for category in sorted(set(r["category"])):
         for target in sorted(set(r["target_containment"])):
@@ -494,9 +495,9 @@ def _held_out_com_lines(r: dict) -> list[str]:
                     str(observed) if m.any() else "—",
                     _consistency_cell(observed, predicted),
                     rate_cell(r[f"{base}_contained"][m].astype(bool)),
-                    _mean_pair(r, "error_mm", pair, m),
-                    _mean_pair(r, "area_mm2", pair, m, "{:.0f}"),
-                    _mean_pair(r, "n_pushes", pair, m),
+                    _mean_pair(r, pair[0], m),
+                    _mean_pair(r, pair[1], m, "{:.0f}"),
+                    _mean_pair(r, pair[2], m),
                 ]
             )
     head = ["category", "target", "N", "refused", "predicted containment (mean)"]
@@ -739,7 +740,48 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     fig.tight_layout()
     fig.savefig(out_dir / "translation_joint.png", dpi=110)
     plt.close(fig)
-    return lines + ["![translation and rotation errors](translation_joint.png)", ""]
+    lines += ["![translation and rotation errors](translation_joint.png)", ""]
+    return lines + _held_out_translation_lines(r)
+
+
+def _held_out_translation_lines(r: dict) -> list[str]:
+    """Calibrated ZMTEP plans against their predicted success, per category, and their cost
+    against the uncalibrated plans on the same trials."""
+    if "predicted_success" not in r:
+        return []
+    rows = []
+    for category in sorted(set(r["category"])):
+        m = (r["category"] == category) & r["calibrated_planned"].astype(bool)
+        observed = rate(r["calibrated_succeeded"][m].astype(bool))
+        predicted = float(np.mean(r["predicted_success"][m])) if m.any() else np.nan
+        both = m & r["planned"].astype(bool)
+        rotation = np.fmax(r["relative_rotation_deg_1"], r["relative_rotation_deg_2"])
+        rows.append(
+            [
+                category.replace("_", " "),
+                int(m.sum()),
+                f"{predicted:.4f}" if m.any() else "—",
+                str(observed) if m.any() else "—",
+                _consistency_cell(observed, predicted),
+                rate_cell(rotation[both] <= PLAN_MAX_ROTATION_DEG),
+                _mean_pair(r, ("calibrated_translation_error_mm", "translation_error_mm"), both),
+                _mean_pair(r, ("calibrated_n_pushes", "n_pushes"), both),
+            ]
+        )
+    head = ["category", "N planned", "predicted success (mean)", "observed success (95% CI)"]
+    head += ["consistent", "uncalibrated success", "error to target mm cal / uncal"]
+    head += ["pushes cal / uncal"]
+    return [
+        "## Held-out validation",
+        "",
+        "ZMTEP plans ranked by calibrated success (as `evtjax translate --calibration`) "
+        "against the uncalibrated plans on the same trials. Success: every push of the plan "
+        "turned at most 2° relative to the pusher; predicted: 1 − the sum of the plan's "
+        "per-push failure bounds; consistent: the observed rate's two-sided 95% "
+        "Clopper–Pearson interval reaches the prediction.",
+        "",
+        *markdown_table(head, rows),
+    ]
 
 
 def _asynchrony_table(r: dict, planned: np.ndarray) -> list[str]:

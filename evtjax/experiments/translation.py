@@ -5,8 +5,9 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from evtjax.calibrated import PLAN_MAX_ROTATION_DEG, calibrated_stable, plan_success
 from evtjax.errors import EvtjaxError
-from evtjax.experiments.base import Experiment
+from evtjax.experiments.base import Experiment, check_calibration, validate_block_objects
 from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study
@@ -28,34 +29,67 @@ def fields() -> dict[str, Field]:
         "target.distance_mm": Field(
             "dist", {"grid": [100.0, 180.0]}, "target displacement length", lo=1.0, hi=1000.0
         ),
+        "planner.calibration": Field(
+            "path",
+            None,
+            "a calibration file (`evtjax calibrate`): the configurations are also ranked by "
+            "calibrated success, as `evtjax translate --calibration` does, and that plan "
+            "executed beside the uncalibrated one (columns calibrated_*, predicted_success)",
+        ),
     }
 
 
 def _run_translation(
     study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
 ) -> dict:
-    n = study.chunk_size
     com, config, stables, tconfig = zmtep_setup(study, spec, params, key, trials)
     angle = np.radians(params["target_direction_deg"])
     target = (params["target_distance_mm"] * 1e-3)[:, None] * np.stack(
         [np.cos(angle), np.sin(angle)], 1
     )
-    plans, why = [], np.array([""] * n, dtype=object)
-    for i in range(n):
-        try:
-            if isinstance(stables[i], EvtjaxError):
-                raise stables[i]
-            plans.append(plan_translation(stables[i], target[i], tconfig))
-        except EvtjaxError as err:
-            plans.append(None)
-            why[i] = str(err)
-    planned = np.array([p is not None for p in plans])
+    plans, why = _plans(stables, target, tconfig)
     out = {
         "block_config": config,
         "com_x_mm": com[:, 0] * 1e3,
         "com_y_mm": com[:, 1] * 1e3,
-        "planned": planned,
-        "unplanned_reason": why.astype(str),
+        "planned": np.array([p is not None for p in plans]),
+        "unplanned_reason": why,
+        **_executed(study, spec, params, com, config, plans, tconfig, ""),
+        "spans_plane": np.array(
+            [not isinstance(s, EvtjaxError) and s.spans_plane for s in stables]
+        ),
+    }
+    out["broken"] = out.pop("broken")  # the columns in their former order
+    calib = check_calibration(study, "planner.calibration")
+    if calib is not None:
+        ranked = [
+            s if isinstance(s, EvtjaxError) else calibrated_stable(calib, spec.category, s)
+            for s in stables
+        ]
+        out |= _calibrated_columns(study, spec, params, com, config, ranked, target, tconfig)
+        out["broken"] |= out["calibrated_broken"]
+    return out
+
+
+def _plans(stables, target, tconfig):
+    """Each trial's plan (None where there is none) and why not ('' where there is one)."""
+    plans, why = [], np.array([""] * len(stables), dtype=object)
+    for i, stable in enumerate(stables):
+        try:
+            if isinstance(stable, EvtjaxError):
+                raise stable
+            plans.append(plan_translation(stable, target[i], tconfig))
+        except EvtjaxError as err:
+            plans.append(None)
+            why[i] = str(err)
+    return plans, why.astype(str)
+
+
+def _executed(study, spec, params, com, config, plans, tconfig, prefix: str) -> dict:
+    """The plans executed: pushes, errors against the target and relative to the pusher (per
+    push), Eq. 5 and broken rollouts; columns named with `prefix`, NaN where there is no plan."""
+    n = len(plans)
+    out = {
         "n_pushes": np.zeros(n, np.int64),
         "translation_error_mm": np.full(n, np.nan),
         "rotation_error_deg": np.full(n, np.nan),
@@ -64,12 +98,9 @@ def _run_translation(
         "relative_rotation_deg_1": np.full(n, np.nan),
         "relative_rotation_deg_2": np.full(n, np.nan),
         "friction_condition_ok": np.zeros(n, bool),
-        "spans_plane": np.array(
-            [not isinstance(s, EvtjaxError) and s.spans_plane for s in stables]
-        ),
         "broken": np.zeros(n, bool),
     }
-    index = np.flatnonzero(planned)
+    index = np.flatnonzero([p is not None for p in plans])
     if index.size:
         result = execute_planned(study, spec, params, com, config, plans, index, tconfig)
         out["n_pushes"][index] = result.n_pushes
@@ -84,7 +115,37 @@ def _run_translation(
             all(p.friction_ok for p in plans[i].pushes) for i in index
         ]
         out["broken"][index] = result.broken
+    return {prefix + k: v for k, v in out.items()}
+
+
+def _calibrated_columns(study, spec, params, com, config, ranked, target, tconfig) -> dict:
+    """The plans from the calibrated ranking, executed on the same trials: predicted success
+    per plan and per push (NaN where a plan has no such push) beside the observed success, every
+    push of the plan within calibration's 2 deg relative rotation."""
+    plans, why = _plans(ranked, target, tconfig)
+    n = len(plans)
+    out = {"calibrated_planned": np.array([p is not None for p in plans])}
+    out["calibrated_unplanned_reason"] = why
+    out |= _executed(study, spec, params, com, config, plans, tconfig, "calibrated_")
+    out["predicted_success"] = np.full(n, np.nan)
+    for k in (1, 2):
+        out[f"predicted_success_{k}"] = np.full(n, np.nan)
+    for i, plan in enumerate(plans):
+        if plan is not None:
+            out["predicted_success"][i] = plan_success(p.success for p in plan.pushes)
+            for k, push in enumerate(plan.pushes[:2], 1):
+                out[f"predicted_success_{k}"][i] = push.success
+    rotation = np.fmax(
+        out["calibrated_relative_rotation_deg_1"], out["calibrated_relative_rotation_deg_2"]
+    )
+    out["calibrated_succeeded"] = out["calibrated_planned"] & (rotation <= PLAN_MAX_ROTATION_DEG)
     return out
+
+
+def validate(study: Study, library) -> None:
+    """Beyond the fields: the lead-block objects and a readable calibration file."""
+    validate_block_objects(study, library)
+    check_calibration(study, "planner.calibration")
 
 
 EXPERIMENT = Experiment(
@@ -92,4 +153,5 @@ EXPERIMENT = Experiment(
     description="modified ZMTEP plans executed with the two-finger pusher: Table I errors",
     fields=fields(),
     run_chunk=_run_translation,
+    validate=validate,
 )
