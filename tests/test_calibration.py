@@ -300,3 +300,156 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
     ranked = dataclasses.replace(stable, success=success)
     (push,) = plan_translation(ranked, target, TranslateConfig()).pushes
     assert (push.width, push.success) == (0.05, pytest.approx(success[1]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Studies with a calibration (com_estimation, translation): the fields, the columns, the report
+
+COM_STUDY = """\
+# held-out check, tiny
+name = "com_cal"
+experiment = "com_estimation"
+objects = ["rectangle"]
+trials = 6
+chunk_size = 6
+seed = 3
+[physics]
+engine = "mvt"
+[true]
+com = "hull"
+[normals]
+source = "exact"
+[algorithm]
+methods = ["evt"]
+pushes = 2
+candidates = 16
+grid = 64
+"""
+
+
+def _study(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("extra", "field", "expected"),
+    [
+        (
+            'calibration = "missing.json"\ntarget_containment = 0.9\n',
+            "algorithm.calibration",
+            "no such calibration file",
+        ),
+        ("calibration = 3\ntarget_containment = 0.9\n", "algorithm.calibration", "a file path"),
+        (
+            'calibration = "c.json"\ntarget_containment = 1.0\n',
+            "algorithm.target_containment",
+            "expected a number in (0, 1), got 1.0",
+        ),
+        (
+            'calibration = "c.json"\ntarget_containment = 0\n',
+            "algorithm.target_containment",
+            "expected a number in (0, 1), got 0.0",
+        ),
+        (
+            "target_containment = 0.9\n",
+            "algorithm.target_containment",
+            "expected algorithm.calibration beside it",
+        ),
+        (
+            'calibration = "c.json"\n',
+            "algorithm.calibration",
+            "expected algorithm.target_containment beside it",
+        ),
+        (
+            'calibration = "bad.json"\ntarget_containment = 0.9\n',
+            "algorithm.calibration",
+            'format: expected "evtjax-calibration"',
+        ),
+    ],
+)
+def test_study_calibration_fields_are_checked(tiny_run, tmp_path, extra, field, expected):
+    from evtjax.study.loading import load_studies
+
+    (tmp_path / "c.json").write_bytes((tiny_run / "calib.json").read_bytes())
+    (tmp_path / "bad.json").write_text('{"format": "other"}')
+    path = _study(tmp_path, COM_STUDY + extra)
+    with pytest.raises(EvtjaxError) as err:
+        load_studies(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: {field}: "), message
+    assert expected in message and "\n" not in message
+
+
+def test_translation_calibration_field_is_checked(tmp_path):
+    from evtjax.study.loading import load_studies
+
+    text = 'name = "t"\nexperiment = "translation"\nobjects = ["rectangle"]\ntrials = 1\n'
+    path = _study(tmp_path, text + '[planner]\ncalibration = "nowhere/c.json"\n')
+    with pytest.raises(EvtjaxError, match=r"planner\.calibration: expected a calibration file"):
+        load_studies(path)
+
+
+def test_calibrated_com_estimation_columns_and_report(tiny_run, tmp_path):
+    """6 trials on the MVT engine at targets 0.8 (met: 2 pushes bounded at 0.0895 each by the
+    tiny run's 32 pushes) and 0.99 (refused); the evt columns are those of the same study
+    without a calibration, value for value."""
+    from evtjax.study.store import read_results
+
+    calib = tiny_run / "calib.json"
+    parts = []
+    for name, target in (("met", 0.8), ("refused", 0.99)):
+        lines = COM_STUDY.splitlines()[2:]
+        body = "".join(f"[parts.{x[1:]}\n" if x.startswith("[") else f"{x}\n" for x in lines)
+        parts.append(
+            f'[[parts]]\nname = "{name}"\n{body}calibration = "{calib}"\n'
+            f"target_containment = {target}\n"
+        )
+    suite = _study(tmp_path, '# tiny\nname = "s"\n' + "\n".join(parts), "suite.toml")
+    plain = _study(tmp_path, COM_STUDY, "plain.toml")
+    assert main(["run", str(suite), "--out", str(tmp_path / "cal"), "--quiet"]) == 0
+    assert main(["run", str(plain), "--out", str(tmp_path / "plain"), "--quiet"]) == 0
+    met, refused = (read_results(tmp_path / "cal" / p) for p in ("met", "refused"))
+    without = read_results(tmp_path / "plain")
+    union = 1.0 - met["evt_calibrated_n_pushes"] * calibration.upper_bound(0, 32)
+    np.testing.assert_allclose(met["predicted_containment"], union, atol=1e-9)
+    assert (met["calibration_refused"] == "").all() and met["evt_calibrated_contained"].all()
+    assert "cannot be met" in refused["calibration_refused"][0]
+    assert np.isnan(refused["predicted_containment"]).all()
+    for name, column in without.items():
+        if name not in ("trial",):
+            np.testing.assert_array_equal(met[name], column, err_msg=name)
+    assert not {k for k in without if "calibrat" in k or "predicted" in k}
+    report = (tmp_path / "cal" / "report.md").read_text()
+    assert report.count("## Held-out validation") == 2
+    assert "| convex polygonal | 0.8 | 6 | 0 | 0.8" in report
+    assert (
+        "| convex polygonal | 0.99 | 0 | 6 |" in report and "Refused by the calibration" in report
+    )
+    assert "Held-out" not in (tmp_path / "plain" / "report.md").read_text()
+
+
+def test_calibrated_translation_columns_and_report(tmp_path):
+    """One plan on the quasi-static engine, ranked by a zmtep_push-only calibration: the
+    predicted success per plan and push beside the observed one, and the report's section."""
+    from evtjax.study.store import read_results
+
+    _zmtep_calibration(tmp_path)
+    text = (
+        '# tiny\nname = "t"\nexperiment = "translation"\nobjects = ["rectangle"]\ntrials = 1\n'
+        '[physics]\nengine = "quasistatic"\n[planner]\nmax_stroke_mm = 200.0\n'
+        'calibration = "zmtep.json"\n[target]\ndirection_deg = 90.0\ndistance_mm = 60.0\n'
+    )
+    path = _study(tmp_path, text)
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    r = read_results(tmp_path / "run")
+    assert r["calibrated_planned"].all()
+    pushes = [r[f"predicted_success_{k}"] for k in range(1, r["calibrated_n_pushes"][0] + 1)]
+    union = max(0.0, 1.0 - sum(1.0 - p[0] for p in pushes))
+    assert r["predicted_success"][0] == pytest.approx(union)
+    rotation = np.fmax(
+        r["calibrated_relative_rotation_deg_1"], r["calibrated_relative_rotation_deg_2"]
+    )
+    assert r["calibrated_succeeded"][0] == (rotation[0] <= calibrated.PLAN_MAX_ROTATION_DEG)
+    assert "## Held-out validation" in (tmp_path / "run" / "report.md").read_text()

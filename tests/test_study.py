@@ -186,7 +186,14 @@ def test_shipped_studies_validate():
     studies = sorted((Path(__file__).resolve().parents[1] / "studies").glob("*.toml"))
     assert studies, "no studies shipped"
     for path in studies:
-        for study in load_studies(path):
+        try:
+            parsed = load_studies(path)
+        except EvtjaxError as err:
+            # A held-out study reads the calibration that `evtjax calibrate` writes first (its
+            # header gives the commands): before that, every field up to the file is checked.
+            assert "no such calibration file" in str(err), err
+            parsed = []
+        for study in parsed:
             assert study.n_chunks >= 1
         header = path.read_text().splitlines()[0]
         assert header.startswith("#"), f"{path}: needs a header comment"

@@ -268,10 +268,10 @@ def _calibrated_columns(study, out, key, spec, grid, contacts, batched, com, pus
 
 
 def _blank(column: np.ndarray) -> np.ndarray:
-    """A column of the same type with nothing in it (NaN, False, 0 or '')."""
+    """A column of the same dtype (chunks must agree) with nothing in it: NaN, False, 0 or ''."""
     column = np.asarray(column)
     if column.dtype.kind == "f":
-        return np.full(column.shape, np.nan)
+        return np.full(column.shape, np.nan, dtype=column.dtype)
     if column.dtype.kind in "US":
         return np.full(column.shape, "")
     return np.zeros_like(column)
