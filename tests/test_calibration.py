@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evtjax import calibration, region
+from evtjax import calibrated, calibration, region
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
 from evtjax.estimate.algorithm1 import EstimateConfig, run_algorithm1
@@ -93,7 +93,7 @@ def test_monotone_the_other_way_for_alpha_over_delta():
 def test_union_bound_choice_meets_the_target_at_least_cost():
     costs, uppers = [1.0, 2.0, 3.0], [0.01, 0.002, 0.0001]
     for target, rounds in ((0.99, 8), (0.999, 8), (0.9, 8), (0.99, 3)):
-        chosen = calibration.choose_schedule(costs, uppers, rounds, target)
+        chosen = calibrated.choose_schedule(costs, uppers, rounds, target)
         assert len(chosen) == rounds
         assert sum(uppers[i] for i in chosen) <= 1 - target
         total = sum(costs[i] for i in chosen)
@@ -102,9 +102,9 @@ def test_union_bound_choice_meets_the_target_at_least_cost():
         ]
         assert total <= min(uniform)
     # 0.99 over 8 pushes: 4 pushes at 0.002 and 4 at 0.0001 (0.0084), cheaper than 8 at 0.0001.
-    assert sorted(calibration.choose_schedule(costs, uppers, 8, 0.99)) == [1] * 4 + [2] * 4
+    assert sorted(calibrated.choose_schedule(costs, uppers, 8, 0.99)) == [1] * 4 + [2] * 4
     with pytest.raises(EvtjaxError, match="cannot be met"):
-        calibration.choose_schedule(costs, uppers, 8, 0.99999)
+        calibrated.choose_schedule(costs, uppers, 8, 0.99999)
 
 
 TINY = """\
@@ -269,7 +269,7 @@ def _zmtep_calibration(tmp_path: Path) -> dict:
     }
     path = tmp_path / "zmtep.json"
     calibration.write_calibration(path, calib)
-    return calibration.load_calibration(path)
+    return calibrated.load_calibration(path)
 
 
 def test_translate_prefers_the_highest_calibrated_success(tmp_path):
@@ -278,12 +278,12 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
     calib = _zmtep_calibration(tmp_path)
     alpha = np.radians(10.0)
     delta = np.radians([10.0 / 1.2, 10.0 / 3.5])  # alpha / delta 1.2 and 3.5
-    success = calibration.configuration_success(calib, "convex_polygonal", alpha, delta)
+    success = calibrated.configuration_success(calib, "convex_polygonal", alpha, delta)
     # 1.2 lies in the bin [1, 1.5): its rate is at most the pooled one of it and the bins below
     # (8 in 40); 3.5 in [3, 4): pooled with everything below it (8 in 240).
     assert success == pytest.approx([1 - _beta_upper(8, 40), 1 - _beta_upper(8, 240)])
     with pytest.raises(EvtjaxError, match=r"rules\.zmtep_push\.category: expected a bin for"):
-        calibration.configuration_success(calib, "concave_curved", alpha, delta)
+        calibrated.configuration_success(calib, "concave_curved", alpha, delta)
     # Two configurations along the target: the wider one is the uncalibrated choice, the one
     # with the larger alpha / delta the calibrated one.
     configs = {
@@ -297,6 +297,159 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
     stable = StableSet(configs, np.array([True, True]), 2, region, float(np.tan(alpha)))
     target = np.array([0.08, 0.0])
     assert plan_translation(stable, target, TranslateConfig()).pushes[0].width == 0.08
-    calibrated = dataclasses.replace(stable, success=success)
-    (push,) = plan_translation(calibrated, target, TranslateConfig()).pushes
+    ranked = dataclasses.replace(stable, success=success)
+    (push,) = plan_translation(ranked, target, TranslateConfig()).pushes
     assert (push.width, push.success) == (0.05, pytest.approx(success[1]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Studies with a calibration (com_estimation, translation): the fields, the columns, the report
+
+COM_STUDY = """\
+# held-out check, tiny
+name = "com_cal"
+experiment = "com_estimation"
+objects = ["rectangle"]
+trials = 6
+chunk_size = 6
+seed = 3
+[physics]
+engine = "mvt"
+[true]
+com = "hull"
+[normals]
+source = "exact"
+[algorithm]
+methods = ["evt"]
+pushes = 2
+candidates = 16
+grid = 64
+"""
+
+
+def _study(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("extra", "field", "expected"),
+    [
+        (
+            'calibration = "missing.json"\ntarget_containment = 0.9\n',
+            "algorithm.calibration",
+            "no such calibration file",
+        ),
+        ("calibration = 3\ntarget_containment = 0.9\n", "algorithm.calibration", "a file path"),
+        (
+            'calibration = "c.json"\ntarget_containment = 1.0\n',
+            "algorithm.target_containment",
+            "expected a number in (0, 1), got 1.0",
+        ),
+        (
+            'calibration = "c.json"\ntarget_containment = 0\n',
+            "algorithm.target_containment",
+            "expected a number in (0, 1), got 0.0",
+        ),
+        (
+            "target_containment = 0.9\n",
+            "algorithm.target_containment",
+            "expected algorithm.calibration beside it",
+        ),
+        (
+            'calibration = "c.json"\n',
+            "algorithm.calibration",
+            "expected algorithm.target_containment beside it",
+        ),
+        (
+            'calibration = "bad.json"\ntarget_containment = 0.9\n',
+            "algorithm.calibration",
+            'format: expected "evtjax-calibration"',
+        ),
+    ],
+)
+def test_study_calibration_fields_are_checked(tiny_run, tmp_path, extra, field, expected):
+    from evtjax.study.loading import load_studies
+
+    (tmp_path / "c.json").write_bytes((tiny_run / "calib.json").read_bytes())
+    (tmp_path / "bad.json").write_text('{"format": "other"}')
+    path = _study(tmp_path, COM_STUDY + extra)
+    with pytest.raises(EvtjaxError) as err:
+        load_studies(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: {field}: "), message
+    assert expected in message and "\n" not in message
+
+
+def test_translation_calibration_field_is_checked(tmp_path):
+    from evtjax.study.loading import load_studies
+
+    text = 'name = "t"\nexperiment = "translation"\nobjects = ["rectangle"]\ntrials = 1\n'
+    path = _study(tmp_path, text + '[planner]\ncalibration = "nowhere/c.json"\n')
+    with pytest.raises(EvtjaxError, match=r"planner\.calibration: expected a calibration file"):
+        load_studies(path)
+
+
+def test_calibrated_com_estimation_columns_and_report(tiny_run, tmp_path):
+    """6 trials on the MVT engine at targets 0.8 (met: 2 pushes bounded at 0.0895 each by the
+    tiny run's 32 pushes) and 0.99 (refused); the evt columns are those of the same study
+    without a calibration, value for value."""
+    from evtjax.study.store import read_results
+
+    calib = tiny_run / "calib.json"
+    parts = []
+    for name, target in (("met", 0.8), ("refused", 0.99)):
+        lines = COM_STUDY.splitlines()[2:]
+        body = "".join(f"[parts.{x[1:]}\n" if x.startswith("[") else f"{x}\n" for x in lines)
+        parts.append(
+            f'[[parts]]\nname = "{name}"\n{body}calibration = "{calib}"\n'
+            f"target_containment = {target}\n"
+        )
+    suite = _study(tmp_path, '# tiny\nname = "s"\n' + "\n".join(parts), "suite.toml")
+    plain = _study(tmp_path, COM_STUDY, "plain.toml")
+    assert main(["run", str(suite), "--out", str(tmp_path / "cal"), "--quiet"]) == 0
+    assert main(["run", str(plain), "--out", str(tmp_path / "plain"), "--quiet"]) == 0
+    met, refused = (read_results(tmp_path / "cal" / p) for p in ("met", "refused"))
+    without = read_results(tmp_path / "plain")
+    union = 1.0 - met["evt_calibrated_n_pushes"] * calibration.upper_bound(0, 32)
+    np.testing.assert_allclose(met["predicted_containment"], union, atol=1e-9)
+    assert (met["calibration_refused"] == "").all() and met["evt_calibrated_contained"].all()
+    assert "cannot be met" in refused["calibration_refused"][0]
+    assert np.isnan(refused["predicted_containment"]).all()
+    for name, column in without.items():
+        if name not in ("trial",):
+            np.testing.assert_array_equal(met[name], column, err_msg=name)
+    assert not {k for k in without if "calibrat" in k or "predicted" in k}
+    report = (tmp_path / "cal" / "report.md").read_text()
+    assert report.count("## Held-out validation") == 2
+    assert "| convex polygonal | 0.8 | 6 | 0 | 0.8" in report
+    assert (
+        "| convex polygonal | 0.99 | 0 | 6 |" in report and "Refused by the calibration" in report
+    )
+    assert "Held-out" not in (tmp_path / "plain" / "report.md").read_text()
+
+
+def test_calibrated_translation_columns_and_report(tmp_path):
+    """One plan on the quasi-static engine, ranked by a zmtep_push-only calibration: the
+    predicted success per plan and push beside the observed one, and the report's section."""
+    from evtjax.study.store import read_results
+
+    _zmtep_calibration(tmp_path)
+    text = (
+        '# tiny\nname = "t"\nexperiment = "translation"\nobjects = ["rectangle"]\ntrials = 1\n'
+        '[physics]\nengine = "quasistatic"\n[planner]\nmax_stroke_mm = 200.0\n'
+        'calibration = "zmtep.json"\n[target]\ndirection_deg = 90.0\ndistance_mm = 60.0\n'
+    )
+    path = _study(tmp_path, text)
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    r = read_results(tmp_path / "run")
+    assert r["calibrated_planned"].all()
+    pushes = [r[f"predicted_success_{k}"] for k in range(1, r["calibrated_n_pushes"][0] + 1)]
+    union = max(0.0, 1.0 - sum(1.0 - p[0] for p in pushes))
+    assert r["predicted_success"][0] == pytest.approx(union)
+    rotation = np.fmax(
+        r["calibrated_relative_rotation_deg_1"], r["calibrated_relative_rotation_deg_2"]
+    )
+    assert r["calibrated_succeeded"][0] == (rotation[0] <= calibrated.PLAN_MAX_ROTATION_DEG)
+    assert "## Held-out validation" in (tmp_path / "run" / "report.md").read_text()
