@@ -58,15 +58,17 @@ class SolverConfig:
     impedance ratio; >= 10 stops creep under a sustained tangential load (probe notes).
     pusher_mass: kg. drive_kp: N/m on the target position; drive_kv: N s/m on the target
     velocity, chosen critically damped for the pusher mass (kv = 2 sqrt(kp m)).
-    contact_timeconst: s, the contacts' soft-constraint time constant (solref, damping ratio 1).
+    contact_timeconst: s, the finger contacts' soft-constraint time constant (solref, damping 1).
     MuJoCo's default 20 ms lets a 0.1 kg slider sink 0.4 mm into the finger; 4 ms keeps
     penetration near 0.1 mm and stays at >= 2 timesteps, MuJoCo's stability rule.
     ground_timeconst, ground_dampratio: the slider-ground contacts' solref. At 4 ms a sliding
     slider hops off its pads every other step (MuJoCo's convex contacts push a sliding contact
     apart at about mu x its slip speed): evt2_sliding's pushes stand on the ground in a median
-    76% of their steps. At 10 ms they did in 94%, but the slider then tipped onto its edge in
+    75% of their steps. At 10 ms they did in 94%, but the slider then tipped onto its edge in
     1.9% of those pushes (penetration over 2 mm: broken) against 0.04%, for the same agreement
     with the MVT (99.9% inside the cone), so the stiffer ground stays (issue 14).
+    Euler, not implicitfast: with implicitfast and 10 Newton iterations native MuJoCo let the
+    slider bounce (penetration 4-10 mm) in this scene; Euler matched 100 iterations.
     """
 
     timestep: float = 2e-3
