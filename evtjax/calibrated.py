@@ -174,10 +174,9 @@ def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, al
         raise EvtjaxError(f"{spec.name}: no valid contact candidates to choose pushes from")
     delta = np.asarray(contacts.delta, float)[valid]
     edges = np.asarray(contacts.edge_id)[valid]
-    kinds = {("straight" if spec.edges[int(e)].straight else "curved") for e in edges}
-    x = {kind: [] for kind in kinds}
+    x = {}  # edge kind -> the deltas of its candidates
     for e, dl in zip(edges, delta, strict=True):
-        x["straight" if spec.edges[int(e)].straight else "curved"].append(dl)
+        x.setdefault("straight" if spec.edges[int(e)].straight else "curved", []).append(dl)
     options, first_error = [], None
     for variant in REGION_RULES:
         for scale in BAND_LADDER:
