@@ -226,12 +226,19 @@ def _brute_force(b: Band, points: np.ndarray, n_base=64, n_dir=721):
     bases = np.concatenate(
         [np.zeros((1, 2)), float(b.d_e) * np.stack([np.cos(phi), np.sin(phi)], 1)]
     ) + np.asarray(b.contact)
-    rel = bases[None, :, None, :] - points[:, None, None, :]  # (P, K, D, 2)
-    m = rel[..., 0] * dirs[None, None, :, 1] - rel[..., 1] * dirs[None, None, :, 0]
-    m_max, m_min = m.max(axis=(1, 2)), m.min(axis=(1, 2))
+    # The moments of every (base, direction) line about every point, (P, K, D), reduced to their
+    # largest and smallest one base at a time: the same products as the whole (P, K, D) table
+    # (so the same maxima, bit for bit) without its 0.8 GB of temporaries.
+    m_max = np.full((len(points), n_dir), -np.inf)
+    m_min = np.full((len(points), n_dir), np.inf)
+    for base in bases:
+        rel = base - points  # (P, 2)
+        m = rel[:, 0:1] * dirs[None, :, 1] - rel[:, 1:2] * dirs[None, :, 0]  # (P, D)
+        np.maximum(m_max, m, out=m_max)
+        np.minimum(m_min, m, out=m_min)
+    m_max, m_min = m_max.max(axis=1), m_min.min(axis=1)
     # On a line: a sign change of the moment between neighbouring directions, or a zero.
-    signs = np.sign(m)
-    on = (signs.min(axis=(1, 2)) <= 0) & (signs.max(axis=(1, 2)) >= 0)
+    on = (m_min <= 0) & (m_max >= 0)
     reach = np.linalg.norm(points - np.asarray(b.contact), axis=1) + float(b.d_e)
     error = reach * (span / (n_dir - 1)) + float(b.d_e) * (1 - math.cos(math.pi / n_base))
     return m_max > 0, m_min < 0, on, error
