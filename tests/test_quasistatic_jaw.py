@@ -137,18 +137,25 @@ STUDY = """
 name = "qs_tiny"
 experiment = "{experiment}"
 objects = ["rectangle", "l-shape"]
-trials = 8
-chunk_size = 8
+trials = {trials}
+chunk_size = {trials}
 [physics]
 engine = "quasistatic"
 limit_surface = "{surface}"
-"""
+{extra}"""
+# The single pushes in one chunk of 200 pushes of 20 mm per object: the batch and push length of
+# tests/test_quasistatic.py's random rollouts on the same two objects (pads, exact surface), so
+# in a run of the whole suite these rollouts are compiled there already.
+SINGLE_PUSH = dict(trials=200, extra="distance_mm = 20.0\n")
 
 
 def test_studies_run_on_the_quasistatic_engine(tmp_path):
-    for experiment, surface in (("single_push", "exact"), ("friction_condition", "ellipsoid")):
+    for experiment, surface, fields in (
+        ("single_push", "exact", SINGLE_PUSH),
+        ("friction_condition", "ellipsoid", dict(trials=8, extra="")),
+    ):
         path = tmp_path / f"{experiment}.toml"
-        path.write_text(STUDY.format(experiment=experiment, surface=surface))
+        path.write_text(STUDY.format(experiment=experiment, surface=surface, **fields))
         out = tmp_path / experiment
         assert main(["run", str(path), "--out", str(out), "--quiet"]) in (0, None)
         assert (out / "report.md").exists()

@@ -123,6 +123,20 @@ def test_discriminating_pushes_are_what_issue_14_asks_for():
     assert all(polygon.contains(Point(c)) for c in d.com)
 
 
+# The batch and push length of tests/test_quasistatic.py's random rollouts, whose L on the pads is
+# this test's scene: in a run of the whole suite its quasi-static rollout is compiled there.
+QS_BATCH = 200
+QS_DISTANCE = 20e-3  # m
+
+
+def _discriminating_run(spec, scene, d, batch, engine):
+    """The pushes d (the first `batch`, the last one repeated beyond them) on an engine."""
+    idx = np.minimum(np.arange(batch), len(d.com) - 1)
+    params = make_params(spec, batch, com=d.com[idx], mu_p=d.mu_p[idx])
+    pushes = finger_pushes(d.contact[idx], d.direction[idx], distance=QS_DISTANCE)
+    return push(scene, params, pushes, engine=engine)
+
+
 # The L and the hexagon: with the finger fixed in height MuJoCo turned the other way on 3 of
 # the L's 5 decisive pushes in these 8 and on 2 of the hexagon's 7 (the rectangle: 1 of 4).
 @pytest.mark.parametrize("name", ["l-shape", "hexagon"])
@@ -132,11 +146,12 @@ def test_discriminating_pushes_turn_as_the_quasistatic_engine_says(name):
     the way the quasi-static engine does wherever that one turns decisively."""
     spec = get_object(name)
     d = discriminating_pushes(spec, 8, jax.random.PRNGKey(100))
-    params = make_params(spec, 8, com=d.com, mu_p=d.mu_p)
-    pushes = finger_pushes(d.contact, d.direction, distance=0.02)
     scene = build_scene(spec)
-    qs = np.degrees(np.asarray(push(scene, params, pushes, engine="quasistatic").dtheta))
-    native = np.degrees(np.asarray(push(scene, params, pushes, engine="mujoco").dtheta))
+    native = np.degrees(np.asarray(_discriminating_run(spec, scene, d, 8, "mujoco").dtheta))
+    # The quasi-static engine runs the 8 pushes padded to QS_BATCH (the last repeated; a trial's
+    # outcome does not depend on the others in its batch, test_quasistatic.py checks it).
+    qs = np.degrees(np.asarray(_discriminating_run(spec, scene, d, QS_BATCH, "quasistatic").dtheta))
+    qs = qs[:8]
     decisive = np.abs(qs) >= DECISIVE_DEG
     assert decisive.sum() >= 4
     np.testing.assert_array_equal(np.sign(native[decisive]), np.sign(qs[decisive]))
