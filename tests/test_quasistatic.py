@@ -73,9 +73,9 @@ DISC_RADIUS = 50e-3  # m
 DISC_SPACING = 2.5e-3  # m, 1249 supports
 RECT_HALF = (40e-3, 25e-3)  # m
 RECT_SPACING = 2e-3  # m, 1000 supports
-# Unit twists [v, omega L] (L: the supports' radius about their mean). Measured: sticking 0.015
-# (disc) and 0.040 (rectangle) deg; sliding 0.048 and 0.84 deg, the latter from the cold start's
-# two Newton iterations (0.02 deg with newton_iterations=10).
+# Unit twists [v, omega L] (L: the supports' radius about their mean). Measured (the supports
+# padded to 1280 and 1024 rows without load, as `first_twist` pads them): sticking 0.017 (disc)
+# and 0.002 (rectangle) deg; sliding 0.039 and 0.037 deg (unpadded: 0.013, 0.019; 0.023, 0.037).
 TWIST_TOL_DEG = 1.0
 STICK_MARGIN = 0.02  # mu = tan(beta) (1 +- this) must stick / slide
 MIN_TAN_BETA = 0.05  # cases with a smaller sticking force angle are left out of the flip test

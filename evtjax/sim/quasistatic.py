@@ -69,15 +69,25 @@ def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
 _LOAD_TOL = 1e-6  # |A w - b| (the CoM / the points' size, and the load sum) to stop at
 
 
-def support_loads(points: jax.Array, com: jax.Array, iterations: int = 100) -> jax.Array:
+def support_loads(
+    points: jax.Array, com: jax.Array, iterations: int = 100, valid: jax.Array | None = None
+) -> jax.Array:
     """(S,) load fractions w >= 0 with sum w = 1 and sum w p = com, of least norm: the dual
     (w = max(0, A^T y) for the three balance equations A w = b) solved by semismooth Newton with
     a four-candidate step search. points: (S, 2) m; com: (2,) m. Equal loads when the CoM is
     the points' mean. When the CoM is outside the points' hull no loads exist; `load_residual`
-    then stays large."""
-    mean = jnp.mean(points, axis=0)
-    scale = jnp.max(jnp.linalg.norm(points - mean, axis=1))
+    then stays large. valid: (S,) bool, the rows of points that are supports (None: all); the
+    others get no load and no part in the balance (padding, so that support sets of several
+    sizes share one shape)."""
+    if valid is None:
+        mean = jnp.mean(points, axis=0)
+        scale = jnp.max(jnp.linalg.norm(points - mean, axis=1))
+    else:
+        mean = jnp.sum(jnp.where(valid[:, None], points, 0.0), axis=0) / jnp.sum(valid)
+        scale = jnp.max(jnp.where(valid, jnp.linalg.norm(points - mean, axis=1), 0.0))
     a = jnp.concatenate([jnp.ones((1, points.shape[0])), ((points - mean) / scale).T])
+    if valid is not None:
+        a = jnp.where(valid[None], a, 0.0)
     b = jnp.concatenate([jnp.ones(1), (com - mean) / scale])
     # Levenberg damping that vanishes with the residual: with fewer than three supports
     # active the Jacobian is singular, and near the solution the step must be Newton's.
@@ -531,8 +541,8 @@ def _close(overlap, closing, limit):
 # Rollouts
 
 
-def _slider(points, com, size, qs: QuasistaticConfig) -> tuple[Slider, jax.Array]:
-    loads = support_loads(points, com)
+def _slider(points, com, size, qs: QuasistaticConfig, valid=None) -> tuple[Slider, jax.Array]:
+    loads = support_loads(points, com, valid=valid)
     r = (points - com) / size
     m_max = loads @ jnp.linalg.norm(r, axis=1)
     slider = Slider(r, loads, m_max**2, qs.limit_surface, qs.smoothing)
@@ -720,14 +730,15 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, step):
     return pose_new, warm_new, first
 
 
-def contact_twist(points, com, contact, normal, direction, mu_p, *, size, qs):
+def contact_twist(points, valid, size, com, contact, normal, direction, mu_p, *, qs):
     """The slider's body twist (B, 3) [v of O's origin in O, omega] per unit finger travel and
     whether the contact sticks (B,), for a finger touching at contact (B, 2) m with inward normal
     (B, 2) and moving along direction (B, 2), from a cold start: the first step of a push.
-    points: (S, 2) m supports; com: (B, 2) m; mu_p: (B,)."""
+    points: (S, 2) m supports, valid (S,) bool the rows that are supports (`support_loads`);
+    size: () m, the supports' size; com: (B, 2) m; mu_p: (B,)."""
 
     def one(com, c, n, u, mu):
-        slider, _ = _slider(points, com, size, qs)
+        slider, _ = _slider(points, com, size, qs, valid)
         warm = _cold(jnp.zeros((), jnp.int32))
         xi, _, sticks = finger_twist(slider, (c - com) / size, n, u, mu, warm, qs.cold_iterations)
         return _to_body(xi, com, size), sticks
@@ -741,13 +752,20 @@ def first_twist(scene, com, contact, normal, direction, mu_p, qs: QuasistaticCon
     return _twist_on(points, com, contact, normal, direction, mu_p, qs)
 
 
+# `_twist_on` pads the supports to a multiple of this (rows without load) and passes their size
+# as data, so that one compile serves every object with up to this many supports.
+_TWIST_SUPPORTS = 64
+
+
 def _twist_on(points, com, contact, normal, direction, mu_p, qs):
-    size = float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
-    args = tuple(jnp.asarray(x, jnp.float32) for x in (points, com, contact, normal, direction))
-    args = (*args, jnp.asarray(mu_p, jnp.float32))
-    xi, sticks = compiled_call(
-        _EXECUTABLES, "quasistatic_twist", contact_twist, dict(size=size, qs=qs), args
-    )
+    size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
+    rows = _TWIST_SUPPORTS * -(-len(points) // _TWIST_SUPPORTS)
+    padded = points[np.minimum(np.arange(rows), len(points) - 1)]
+    valid = jnp.asarray(np.arange(rows) < len(points))
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    trials = (f32(x) for x in (com, contact, normal, direction, mu_p))
+    args = (f32(padded), valid, f32(size), *trials)
+    xi, sticks = compiled_call(_EXECUTABLES, "quasistatic_twist", contact_twist, dict(qs=qs), args)
     return np.asarray(xi), np.asarray(sticks)
 
 
