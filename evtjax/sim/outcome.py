@@ -17,8 +17,8 @@ from evtjax.sim.scene import Scene
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["vertices", "starts", "support", "samples"],
-    meta_fields=["perimeter", "support_radius"],
+    data_fields=["vertices", "starts", "support", "support_radius", "samples"],
+    meta_fields=["perimeter"],
 )
 @dataclasses.dataclass(frozen=True)
 class OutlineGeometry:
@@ -28,8 +28,13 @@ class OutlineGeometry:
     starts: jax.Array  # (V,) m arc length at each vertex
     perimeter: float
     support: jax.Array  # (S, 3) m points in the slider frame whose height is the ground gap
-    support_radius: float
+    support_radius: jax.Array  # () m
     samples: jax.Array  # (K, 2) m points along the outline (geometry.Outline.samples)
+
+
+# The support rows are padded (the last one repeated: the lowest support is the same) to a
+# multiple of this, so that a scene's pads and its corners share one compiled reduction.
+SUPPORT_ROWS = 32
 
 
 def outline_geometry(scene: Scene) -> OutlineGeometry:
@@ -40,12 +45,14 @@ def outline_geometry(scene: Scene) -> OutlineGeometry:
     else:
         r = 0.0
         support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
+    rows = SUPPORT_ROWS * -(-len(support) // SUPPORT_ROWS)
+    support = support[np.minimum(np.arange(rows), len(support) - 1)]
     return OutlineGeometry(
         jnp.asarray(scene.outline, jnp.float32),
         jnp.asarray(b.starts, jnp.float32),
         b.perimeter,
         jnp.asarray(support, jnp.float32),
-        r,
+        jnp.asarray(r, jnp.float32),
         jnp.asarray(b.samples(), jnp.float32),
     )
 
