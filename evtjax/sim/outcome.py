@@ -32,6 +32,10 @@ class OutlineGeometry:
     samples: jax.Array  # (K, 2) m points along the outline (geometry.Outline.samples)
 
 
+# Trials reduced together (lax.map's batch size). sim.push pads a batch to a multiple of it, so
+# that batch sizes share one compiled reduction and no remainder group is compiled apart.
+GROUP = 16
+
 # The support rows are padded (the last one repeated: the lowest support is the same) to a
 # multiple of this, so that a scene's pads and its corners share one compiled reduction.
 SUPPORT_ROWS = 32
@@ -196,7 +200,7 @@ def reduce_finger(
         )
 
     args = (qpos, loads, start, direction, cmd_travel, moving, weight)
-    return jax.lax.map(one, args, batch_size=16)
+    return jax.lax.map(one, args, batch_size=GROUP)
 
 
 def reduce_jaw(
@@ -238,4 +242,4 @@ def reduce_jaw(
             at_rest=_rest(pos, yaw_u, dt, th),
         )
 
-    return jax.lax.map(one, (qpos, pose0, start, direction, offsets), batch_size=16)
+    return jax.lax.map(one, (qpos, pose0, start, direction, offsets), batch_size=GROUP)

@@ -28,7 +28,7 @@ import numpy as np
 from evtjax import geometry
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
-from evtjax.sim import engines, quasistatic
+from evtjax.sim import engines, outcome, quasistatic
 from evtjax.sim.compiled import compiled_call
 from evtjax.sim.config import MU_G, MU_P, PushConfig
 from evtjax.sim.engines import default_engine, simulate, trial_models
@@ -322,16 +322,8 @@ def push(
     cmd_travel, _, _ = motion.profile(np.broadcast_to(t, (batch, steps)))
     moving = t[None, :] < motion.stop_time[:, None]
     gravity = float(np.linalg.norm(scene.model.opt.gravity))
-    args = (
-        jnp.asarray(qpos, jnp.float32),
-        jnp.asarray(loads, jnp.float32),
-        jnp.asarray(motion.start, jnp.float32),
-        jnp.asarray(motion.direction, jnp.float32),
-        jnp.asarray(cmd_travel, jnp.float32),
-        jnp.asarray(moving),
-        jnp.asarray(host["mass"] * gravity, jnp.float32),
-        outline_geometry(scene),
-    )
+    trials = (qpos, loads, motion.start, motion.direction, cmd_travel, moving)
+    trials = (*trials, host["mass"] * gravity)
     static = dict(
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
@@ -339,8 +331,26 @@ def push(
         dt=dt,
         th=config.thresholds,
     )
-    reduced = compiled_call(_REDUCERS, "reduce_finger", reduce_finger, static, args)
+    reduced = _reduce("reduce_finger", reduce_finger, static, trials, outline_geometry(scene))
     return PushOutcome(**actual, **reduced)
+
+
+def _reduce(name, fn, static, trials, geom) -> dict:
+    """fn(*trials, geom, **static): an outcome reduction of the trials' arrays (B, ...) (numpy;
+    float32 on the device but for bool arrays), compiled once per signature, the batch padded to
+    a multiple of outcome.GROUP by repeating its last trial (each trial is reduced on its own)."""
+    batch = len(trials[0])
+    padded = outcome.GROUP * -(-batch // outcome.GROUP)
+    idx = np.minimum(np.arange(padded), batch - 1)
+
+    def device(x):
+        x = np.asarray(x) if padded == batch else np.asarray(x)[idx]
+        return jnp.asarray(x) if x.dtype == bool else jnp.asarray(x, jnp.float32)
+
+    out = compiled_call(_REDUCERS, name, fn, static, (*(device(x) for x in trials), geom))
+    if padded == batch:
+        return out
+    return {k: jnp.asarray(np.asarray(v)[:batch]) for k, v in out.items()}
 
 
 def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
@@ -453,14 +463,6 @@ def push_jaw(
         return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))
     qpos, _, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
-    args = (
-        jnp.asarray(qpos, jnp.float32),
-        jnp.asarray(pose0, jnp.float32),
-        jnp.asarray(start, jnp.float32),
-        jnp.asarray(direction, jnp.float32),
-        jnp.asarray(finger_offsets, jnp.float32),
-        outline_geometry(scene),
-    )
     static = dict(
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
@@ -469,5 +471,5 @@ def push_jaw(
         dt=scene.config.solver.timestep,
         th=config.thresholds,
     )
-    reduced = compiled_call(_REDUCERS, "reduce_jaw", reduce_jaw, static, args)
-    return JawOutcome(**reduced)
+    trials = (qpos, pose0, start, direction, finger_offsets)
+    return JawOutcome(**_reduce("reduce_jaw", reduce_jaw, static, trials, outline_geometry(scene)))
