@@ -561,12 +561,13 @@ _GROUP = 64
 
 
 def finger_rollout(
-    points, com, mu_p, start, direction, travel, segment, outline, *, size, radius, n_steps, qs, th
+    points, com, mu_p, start, direction, travel, segment, outline, steps, *, size, radius, qs, th
 ):
     """Outcomes of B single-finger pushes (the fields of types.PushOutcome the physics decides),
     the slider starting at the canonical pose. points: (S, 2) m supports; com: (B, 2) m;
     mu_p: (B,); start: (B, 2) m finger centre at t = 0; direction: (B, 2) unit; travel: (B,) m;
-    segment: (B,) int32, the outline segment of the contact (where the search starts).
+    segment: (B,) int32, the outline segment of the contact (where the search starts);
+    steps: `_step_data`, the step and the step count (data, so that neither compiles anew).
 
     Groups of _GROUP trials run one after another (lax.map); within a group the steps run over
     all its trials (scan outside, vmap inside), so that the two-wall solve, which a finger in a
@@ -582,7 +583,7 @@ def finger_rollout(
         for x in (com, mu_p, start, direction, travel, segment)
     ]
     run = functools.partial(
-        _finger_group, points, outline, size=size, radius=radius, n_steps=n_steps, qs=qs, th=th
+        _finger_group, points, outline, steps, size=size, radius=radius, qs=qs, th=th
     )
     out = jax.lax.map(lambda g: run(*g), tuple(grouped))
     return {k: v.reshape(padded, *v.shape[2:])[:batch] for k, v in out.items()}
@@ -636,9 +637,10 @@ def _group_twists(one, two, args, second, matters):
 
 
 def _finger_group(
-    points, outline, com, mu_p, start, direction, travel, segment, *, size, radius, n_steps, qs, th
+    points, outline, steps, com, mu_p, start, direction, travel, segment, *, size, radius, qs, th
 ):
     """`finger_rollout` for one group of trials (the same arguments, batched)."""
+    step = steps["length"]
     batch = com.shape[0]
     sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs))(com)
     geometry_at = jax.vmap(
@@ -660,21 +662,22 @@ def _finger_group(
         # A trial's twist moves it only where its finger overlaps within this step; the others
         # keep their warm state and get a zero twist, so a group with none of those (the
         # approach, after contact loss) skips the solves.
-        matters = overlap[:, 0] > -qs.step
+        matters = overlap[:, 0] > -step
 
         xi, closing, solved = _group_twists(
             one, two, (sliders, c, n, v_p, mu_p, solved), second, matters
         )
         return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
 
-    def step(carry, k):
+    def advance(carry, k):
         pose, warm, st = carry
-        s0 = jnp.minimum(k * qs.step, travel)
-        s = jnp.minimum((k + 1) * qs.step, travel)
-        moving = (k + 1) * qs.step <= travel + 0.5 * qs.step
+        s0 = jnp.minimum(k * step, travel)
+        s = jnp.minimum((k + 1) * step, travel)
+        moving = (k + 1) * step <= travel + 0.5 * step
         half = 0.5 * (s - s0)
         fingers = (start + s0[:, None] * direction, start + (s0 + half)[:, None] * direction)
-        pose_new, warm2, first = _midpoint(stage, move, close, pose, warm, fingers, half, qs.step)
+        limits = (steps["limit"], 2 * step)
+        pose_new, warm2, first = _midpoint(stage, move, close, pose, warm, fingers, half, limits)
         keep = first["overlap"] > 0  # solutions carry over only while in contact
         warm = dict(
             t=jnp.where(keep, warm2["t"], jnp.nan),
@@ -687,12 +690,12 @@ def _finger_group(
     warm0 = jax.vmap(_cold)(segment)
     st0 = jax.vmap(lambda _: _untouched())(jnp.arange(batch))
     carry0 = (jnp.zeros((batch, 3)), warm0, st0)
-    (pose, _, st), _ = jax.lax.scan(step, carry0, jnp.arange(n_steps))
+    pose, _, st = jax.lax.fori_loop(0, steps["count"], lambda k, c: advance(c, k)[0], carry0)
     outcome = functools.partial(_finger_outcome, size=size, perimeter=outline.perimeter, th=th)
     return jax.vmap(outcome)(pose, st, residual)
 
 
-def _midpoint(stage, move, close, pose, warm, fingers, half, step):
+def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
     """One step of the midpoint rule for a group: the slider's pose (G, 3) after the finger
     moves over 2 `half` (G,) from fingers[0] (G, 2) through fingers[1], the warm state and the first
     stage's overlap and contact record. First an Euler half step: the contact where the finger
@@ -700,7 +703,8 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, step):
     along the edge), closed along its twist by the overlap half a step further. Then the twist
     at that half-way state moves the slider from `pose` over the whole step. A residual overlap
     is closed by the next step's first stage, so penetration never accumulates. The two stages
-    run as one scan body, so their solves are compiled once."""
+    run as one scan body, so their solves are compiled once. limits: how far the second and the
+    first stage may move the slider (3 and 2 steps)."""
     finger, mid = fingers
 
     def half_step(carry, second):
@@ -715,7 +719,7 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, step):
             pick, first, dict(reach=reach, overlap=overlap[:, 0], record=record)
         )
         target = pick(first["reach"], overlap)
-        moved = move(pose, xi, close(target, closing, pick(3 * step, 2 * step)))
+        moved = move(pose, xi, close(target, closing, pick(*limits)))
         return (moved, warm_new, first), None
 
     zero = jnp.zeros_like(half)
@@ -853,11 +857,24 @@ def run_finger(
 ) -> dict:
     """Host entry: B single-finger pushes on the quasi-static engine: the trials' com and mu_p
     from host (numpy, as sim.push checks them), the finger's start (B, 2) m, direction (B, 2)
-    and travel (B,) m in O. Compiled once per scene geometry, batch size, step count and
-    configuration. Returns the PushOutcome fields the physics decides."""
+    and travel (B,) m in O. Compiled once per scene geometry, batch size and configuration
+    (the step and the push length are data). Returns the PushOutcome fields the physics
+    decides."""
     segment = geometry.nearest_segment(scene.outline, start)[0]
     trials = (host["com"], host["mu_p"], start, direction, travel)
-    return _run("quasistatic_finger", finger_rollout, scene, config, trials, segment, {})
+    steps = _step_data(travel, config.quasistatic)
+    return _run("quasistatic_finger", finger_rollout, scene, config, trials, segment, {}, steps)
+
+
+def _step_data(travel: np.ndarray, qs: QuasistaticConfig) -> dict:
+    """The step of `finger_rollout` as data: its length (m), 3 steps (m, the second stage's cap,
+    rounded from float64 as a constant would be) and how many steps the longest travel (B,) m
+    takes."""
+    return dict(
+        length=jnp.asarray(qs.step, jnp.float32),
+        limit=jnp.asarray(3 * qs.step, jnp.float32),
+        count=jnp.asarray(_steps(travel, qs), jnp.int32),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1094,9 +1111,10 @@ def _steps(travel: np.ndarray, qs: QuasistaticConfig) -> int:
     return int(np.ceil(float(np.max(travel)) / qs.step)) + 1
 
 
-def _run(name, rollout, scene, config, trials, segments, extra) -> dict:
+def _run(name, rollout, scene, config, trials, segments, extra, steps=None) -> dict:
     """The device call of a rollout: the scene's supports, the trials' arrays (B, ...) (float32),
-    their search segments and the outline, compiled once per signature and static values."""
+    their search segments and the outline, compiled once per signature and static values. steps:
+    the step as data (`_step_data`, passed last), else the step and step count are static."""
     qs = config.quasistatic
     points = support_points(scene, qs.uniform_n)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
@@ -1109,11 +1127,16 @@ def _run(name, rollout, scene, config, trials, segments, extra) -> dict:
     static = dict(
         size=float(np.max(np.linalg.norm(points - points.mean(0), axis=1))),
         radius=scene.config.finger_radius,
-        n_steps=_steps(trials[-1], qs),
         qs=qs,
         th=config.thresholds,
         **extra,
     )
+    if steps is None:
+        static["n_steps"] = _steps(trials[-1], qs)
+    else:
+        args = (*args, steps)
+        # The step travels as data: configurations that differ in it alone share a compile.
+        static["qs"] = dataclasses.replace(qs, step=1.0)
     batched = range(1, len(trials) + 2)  # the trials and their segments
     return _on_all_devices(name, rollout, static, args, batched=batched)
 
