@@ -142,17 +142,17 @@ chunk_size = {trials}
 [physics]
 engine = "quasistatic"
 limit_surface = "{surface}"
-{extra}"""
-# The single pushes in one chunk of 200 pushes of 20 mm per object: the batch and push length of
-# tests/test_quasistatic.py's random rollouts on the same two objects (pads, exact surface), so
-# in a run of the whole suite these rollouts are compiled there already.
-SINGLE_PUSH = dict(trials=200, extra="distance_mm = 20.0\n")
+"""
+# The single pushes in one chunk of 200 per object: the batch of tests/test_quasistatic.py's
+# random rollouts on the same two objects (pads, exact surface), so in a run of the whole suite
+# these rollouts are compiled there already (the push length and step are data).
+SINGLE_PUSH = dict(trials=200)
 
 
 def test_studies_run_on_the_quasistatic_engine(tmp_path):
     for experiment, surface, fields in (
         ("single_push", "exact", SINGLE_PUSH),
-        ("friction_condition", "ellipsoid", dict(trials=8, extra="")),
+        ("friction_condition", "ellipsoid", dict(trials=8)),
     ):
         path = tmp_path / f"{experiment}.toml"
         path.write_text(STUDY.format(experiment=experiment, surface=surface, **fields))

@@ -123,17 +123,16 @@ def test_discriminating_pushes_are_what_issue_14_asks_for():
     assert all(polygon.contains(Point(c)) for c in d.com)
 
 
-# The batch and push length of tests/test_quasistatic.py's random rollouts, whose L on the pads is
-# this test's scene: in a run of the whole suite its quasi-static rollout is compiled there.
+# The batch of tests/test_quasistatic.py's random rollouts, whose L on the pads is this test's
+# scene: in a run of the whole suite its quasi-static rollout is compiled there.
 QS_BATCH = 200
-QS_DISTANCE = 20e-3  # m
 
 
 def _discriminating_run(spec, scene, d, batch, engine):
     """The pushes d (the first `batch`, the last one repeated beyond them) on an engine."""
     idx = np.minimum(np.arange(batch), len(d.com) - 1)
     params = make_params(spec, batch, com=d.com[idx], mu_p=d.mu_p[idx])
-    pushes = finger_pushes(d.contact[idx], d.direction[idx], distance=QS_DISTANCE)
+    pushes = finger_pushes(d.contact[idx], d.direction[idx], distance=0.02)
     return push(scene, params, pushes, engine=engine)
 
 
