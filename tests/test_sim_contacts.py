@@ -147,8 +147,9 @@ def test_discriminating_pushes_turn_as_the_quasistatic_engine_says(name):
     d = discriminating_pushes(spec, 8, jax.random.PRNGKey(100))
     scene = build_scene(spec)
     native = np.degrees(np.asarray(_discriminating_run(spec, scene, d, 8, "mujoco").dtheta))
-    # The quasi-static engine runs the 8 pushes padded to QS_BATCH (the last repeated; a trial's
-    # outcome does not depend on the others in its batch, test_quasistatic.py checks it).
+    # The quasi-static engine runs the 8 pushes padded to QS_BATCH (the last repeated): a trial's
+    # outcome does not depend on the others in its batch (test_quasistatic.py checks it), and
+    # the wider batch moves these dtheta by float32 round-off only (measured: 5e-6 rad at most).
     qs = np.degrees(np.asarray(_discriminating_run(spec, scene, d, QS_BATCH, "quasistatic").dtheta))
     qs = qs[:8]
     decisive = np.abs(qs) >= DECISIVE_DEG
