@@ -66,7 +66,9 @@ def _pushes(name, n, speed, seed=0):
 
 @pytest.mark.parametrize("pressure", ["pads", "corners"])
 def test_native_loads_are_the_solver_contact_forces(monkeypatch, pressure):
-    spec, params, pushes = _pushes("l-shape", 2, 0.1)
+    # 50 mm/s over 10 mm, as the L's other short pushes here and in test_sim_push.py: one
+    # compiled outcome reduction serves them all.
+    spec, params, pushes = _pushes("l-shape", 2, 0.05)
     scene = build_scene(spec, SceneConfig(pressure=pressure))
     seen = {}
     simulate = sim_push.simulate
