@@ -191,9 +191,7 @@ def test_native_same_parameters_same_outcome(native):
 def test_execution_errors_are_applied_and_reported():
     spec = get_object("rectangle")
     scene = build_scene(spec)
-    # 50 mm/s over 10 mm: the step count of the rectangle's other short pushes (one compiled
-    # outcome reduction for them all); the speed plays no part in what is checked here.
-    params = make_params(spec, 1, speed=0.05)
+    params = make_params(spec, 1, speed=0.1)
     pushes = finger_pushes(
         [[0.0, -0.04]],
         [0.0, 1.0],
