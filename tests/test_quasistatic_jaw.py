@@ -14,10 +14,11 @@ from evtjax.cli import main
 from evtjax.objects import get_object
 from evtjax.sim import quasistatic
 from evtjax.sim.compiled import TRACE_COUNTS
-from evtjax.sim.config import OutcomeThresholds, QuasistaticConfig
+from evtjax.sim.config import OutcomeThresholds, PushConfig, QuasistaticConfig
 from evtjax.sim.push import make_params, push_jaw
 from evtjax.sim.scene import SceneConfig, build_scene
 from evtjax.types import JawPush
+from evtjax.zmtep.planner import TranslateConfig
 
 # Random two-contact cases for the force-feasibility check, and the margin (relative to the LP's
 # slack) inside which the two answers may legitimately differ (float32 against float64).
@@ -94,6 +95,14 @@ def test_translation_mode_matches_an_independent_force_lp():
     assert disagree == 0
 
 
+# The pushes as tests/test_translate_defaults.py executes its 12 plans on this scene on the
+# quasi-static engine (execute_plans: the planner's approach as the gap, 40 mm, 50 frames), the
+# three cases here padded to that batch: in a run of the whole suite one compile serves both.
+JAW_BATCH = 12
+JAW_DISTANCE = 0.04  # m
+JAW_CONFIG = PushConfig(gap=TranslateConfig().approach)
+
+
 def test_jaw_push_translates_rotates_and_reports_like_mujoco():
     spec = get_object("rectangle")
     scene = build_scene(spec, SceneConfig(pusher="jaw"))
@@ -107,29 +116,30 @@ def test_jaw_push_translates_rotates_and_reports_like_mujoco():
             [[-0.02, y0], [0.02, y0]],
         ]
     )
-    B = len(contacts)
+    idx = np.minimum(np.arange(JAW_BATCH), len(contacts) - 1)  # the last case repeated
     pushes = JawPush(
-        contacts=jnp.asarray(contacts),
-        direction=jnp.array([[0.0, 1.0]] * B),
-        distance=jnp.full(B, 0.05),
-        asynchrony=jnp.array([0.0, 0.0, 3e-3]),
-        pose=jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.2, 0.5]]),
+        contacts=jnp.asarray(contacts[idx]),
+        direction=jnp.array([[0.0, 1.0]] * JAW_BATCH),
+        distance=jnp.full(JAW_BATCH, JAW_DISTANCE),
+        asynchrony=jnp.array([0.0, 0.0, 3e-3])[idx],
+        pose=jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.2, 0.5]])[idx],
     )
-    params = make_params(spec, B, com=[0.0, 0.0], mu_p=0.5)
+    params = make_params(spec, JAW_BATCH, com=[0.0, 0.0], mu_p=0.5)
     before = TRACE_COUNTS["quasistatic_jaw"]
-    out = push_jaw(scene, params, pushes, engine="quasistatic", n_frames=20)
-    push_jaw(scene, params, pushes, engine="quasistatic", n_frames=20)
+    out = push_jaw(scene, params, pushes, engine="quasistatic", config=JAW_CONFIG)
+    push_jaw(scene, params, pushes, engine="quasistatic", config=JAW_CONFIG)
     assert TRACE_COUNTS["quasistatic_jaw"] - before <= 1  # one trace for one shape
     dtheta = np.degrees(np.asarray(out.dtheta))
+    print("dtheta deg (symmetric, right of the CoM, asynchronous)", dtheta[:3])
     assert abs(dtheta[0]) < 1e-3
-    np.testing.assert_allclose(np.asarray(out.displacement[0]), [0.0, 0.05], atol=0.3e-3)
+    np.testing.assert_allclose(np.asarray(out.displacement[0]), [0.0, JAW_DISTANCE], atol=0.3e-3)
     assert dtheta[1] > 5.0
     # Finger 0 touches 3 mm before finger 1 and turns the slider clockwise until it does.
     travel = np.asarray(out.touch_travel[2])
     assert travel[1] - travel[0] >= 3e-3 - OutcomeThresholds().touch_tol - 0.5e-3
     assert dtheta[2] < 0
     assert not np.any(np.asarray(out.broken))
-    assert out.poses.shape == (B, 20, 3) and out.travel.shape == (B, 20)
+    assert out.poses.shape == (JAW_BATCH, 50, 3) and out.travel.shape == (JAW_BATCH, 50)
     np.testing.assert_allclose(np.asarray(out.poses[:, -1]), np.asarray(out.pose_end), atol=1e-6)
 
 
