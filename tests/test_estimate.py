@@ -96,7 +96,7 @@ def hull_grid(spec, step: float) -> np.ndarray:
 # The full check of issue 10 (5 mm grid, seeds 0-4) takes about ten minutes on the 2-core
 # machine; the suite runs a 10 mm grid with seed 0. EVTJAX_FULL_GRID=1 runs the full one.
 FULL_GRID = os.environ.get("EVTJAX_FULL_GRID") == "1"
-GRID_BATCH = 128  # the 10 mm grids hold 81-108 CoMs
+GRID_BATCH = 112  # the 10 mm grids hold 81-108 CoMs (a multiple of SCORE_GROUP, 8)
 
 
 @pytest.mark.parametrize("name", ["l-shape", "t-shape", "u-shape", "crescent", "c-ring"])
