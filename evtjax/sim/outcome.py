@@ -37,8 +37,10 @@ class OutlineGeometry:
 GROUP = 16
 
 # The support rows are padded (the last one repeated: the lowest support is the same) to a
-# multiple of this, so that a scene's pads and its corners share one compiled reduction.
-SUPPORT_ROWS = 32
+# multiple of this, so that a scene's pads and its corners share one compiled reduction (the
+# library's objects have at most 55 pads and 91 corners; the rows cost little beside the
+# outline's distance tables).
+SUPPORT_ROWS = 128
 
 
 def outline_geometry(scene: Scene) -> OutlineGeometry:
