@@ -32,9 +32,12 @@ class OutlineGeometry:
     samples: jax.Array  # (K, 2) m points along the outline (geometry.Outline.samples)
 
 
-# Trials reduced together (lax.map's batch size). sim.push pads a batch to a multiple of it, so
-# that batch sizes share one compiled reduction and no remainder group is compiled apart.
+# Trials reduced together (lax.map's batch size). sim.push pads a larger batch to a multiple of
+# it, so that no remainder group is compiled apart, and a smaller one to a multiple of
+# SMALL_GROUP, so that the sizes of small batches share compiled reductions (a padded trial
+# costs about 2 ms of reduction at 600 steps).
 GROUP = 16
+SMALL_GROUP = 4
 
 # The support rows are padded (the last one repeated: the lowest support is the same) to a
 # multiple of this, so that a scene's pads and its corners share one compiled reduction (the

@@ -338,9 +338,11 @@ def push(
 def _reduce(name, fn, static, trials, geom) -> dict:
     """fn(*trials, geom, **static): an outcome reduction of the trials' arrays (B, ...) (numpy;
     float32 on the device but for bool arrays), compiled once per signature, the batch padded to
-    a multiple of outcome.GROUP by repeating its last trial (each trial is reduced on its own)."""
+    a multiple of outcome.GROUP (of outcome.SMALL_GROUP up to GROUP trials) by repeating its
+    last trial (each trial is reduced on its own)."""
     batch = len(trials[0])
-    padded = outcome.GROUP * -(-batch // outcome.GROUP)
+    group = outcome.SMALL_GROUP if batch <= outcome.GROUP else outcome.GROUP
+    padded = group * -(-batch // group)
     idx = np.minimum(np.arange(padded), batch - 1)
 
     def device(x):
