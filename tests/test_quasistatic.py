@@ -74,9 +74,11 @@ DISC_SPACING = 2.5e-3  # m, 1249 supports
 RECT_HALF = (40e-3, 25e-3)  # m
 RECT_SPACING = 2e-3  # m, 1000 supports
 # Unit twists [v, omega L] (L: the supports' radius about their mean). Measured (the supports
-# padded to 1280 and 1024 rows without load, as `first_twist` pads them): sticking 0.017 (disc)
-# and 0.002 (rectangle) deg; sliding 0.039 and 0.037 deg (unpadded: 0.013, 0.019; 0.023, 0.037).
+# padded to DENSE_ROWS rows, the extra ones without load): sticking 0.017 (disc) and 0.014
+# (rectangle) deg; sliding 0.023 and 0.037 deg (unpadded: 0.013, 0.019; 0.023, 0.037).
 TWIST_TOL_DEG = 1.0
+DENSE_ROWS = 1280  # both grids' supports padded to this many
+DENSE_TRIALS = 110  # both grids' 5 blocks of cases (18 and 22 cases) padded to this many
 STICK_MARGIN = 0.02  # mu = tan(beta) (1 +- this) must stick / slide
 MIN_TAN_BETA = 0.05  # cases with a smaller sticking force angle are left out of the flip test
 MU_STICK = 10.0  # a cone wide enough for every sticking case here
@@ -440,16 +442,17 @@ def test_sticking_and_sliding_on_a_dense_grid(grid):
         tan_beta / 2,
         np.zeros(k),
     ]
-    xi, sticks = quasistatic._twist_on(  # one call, one compile
+    trials = [np.tile(x, (5, 1)) for x in (np.tile(com, (k, 1)), contact, normal, direction)]
+    # One call, and one compile for both grids: DENSE_TRIALS (the last case repeated) on
+    # DENSE_ROWS (supports without load beyond the grid's).
+    idx = np.minimum(np.arange(DENSE_TRIALS), 5 * k - 1)
+    xi, sticks = quasistatic._twist_on(
         points,
-        np.tile(com, (5 * k, 1)),
-        np.tile(contact, (5, 1)),
-        np.tile(normal, (5, 1)),
-        np.tile(direction, (5, 1)),
-        np.concatenate(mus),
+        *(x[idx] for x in (*trials, np.concatenate(mus))),
         QuasistaticConfig(),
+        rows=DENSE_ROWS,
     )
-    xi, sticks = _at_com(xi, com).reshape(5, k, 3), sticks.reshape(5, k)
+    xi, sticks = _at_com(xi[: 5 * k], com).reshape(5, k, 3), sticks[: 5 * k].reshape(5, k)
     assert np.all(sticks[0]) and np.all(tan_beta * 1.5 < MU_STICK)
     stick_error = [_twist_angle_deg(a, b, size) for a, b in zip(xi[0], stick, strict=True)]
     flip = tan_beta >= MIN_TAN_BETA

@@ -761,9 +761,11 @@ def first_twist(scene, com, contact, normal, direction, mu_p, qs: QuasistaticCon
 _TWIST_SUPPORTS = 64
 
 
-def _twist_on(points, com, contact, normal, direction, mu_p, qs):
+def _twist_on(points, com, contact, normal, direction, mu_p, qs, rows=None):
+    """`first_twist` on supports points (S, 2) m, padded to `rows` (default: the next multiple
+    of _TWIST_SUPPORTS)."""
     size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
-    rows = _TWIST_SUPPORTS * -(-len(points) // _TWIST_SUPPORTS)
+    rows = rows or _TWIST_SUPPORTS * -(-len(points) // _TWIST_SUPPORTS)
     padded = points[np.minimum(np.arange(rows), len(points) - 1)]
     valid = jnp.asarray(np.arange(rows) < len(points))
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
