@@ -269,14 +269,21 @@ def test_wheel_installs_and_runs_from_elsewhere(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(target)}
 
     def evtjax(*argv):
-        return subprocess.run(
+        return subprocess.Popen(
             [sys.executable, "-m", "evtjax.cli", *argv],
             cwd=work,
             env=env,
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
             text=True,
-            timeout=240,
         )
+
+    def finish(proc):
+        try:
+            out, err = proc.communicate(timeout=240)
+        finally:
+            proc.kill()
+        return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
     where = subprocess.run(
         [sys.executable, "-c", "import evtjax; print(evtjax.__file__)"],
@@ -287,10 +294,13 @@ def test_wheel_installs_and_runs_from_elsewhere(tmp_path):
         check=True,
     )
     assert where.stdout.strip().startswith(str(target)), where.stdout
-    listed = evtjax("objects", "--json")
+    # The two commands do not depend on each other: they run side by side (each spends most of
+    # its time importing and compiling, on one core).
+    (work / "tiny.toml").write_text(TINY_STUDY)
+    listing = evtjax("objects", "--json")
+    running = evtjax("run", "tiny.toml", "--out", "out", "--quiet")
+    listed, ran = finish(listing), finish(running)
     assert listed.returncode == 0, listed.stderr
     assert '"rectangle"' in listed.stdout and '"mit-hex"' in listed.stdout
-    (work / "tiny.toml").write_text(TINY_STUDY)
-    ran = evtjax("run", "tiny.toml", "--out", "out", "--quiet")
     assert ran.returncode == 0, ran.stderr
     assert (work / "out" / "results.parquet").is_file() and (work / "out" / "report.md").is_file()
