@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from evtjax import region as region_ops  # noqa: E402
 from evtjax.calibrated import PLAN_MAX_ROTATION_DEG  # noqa: E402
 from evtjax.experiments.com_estimation import CALIBRATED, LOSS_CAUSES  # noqa: E402
-from evtjax.experiments.single_push import FAILURE_CAUSES  # noqa: E402
+from evtjax.experiments.single_push import FAILURE_CAUSES, UNEXPLAINED_CAUSES  # noqa: E402
 from evtjax.objects import ObjectSpec, load_library  # noqa: E402
 from evtjax.stats import Rate, mean_std, rate  # noqa: E402
 from evtjax.study.store import (  # noqa: E402
@@ -247,28 +247,44 @@ def single_push_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     ]
 
 
+# The failure kinds single_push assigns causes to, with their column headers.
+_FAILURE_KINDS = {
+    "band": "band (+C_n) cuts",
+    "evt1": "EVT 1 (C_p) cuts",
+    "evt2": "EVT 2: sense changed",
+}
+
+
 def _why_it_failed_lines(r: dict, listed: int = 20) -> list[str]:
-    """Why each cut happened (single_push.failure_causes), per variant: the cause's share of the
-    cuts, and up to `listed` unexplained cuts, each with the `evtjax push` command that reruns
-    it."""
-    if "cause_band" not in r:
+    """Why each failure happened (single_push.failure_causes), per kind: the cause's share of
+    the failures, and up to `listed` unexplained ones (no assumption broken, and the quasi-static
+    rerun failed too or the departure has no name), each with the `evtjax push` command that
+    reruns it."""
+    kinds = [k for k in _FAILURE_KINDS if f"cause_{k}" in r]
+    if not kinds:
         return []
-    rows = []
-    for cause in FAILURE_CAUSES:
-        cells = [cause]
-        for variant in ("band", "evt1"):
-            c = r[f"cause_{variant}"]
-            cells.append(rate_cell(c[c != ""] == cause))
-        rows.append(cells)
-    lines = ["## Why it failed (each cut of the true CoM, by cause)", ""]
-    if not ((r["cause_band"] != "") | (r["cause_evt1"] != "")).any():
-        return lines + ["No update cut the true CoM away.", ""]
-    lines += markdown_table(["cause", "band (+C_n) cuts", "EVT 1 (C_p) cuts"], rows)
+    failed = {k: r[f"cause_{k}"][r[f"cause_{k}"] != ""] for k in kinds}
+    lines = [
+        "## Why it failed (each failure, by cause)",
+        "",
+        "Assumptions first, in this order; `physics_*`: the same push on the quasi-static engine "
+        "did not fail, and the MuJoCo rollout shows the departure (slip, the finger's or the "
+        "ground's contact unloaded); `physics_unnamed` and `unexplained` count as unexplained.",
+        "",
+    ]
+    if not any(f.size for f in failed.values()):
+        return lines + ["Nothing failed.", ""]
+    rows = [
+        [cause, *[rate_cell(failed[k] == cause) for k in kinds]]
+        for cause in FAILURE_CAUSES
+        if any((failed[k] == cause).any() for k in kinds) or cause == "unexplained"
+    ]
+    lines += markdown_table(["cause", *[_FAILURE_KINDS[k] for k in kinds]], rows)
     unexplained = np.flatnonzero(
-        (r["cause_band"] == "unexplained") | (r["cause_evt1"] == "unexplained")
+        np.any([np.isin(r[f"cause_{k}"], UNEXPLAINED_CAUSES) for k in kinds], axis=0)
     )
     if unexplained.size:
-        lines += ["", f"Unexplained cuts ({unexplained.size}; up to {listed} listed):", ""]
+        lines += ["", f"Unexplained failures ({unexplained.size}; up to {listed} listed):", ""]
         lines += [f"- `{_push_command(r, i)}`" for i in unexplained[:listed]]
     return lines + [""]
 
@@ -305,7 +321,8 @@ def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray)
     lines += [
         "An observed translation (|dtheta| <= theta_PT) is undecided and cuts nothing, so it "
         "never counts as a cut. C_p is sound for alpha >= delta − theta_e; EVT 1 as the paper "
-        "states it needs alpha > delta + theta_e.",
+        "states it needs alpha > delta + theta_e (both plus |phi| for a push commanded phi off "
+        "the estimated normal).",
         "",
     ]
     rows = []
@@ -380,26 +397,28 @@ def _failure_against_delta_minus_alpha(
 
 def _sense_against_mvt_lines(r: dict) -> list[str]:
     """How often the observed sense agrees with the MVT's vote on the true quantities, pushes
-    inside and outside the friction cone."""
-    agree = r["sense"] == r["mvt_sense"]
+    inside and outside the friction cone, and how often the same pushes' senses on the
+    quasi-static engine do (single_push reruns a MuJoCo study's pushes there)."""
     decided = r["sense"] != 0
     inside = r["push_inside_cone"].astype(bool)
+    rerun = "qs_sense" in r and r["physics_engine"][0] in ("mujoco", "mjx")
+    rows = []
+    for label, where in (("inside", inside), ("outside", ~inside)):
+        m = decided & where
+        row = [
+            f"{label} the friction cone",
+            int(m.sum()),
+            rate_cell(r["sense"][m] == r["mvt_sense"][m]),
+        ]
+        if rerun:
+            qs = m & (r["qs_sense"] != 0)
+            row.append(rate_cell(r["qs_sense"][qs] == r["mvt_sense"][qs]))
+        rows.append(row)
+    header = ["push direction", "decided pushes", "agree with the MVT"]
+    if rerun:
+        header.append("quasi-static rerun agrees with the MVT")
     lines = ["## Observed sense against the MVT's prediction (true friction, normal, contact)", ""]
-    return lines + markdown_table(
-        ["push direction", "decided pushes", "agree with the MVT"],
-        [
-            [
-                "inside the friction cone",
-                int((decided & inside).sum()),
-                rate_cell(agree[decided & inside]),
-            ],
-            [
-                "outside the friction cone",
-                int((decided & ~inside).sum()),
-                rate_cell(agree[decided & ~inside]),
-            ],
-        ],
-    )
+    return lines + markdown_table(header, rows)
 
 
 def evt2_lines(r: dict) -> list[str]:

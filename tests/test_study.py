@@ -628,50 +628,88 @@ def test_sigkill_mid_run_releases_the_lock_and_the_next_run_repairs(fault_study,
     assert results_bytes(out) == results_bytes(clean)
 
 
-def test_every_failure_gets_its_cause_and_unexplained_ones_a_command():
-    """single_push.failure_causes on constructed trials, one per cause (checked in order: a
-    tipped push also touching two walls counts as broken), and the report's list of unexplained
-    cuts: each line a command that `evtjax push` parses."""
-    import shlex
-
-    from evtjax.cli import build_parser, join_negative_values
-    from evtjax.experiments.single_push import FAILURE_CAUSES, failure_causes
-    from evtjax.report import _why_it_failed_lines
-
-    n = 10
-    c = dict(
+def _constructed_trials(n: int) -> dict:
+    """n single_push trials that broke nothing: pushed inside the cone on a straight edge, the
+    sense the MVT's on both engines, both contacts held, and both rules cutting the CoM."""
+    ones = np.ones(n, int)
+    return dict(
         contact_offset_mm=np.zeros(n),
         direction_error_deg=np.zeros(n),
-        sense=np.ones(n, int),
-        mvt_sense=np.ones(n, int),
+        sense=ones.copy(),
+        initial_sense=ones.copy(),
+        mvt_sense=ones.copy(),
+        qs_sense=ones.copy(),
+        qs_initial_sense=ones.copy(),
+        qs_slid_mm=np.zeros(n),
         ground_contact_frac=np.ones(n),
         finger_contact_frac=np.ones(n),
         push_inside_cone=np.ones(n, bool),
+        straight_edge=np.ones(n, bool),
         slid_mm=np.zeros(n),
         broken=np.zeros(n, bool),
         contact_lost=np.zeros(n, bool),
-        finger_contacts=np.ones(n, int),
+        finger_contacts=ones.copy(),
         evt1_sound=np.ones(n, bool),
         kept_band=np.zeros(n, bool),
         kept_evt1=np.zeros(n, bool),
     )
+
+
+def test_every_failure_gets_its_cause_and_unexplained_ones_a_command():
+    """single_push.failure_causes on constructed trials, one per cause (checked in order: a
+    tipped push also touching two walls counts as broken; a sense against the MVT is the
+    physics' only where the quasi-static rerun turned the MVT's way), and the report's list of
+    unexplained failures: each line a command that `evtjax push` parses."""
+    import shlex
+
+    from evtjax.cli import build_parser, join_negative_values
+    from evtjax.experiments.single_push import failure_causes
+    from evtjax.report import _why_it_failed_lines
+
+    n = 13
+    c = _constructed_trials(n)
+    near = np.zeros(n, bool)
     c["broken"][0] = True
     c["finger_contacts"][0] = 2  # tipped and two walls: broken is checked first
     c["contact_lost"][1] = True
     c["finger_contacts"][2] = 2  # two walls in a notch
-    c["contact_offset_mm"][3] = 2.5  # beyond d_e = 2 mm
-    c["evt1_sound"][4] = False  # C_p where alpha < delta - theta_e
-    c["sense"][5], c["finger_contact_frac"][5] = -1, 0.5  # against the MVT, finger not held
-    c["sense"][6], c["slid_mm"][6] = -1, 3.0  # against the MVT, slid 3 mm inside the cone
-    c["sense"][7] = -1  # against the MVT, no departure named
-    c["kept_band"][9] = c["kept_evt1"][9] = True  # nothing cut
-    band, evt1 = failure_causes(c, 2e-3, np.radians(3.0))
-    expected = [*FAILURE_CAUSES[:4], "evt1_alpha", *FAILURE_CAUSES[5:], "unexplained", ""]
-    assert list(evt1) == expected
-    # The band rule has no alpha limit: its trial 4 is a cut nobody explains.
-    assert list(band) == [*expected[:4], "unexplained", *expected[5:]]
+    near[3] = True  # within the finger radius of a corner
+    c["contact_offset_mm"][4] = 2.5  # beyond d_e = 2 mm
+    c["evt1_sound"][5] = False  # C_p where alpha < delta - theta_e
+    # Turned the MVT's way, then the other, on both engines, pushed outside the cone.
+    c["sense"][6] = c["qs_sense"][6] = -1
+    c["push_inside_cone"][6] = False
+    against = np.arange(7, 12)  # against the MVT from the start
+    c["sense"][against] = c["initial_sense"][against] = -1
+    c["slid_mm"][7] = 3.0  # slid 3 mm, the quasi-static rerun 0
+    c["finger_contact_frac"][8] = 0.5
+    c["ground_contact_frac"][9] = 0.5
+    # 10: no departure named. 11: the quasi-static rerun turned against the MVT too.
+    c["qs_sense"][11] = c["qs_initial_sense"][11] = -1
+    c["kept_band"][12] = c["kept_evt1"][12] = True  # nothing cut
+    causes = failure_causes(c, 2e-3, np.radians(3.0), near)
+    expected = [
+        "broken",
+        "contact_lost",
+        "multi_contact",
+        "near_vertex",
+        "execution_beyond_bounds",
+        "evt1_alpha",
+        "sense_changed_in_push",
+        "physics_slip",
+        "physics_finger_contact",
+        "physics_ground_hop",
+        "physics_unnamed",
+        "unexplained",
+        "",
+    ]
+    assert list(causes["evt1"]) == expected
+    # The band rule has no alpha limit: its trial 5 is a cut nobody explains.
+    assert list(causes["band"]) == [*expected[:5], "unexplained", *expected[6:]]
+    # EVT 2 speaks of trial 6 only, whose sense changed: pushed outside the cone.
+    assert list(causes["evt2"]) == [""] * 6 + ["push_outside_cone"] + [""] * 6
 
-    table = dict(c, cause_band=band, cause_evt1=evt1)
+    table = dict(c, **{f"cause_{kind}": cause for kind, cause in causes.items()})
     table.update(
         object=np.full(n, "l-shape"),
         actual_contact_x_mm=np.full(n, -10.0),
@@ -689,7 +727,43 @@ def test_every_failure_gets_its_cause_and_unexplained_ones_a_command():
     )
     lines = _why_it_failed_lines(table)
     commands = [ln.strip("- `") for ln in lines if ln.startswith("- `evtjax push")]
-    assert len(commands) == 3  # trials 4 (band), 7 (both), 8 (both)
+    assert len(commands) == 3  # trials 5 (band), 10 and 11 (both)
     for command in commands:
         args = build_parser().parse_args(join_negative_values(shlex.split(command)[1:]))
         assert args.object == "l-shape" and args.engine == "mujoco" and args.mu_p == 0.2
+
+
+def test_every_evt2_sense_change_gets_its_cause():
+    """EVT 2's causes on constructed sense changes: its premises first (the push outside the
+    cone, a curved edge), execution errors ignored (EVT 2 speaks of the true push), physics only
+    where the quasi-static rerun kept its sense."""
+    from evtjax.experiments.single_push import failure_causes
+
+    n = 10
+    c = _constructed_trials(n)
+    c["sense"][:] = -1  # every push turned the MVT's way first, then the other way
+    c["qs_sense"][:] = -1  # and so did the quasi-static rerun, except where set below
+    near = np.zeros(n, bool)
+    c["broken"][0] = True
+    c["contact_lost"][1] = True
+    c["finger_contacts"][2] = 2
+    near[3] = True
+    c["push_inside_cone"][4] = False
+    c["straight_edge"][5] = False
+    c["qs_sense"][6:9] = 1  # the quasi-static rerun kept its sense
+    c["slid_mm"][6] = 3.0
+    c["contact_offset_mm"][8] = 2.5  # beyond d_e: no excuse for EVT 2
+    c["initial_sense"][9] = 0  # undecided at first: no change to explain
+    causes = failure_causes(c, 2e-3, np.radians(3.0), near)
+    assert list(causes["evt2"]) == [
+        "broken",
+        "contact_lost",
+        "multi_contact",
+        "near_vertex",
+        "push_outside_cone",
+        "curved_edge",
+        "physics_slip",
+        "physics_unnamed",
+        "physics_unnamed",
+        "",
+    ]

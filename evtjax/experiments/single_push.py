@@ -28,6 +28,7 @@ from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
 from evtjax.sim.push import finger_pushes
 from evtjax.sim.push import push as sim_push
+from evtjax.sim.scene import SceneConfig
 
 
 def fields() -> dict[str, Field]:
@@ -152,7 +153,11 @@ def _run_single_push(
             study, spec, params, draws
         )
     out.update(_rule_columns(params, draws, actual_contact, actual_direction, sense))
-    out["cause_band"], out["cause_evt1"] = failure_causes(out, draws.d_e, draws.theta_e)
+    out["straight_edge"] = np.array([spec.edges[e].straight for e in draws.edge])
+    near = near_a_vertex(spec, actual_contact, out["slid_mm"], SceneConfig().finger_radius)
+    out["near_vertex"] = near
+    causes = failure_causes(out, draws.d_e, draws.theta_e, near)
+    out.update({f"cause_{kind}": cause for kind, cause in causes.items()})
     # What `evtjax push` needs besides the per-trial columns to rerun a trial (the report's
     # list of unexplained failures).
     v, n = study.values, len(sense)
@@ -162,54 +167,107 @@ def _run_single_push(
     return out
 
 
-# Why a rule cut the true CoM away, in the order checked (issue 14's categories). The first five
-# are assumptions the rules need that did not hold; "sense_against_mvt_contacts" and
-# "sense_against_mvt_slip" are the physics disagreeing with the quasi-static MVT on the true
-# quantities, with the departure named (the contacts not held in at least 99% of the steps, or
-# the contact sliding over 1 mm inside the cone); a disagreement without one is "unexplained".
-FAILURE_CAUSES = (
+# Why a rule cut the true CoM away, or EVT 2's sense changed, in the order checked (issue 14's
+# categories). First the assumptions a theorem needs that did not hold; then "physics_*": the
+# same push on the quasi-static engine does not fail (qs_* columns), and the MuJoCo rollout names
+# the departure from quasi-static pushing: the contact slid over SLIP_MM more than there, the
+# finger's or the ground's contact was loaded in under HELD_FRAC of the steps. A disagreement
+# without a named departure is "physics_unnamed", and the report counts it as unexplained, like
+# "unexplained": the quasi-static engine fails too, with every assumption met.
+ASSUMPTION_CAUSES = (
     "broken",
     "contact_lost",
     "multi_contact",
+    "near_vertex",
     "execution_beyond_bounds",
     "evt1_alpha",
-    "sense_against_mvt_contacts",
-    "sense_against_mvt_slip",
-    "unexplained",
+    "push_outside_cone",
+    "curved_edge",
+    "sense_changed_in_push",
 )
+PHYSICS_CAUSES = ("physics_slip", "physics_finger_contact", "physics_ground_hop", "physics_unnamed")
+FAILURE_CAUSES = (*ASSUMPTION_CAUSES, *PHYSICS_CAUSES, "unexplained")
+UNEXPLAINED_CAUSES = ("physics_unnamed", "unexplained")
 HELD_FRAC = 0.99
 SLIP_MM = 1.0
 
 
-def failure_causes(c: dict, d_e: float, theta_e: float) -> tuple[np.ndarray, np.ndarray]:
-    """(B,) str per variant: '' where its rule kept the true CoM, else the first of
-    FAILURE_CAUSES that holds, from a chunk's columns (outcome and rule columns)."""
+def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray) -> dict:
+    """Per failure kind, (B,) str: '' where it did not fail, else the first of FAILURE_CAUSES
+    that holds, from a chunk's outcome and rule columns. Kinds: `band` and `evt1`, the update
+    rule cut the true CoM away; `evt2`, the final sense differs from the initial one (EVT 2
+    promises it cannot inside the friction cone on a straight edge). near_vertex: (B,) bool,
+    the contact came within the finger radius of a corner during the push."""
     beyond = (np.abs(c["contact_offset_mm"]) > d_e * 1e3 + 1e-9) | (
         np.abs(np.radians(c["direction_error_deg"])) > theta_e + 1e-9
     )
-    against = (c["sense"] != 0) & (c["sense"] != c["mvt_sense"])
-    held = np.minimum(c["ground_contact_frac"], c["finger_contact_frac"]) >= HELD_FRAC
-    slipped = c["push_inside_cone"] & (np.abs(c["slid_mm"]) > SLIP_MM)
+    mvt = c["mvt_sense"]
+    qs_agrees = {
+        # The rules fail on a sense against the MVT's: physics only where the quasi-static
+        # engine's sense is the MVT's.
+        "band": (c["sense"] != mvt) & (c["qs_sense"] == mvt),
+        "evt1": (c["sense"] != mvt) & (c["qs_sense"] == mvt),
+        "evt2": c["qs_initial_sense"] == c["qs_sense"],
+    }
     checks = dict(
         broken=np.asarray(c["broken"], bool),
         contact_lost=np.asarray(c["contact_lost"], bool),
         multi_contact=np.asarray(c["finger_contacts"]) > 1,
-        execution_beyond_bounds=beyond,
-        sense_against_mvt_contacts=against & ~held,
-        sense_against_mvt_slip=against & held & slipped,
+        near_vertex=np.asarray(near_vertex, bool),
+        push_outside_cone=~np.asarray(c["push_inside_cone"], bool),
+        curved_edge=~np.asarray(c["straight_edge"], bool),
+        # The rules read the final sense, the MVT speaks of the initial one: where the push turned
+        # the MVT's way first, EVT 2's premises (in the cone, on a straight edge) did not hold.
+        sense_changed_in_push=(c["initial_sense"] == mvt) & (c["sense"] != c["initial_sense"]),
+        physics_slip=np.abs(c["slid_mm"] - c["qs_slid_mm"]) > SLIP_MM,
+        physics_finger_contact=np.asarray(c["finger_contact_frac"]) < HELD_FRAC,
+        physics_ground_hop=np.asarray(c["ground_contact_frac"]) < HELD_FRAC,
+        physics_unnamed=np.ones_like(beyond),
     )
-    causes = []
-    for variant, kept in (("band", c["kept_band"]), ("evt1", c["kept_evt1"])):
-        # C_p below delta - theta_e is outside its sound range; the band rule has no such limit.
-        below = ~np.asarray(c["evt1_sound"], bool) if variant == "evt1" else np.zeros_like(beyond)
-        open_ = ~np.asarray(kept, bool)
+    changed = (c["initial_sense"] != 0) & (c["sense"] != 0) & (c["initial_sense"] != c["sense"])
+    failed = {"band": ~c["kept_band"], "evt1": ~c["kept_evt1"], "evt2": changed}
+    # Which assumptions each theorem needs: the rules hold for any push within the execution
+    # bounds (C_p only down to alpha >= delta - theta_e); EVT 2 speaks of the true push, inside
+    # the cone on a straight edge, whatever its error.
+    skip = {
+        "band": {"evt1_alpha", "push_outside_cone", "curved_edge"},
+        "evt1": {"push_outside_cone", "curved_edge"},
+        "evt2": {"execution_beyond_bounds", "evt1_alpha", "sense_changed_in_push"},
+    }
+    checks.update(execution_beyond_bounds=beyond, evt1_alpha=~np.asarray(c["evt1_sound"], bool))
+    causes = {}
+    for kind, fail in failed.items():
+        open_ = np.asarray(fail, bool).copy()
         cause = np.where(open_, "unexplained", "").astype(object)
         for name in FAILURE_CAUSES[:-1]:
-            hit = open_ & (below if name == "evt1_alpha" else checks[name])
+            if name in skip[kind]:
+                continue
+            hit = open_ & checks[name]
+            if name in PHYSICS_CAUSES:
+                hit &= qs_agrees[kind]
             cause[hit] = name
             open_ &= ~hit
-        causes.append(cause.astype(str))
-    return causes[0], causes[1]
+        causes[kind] = cause.astype(str)
+    return causes
+
+
+def near_a_vertex(spec: ObjectSpec, contact: np.ndarray, slid_mm: np.ndarray, radius: float):
+    """(B,) bool: the contact's arc, from where the finger touched to where it ended (slid),
+    comes within `radius` of a corner of the outline."""
+    corners = spec.corners()
+    if not corners.size:
+        return np.zeros(len(contact), bool)
+    s0, _ = spec.boundary.project(contact)
+    s1 = s0 + np.asarray(slid_mm) * 1e-3
+    lo, hi = np.minimum(s0, s1)[:, None], np.maximum(s0, s1)[:, None]
+    perimeter = spec.perimeter
+    gaps = []
+    for shift in (-perimeter, 0.0, perimeter):  # the arc may wrap past the outline's start
+        c = corners[None, :] + shift
+        gaps.append(
+            np.where((c >= lo) & (c <= hi), 0.0, np.minimum(np.abs(c - lo), np.abs(c - hi)))
+        )
+    return np.min(np.minimum.reduce(gaps), axis=1) <= radius
 
 
 def _draw(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray):
@@ -283,13 +341,20 @@ def _mvt_outcome(spec: ObjectSpec, d: _Draws):
         finger_contacts=np.ones(n, np.int32),
         ground_contact_frac=np.ones(n),  # ideal quasi-static pushing holds both contacts
         finger_contact_frac=np.ones(n),
+        # The MVT is this engine's physics: nothing to rerun.
+        qs_sense=sense,
+        qs_initial_sense=sense,
+        qs_slid_mm=np.zeros(n),
+        qs_broken=np.zeros(n, bool),
     )
     return actual_contact, actual_direction, sense, columns
 
 
 def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
     """The pushes simulated with the trials' true quantities: the actual contact and direction,
-    the observed sense (beyond theta_PT), and the outcome columns."""
+    the observed sense (beyond theta_PT), and the outcome columns. On a MuJoCo engine the same
+    pushes also run on the quasi-static engine (qs_* columns): where the two disagree on a
+    failed trial, the failure is the simulator's, not the theorem's (failure_causes)."""
     v = study.values
     scene = cached_scene(spec, v["physics.pressure"])
     physics_params = trial_physics_params(study, spec, params, d.com, d.config)
@@ -300,13 +365,15 @@ def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
         contact_offset=d.offset,
         direction_error=d.direction_error,
     )
-    outcome = sim_push(
-        scene, physics_params, pushes, engine=v["physics.engine"], config=push_config(v)
-    )
-    actual_contact = np.asarray(outcome.contact, dtype=float)
-    actual_direction = np.asarray(outcome.direction, dtype=float)
-    dtheta = np.asarray(outcome.dtheta, dtype=float)
-    sense = np.asarray(voting.observed_sense(dtheta, math.radians(v["assumed.theta_pt_deg"])))
+    theta_pt = math.radians(v["assumed.theta_pt_deg"])
+
+    def run(engine: str) -> tuple:
+        outcome = sim_push(scene, physics_params, pushes, engine=engine, config=push_config(v))
+        dtheta = np.asarray(outcome.dtheta, dtype=float)
+        sense = np.asarray(voting.observed_sense(dtheta, theta_pt))
+        return outcome, dtheta, sense
+
+    outcome, dtheta, sense = run(v["physics.engine"])
     columns = dict(
         dtheta_deg=deg(dtheta),
         initial_sense=np.asarray(outcome.initial_sense),
@@ -317,7 +384,17 @@ def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
         ground_contact_frac=np.asarray(outcome.ground_contact_frac, float),
         finger_contact_frac=np.asarray(outcome.finger_contact_frac, float),
     )
-    return actual_contact, actual_direction, sense, columns
+    if v["physics.engine"] == "quasistatic":
+        qs, qs_sense = outcome, sense
+    else:  # about 1% of a native MuJoCo chunk's time (bench physics: ~250x)
+        qs, _, qs_sense = run("quasistatic")
+    columns.update(
+        qs_sense=qs_sense,
+        qs_initial_sense=np.asarray(qs.initial_sense),
+        qs_slid_mm=np.asarray(qs.slid) * 1e3,
+        qs_broken=np.asarray(qs.broken),
+    )
+    return np.asarray(outcome.contact, float), np.asarray(outcome.direction, float), sense, columns
 
 
 def _rule_columns(params: dict, d: _Draws, actual_contact, actual_direction, sense) -> dict:
@@ -362,9 +439,11 @@ def _rule_columns(params: dict, d: _Draws, actual_contact, actual_direction, sen
         mvt_sense=np.asarray(predicted),
         kept_band=np.asarray(kept_band),
         kept_evt1=np.asarray(kept_evt1),
-        evt1_provable=d.alpha > d.delta + d.theta_e,
-        # C_p stays sound down to alpha >= delta - theta_e (DESIGN.md "The CoM region").
-        evt1_sound=d.alpha >= d.delta - d.theta_e,
+        # C_p stays sound down to alpha >= delta - theta_e (DESIGN.md "The CoM region"), for a
+        # push along the estimated normal; one commanded phi off it is within |phi| + delta of
+        # the true normal, so both bounds grow by |phi|.
+        evt1_provable=d.alpha > np.abs(d.push_angle) + d.delta + d.theta_e,
+        evt1_sound=d.alpha >= np.abs(d.push_angle) + d.delta - d.theta_e,
     )
 
 
