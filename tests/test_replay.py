@@ -391,6 +391,11 @@ def test_cli_json(data_dir, capsys):
         }
     n_disagree = sum(c["decided"] - c["agree"] for c in report["vote"].values())
     assert len(report["disagreements"]) == n_disagree
+    # Every disagreement carries its cause; corner and small ones are tallied, not listed.
+    causes = report["disagreement_causes"]
+    assert sum(d["cause"] == name for d in report["disagreements"] for name in causes) == n_disagree
+    listed = sum(causes[k] for k in ("moment_arm_under_1mm", "outside_cone", "unexplained"))
+    assert listed == n_disagree
     assert set(report["recording"]) == {str(data_dir / RECORDING)}
     assert report["update"]["C_p"]["along_normal"]["n"] > 0
 
@@ -421,3 +426,29 @@ def test_simulate_real_two_pushes(tri3):
     np.testing.assert_allclose(sim["dtheta_real"], np.asarray(tri3.pushes.dtheta)[index])
     # the object moved: a 50 mm push displaces it by more than a millimetre
     assert np.all(np.linalg.norm(sim["displacement"][0], axis=1) > 1e-3)
+
+
+def test_every_disagreement_with_the_vote_gets_its_cause():
+    """VoteResult.causes on constructed pushes, one per cause in the order checked (a corner
+    contact that also turned little is a corner contact)."""
+    from evtjax.replay.analysis import VoteResult
+
+    n = 7
+    result = VoteResult(
+        predicted=np.array([1, 1, 1, 1, 1, 1, 1]),
+        observed=np.array([-1, -1, -1, -1, -1, 1, 0]),
+        arm=np.array([5e-3, 5e-3, 5e-3, 0.5e-3, 5e-3, 5e-3, 5e-3]),
+        inside_cone=np.array([True, True, True, True, False, True, True]),
+        corner=np.array([True, False, False, False, False, False, False]),
+        small=np.array([True, True, False, False, False, False, True]),
+    )
+    assert len(result.causes()) == n
+    assert list(result.causes()) == [
+        "corner_contact",
+        "small_rotation",
+        "unexplained",
+        "moment_arm_under_1mm",
+        "outside_cone",
+        "",  # agrees
+        "",  # no rotation at all
+    ]

@@ -33,6 +33,15 @@ from evtjax.voting import (
 # Rotations below this are counted apart from the vote, and are the pure-translation case
 # (theta_PT) of the update rule.
 SMALL_ROTATION_RAD = math.radians(1.0)
+# A deciding ray this close to the centroid votes on the CoM's uncertainty, not the physics.
+MOMENT_ARM_M = 1e-3
+DISAGREEMENT_CAUSES = (
+    "corner_contact",
+    "small_rotation",
+    "moment_arm_under_1mm",
+    "outside_cone",
+    "unexplained",
+)
 
 # The yaw rate is smoothed over 20 ms (5 samples at 250 Hz) before its sign is read; Vicon yaw
 # noise (about 2e-5 rad) puts the rate's noise below 0.005 rad/s, so 0.05 rad/s (2.9 deg/s) is a
@@ -84,6 +93,29 @@ class VoteResult:
     @property
     def agree(self) -> np.ndarray:
         return self.decided & (self.predicted == self.observed)
+
+    def causes(self) -> np.ndarray:
+        """(N,) str: '' where the observed sense is the vote's (or no rotation at all), else why
+        they differ, the first that holds (issue 14): a contact within the corner radius of a
+        vertex (the normal is not the outline's), a rotation under 1 deg (theta_PT: noise can
+        give it either sign), a deciding ray within MOMENT_ARM_M of the centroid (the true CoM
+        is not the centroid: the lead-free objects' CoM is known to about a millimetre), the
+        push outside the friction cone (the vote then rests on the assumed mu_p), else
+        'unexplained'."""
+        cause = np.where(
+            (self.predicted != self.observed) & (self.observed != 0), "unexplained", ""
+        ).astype(object)
+        checks = (
+            ("corner_contact", self.corner),
+            ("small_rotation", self.small),
+            ("moment_arm_under_1mm", np.abs(self.arm) < MOMENT_ARM_M),
+            ("outside_cone", ~self.inside_cone),
+        )
+        open_ = cause == "unexplained"
+        for name, hit in checks:
+            cause[open_ & hit] = name
+            open_ &= ~hit
+        return cause.astype(str)
 
     def counts(self) -> dict:
         """The JSON `vote` part: per cone group, decided/agree/corner_contacts/small_rotation.

@@ -11,6 +11,7 @@ import numpy as np
 from evtjax.errors import input_error
 from evtjax.replay.analysis import (
     CONTACT_LOST_FORCE_N,
+    DISAGREEMENT_CAUSES,
     SMALL_ROTATION_RAD,
     containment,
     rotation_over_time,
@@ -63,7 +64,7 @@ def replay_report(
         if not (math.isfinite(value) and value >= 0):
             raise input_error("replay", name, "a finite number >= 0", value)
     paths, repeats = unique_paths(paths)
-    files, votes, disagreements, recordings = {}, [], [], {}
+    files, votes, disagreements, recordings, causes = {}, [], [], {}, []
     keeps = {v: {s: [] for s in SUBSETS} for v in VARIANTS}
     update_failures = []
     for path in paths:
@@ -76,6 +77,7 @@ def replay_report(
             for subset in SUBSETS:
                 keeps[variant][subset].append((update[variant], update[subset]))
         disagreements += _disagreements(replay, result)
+        causes.append(result.causes())
         update_failures += _update_failures(replay, update)
         files[str(path)] = _file_summary(replay, counts, update)
         if replay.recording is not None:
@@ -94,6 +96,7 @@ def replay_report(
         "parameters": _parameters(mu_p, d_e, theta_e, delta),
         "vote": _sum_counts(votes),
         "disagreements": disagreements,
+        "disagreement_causes": _cause_counts(causes),
         "update": update_total,
         "update_failures_along_normal": update_failures,
         "recording": recordings,
@@ -118,7 +121,8 @@ def _parameters(mu_p: float, d_e: float, theta_e: float, delta: float) -> dict:
 
 
 def _disagreements(replay: ReplayFile, result) -> list[dict]:
-    """The file's decided pushes whose observed sense is not the MVT's vote."""
+    """The file's decided pushes whose observed sense is not the MVT's vote, with why."""
+    cause = result.causes()
     return [
         _push_row(replay, i)
         | {
@@ -126,9 +130,17 @@ def _disagreements(replay: ReplayFile, result) -> list[dict]:
             "predicted": int(result.predicted[i]),
             "observed": int(result.observed[i]),
             "moment_arm_mm": round(float(result.arm[i]) * 1e3, 2),
+            "cause": str(cause[i]),
         }
         for i in np.flatnonzero(result.decided & ~result.agree)
     ]
+
+
+def _cause_counts(causes: list[np.ndarray]) -> dict:
+    """Every push whose observed sense is not the vote's, corner and small ones included, by
+    cause (VoteResult.causes)."""
+    every = np.concatenate(causes) if causes else np.array([], str)
+    return {name: int(np.sum(every == name)) for name in DISAGREEMENT_CAUSES}
 
 
 def _update_failures(replay: ReplayFile, update: dict) -> list[dict]:
@@ -199,8 +211,12 @@ def format_report(report: dict) -> str:
         out.append(
             f"  {Path(d['file']).name[:40]:<40} {d['index']:>4} {cone} t {d['push_angle_deg']:>7.2f} deg"
             f"  dtheta {d['dtheta_deg']:>7.2f} deg  {d['predicted']:+d}/{d['observed']:+d}"
-            f"  arm {d['moment_arm_mm']:>7.2f} mm"
+            f"  arm {d['moment_arm_mm']:>7.2f} mm  {d['cause']}"
         )
+    out.append(
+        "why the observed sense differs from the vote (every push, corner and small included): "
+        + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in report["disagreement_causes"].items())
+    )
     out.append(
         f"CoM-region update of each push alone: d_e {p['d_e_mm']} mm, theta_e {p['theta_e_deg']} deg,"
         f" delta {p['delta_deg']} deg, theta_PT {p['theta_pt_deg']} deg; centroid kept"
