@@ -15,7 +15,12 @@ import numpy as np  # noqa: E402
 from evtjax import region as region_ops  # noqa: E402
 from evtjax.calibrated import PLAN_MAX_ROTATION_DEG  # noqa: E402
 from evtjax.experiments.com_estimation import CALIBRATED, LOSS_CAUSES  # noqa: E402
-from evtjax.experiments.single_push import FAILURE_CAUSES  # noqa: E402
+from evtjax.experiments.single_push import FAILURE_CAUSES, SLIP_MM  # noqa: E402
+from evtjax.experiments.zmtep import (  # noqa: E402
+    ASYNCHRONY_MM,
+    JAW_BOUNCE_MM,
+    ZMTEP_CAUSES,
+)
 from evtjax.objects import ObjectSpec, load_library  # noqa: E402
 from evtjax.stats import Rate, mean_std, rate  # noqa: E402
 from evtjax.study.store import (  # noqa: E402
@@ -253,44 +258,110 @@ def _why_it_failed_lines(r: dict, listed: int = 20) -> list[str]:
     it."""
     if "cause_band" not in r:
         return []
-    rows = []
-    for cause in FAILURE_CAUSES:
-        cells = [cause]
-        for variant in ("band", "evt1"):
-            c = r[f"cause_{variant}"]
-            cells.append(rate_cell(c[c != ""] == cause))
-        rows.append(cells)
     lines = ["## Why it failed (each cut of the true CoM, by cause)", ""]
     if not ((r["cause_band"] != "") | (r["cause_evt1"] != "")).any():
         return lines + ["No update cut the true CoM away.", ""]
+    rows = cause_rows(FAILURE_CAUSES, [r["cause_band"], r["cause_evt1"]])
     lines += markdown_table(["cause", "band (+C_n) cuts", "EVT 1 (C_p) cuts"], rows)
     unexplained = np.flatnonzero(
         (r["cause_band"] == "unexplained") | (r["cause_evt1"] == "unexplained")
     )
-    if unexplained.size:
-        lines += ["", f"Unexplained cuts ({unexplained.size}; up to {listed} listed):", ""]
-        lines += [f"- `{_push_command(r, i)}`" for i in unexplained[:listed]]
-    return lines + [""]
+    return lines + _listed_lines(
+        "Unexplained cuts",
+        [_push_command(r, i) for i in unexplained[:listed]],
+        unexplained.size,
+        listed,
+    )
+
+
+def cause_rows(causes: tuple[str, ...], columns: list[np.ndarray]) -> list[list[str]]:
+    """One row per cause: its share of each column's failures (the entries other than ''), as
+    k/n with the 95% interval."""
+    return [[cause, *(rate_cell(c[c != ""] == cause) for c in columns)] for cause in causes]
+
+
+def _listed_lines(title: str, commands: list[str], total: int, listed: int) -> list[str]:
+    """'title (total; up to `listed` listed):' and one command a line; nothing for none."""
+    if not total:
+        return [""]
+    return (
+        ["", f"{title} ({total}; up to {listed} listed):", ""]
+        + [f"- `{c}`" for c in commands]
+        + [""]
+    )
 
 
 def _push_command(r: dict, i: int) -> str:
     """The `evtjax push` command that reruns trial i of a single_push table."""
+    return " ".join(
+        [
+            f"evtjax push --object {r['object'][i]}",
+            f"--contact-mm={r['actual_contact_x_mm'][i]:.3f},{r['actual_contact_y_mm'][i]:.3f}",
+            f"--direction-deg={r['actual_direction_deg'][i]:.3f}",
+            _true_flags(r, i),
+        ]
+    )
+
+
+def _true_flags(r: dict, i: int) -> str:
+    """The flags of trial i's true quantities and physics, as `evtjax push` takes them."""
     engine = str(r["physics_engine"][i])
+    # The ideal engine simulates nothing: the quasi-static one is its physics.
+    engine = "quasistatic" if engine == "mvt" else engine
     parts = [
-        f"evtjax push --object {r['object'][i]}",
-        f"--contact-mm={r['actual_contact_x_mm'][i]:.3f},{r['actual_contact_y_mm'][i]:.3f}",
-        f"--direction-deg={r['actual_direction_deg'][i]:.3f}",
-        f"--com-mm={r['com_x_mm'][i]:.3f},{r['com_y_mm'][i]:.3f}",
+        f"--com-mm={r['com_x_mm'][i]:.4f},{r['com_y_mm'][i]:.4f}",
         *([f"--config {r['block_config'][i]}"] if r["block_config"][i] else []),
-        f"--mu-p {r['true_mu_p'][i]:.4f} --mu-g {r['true_mu_g'][i]:.4f}",
+        f"--mu-p {r['true_mu_p'][i]:.6f} --mu-g {r['true_mu_g'][i]:.6f}",
         f"--speed-mm-s {r['physics_speed_mm_s'][i]:g} --distance-mm {r['physics_distance_mm'][i]:g}",
         f"--pressure {r['physics_pressure'][i]}",
+        f"--engine {engine}",
     ]
-    if engine == "mvt":  # the ideal engine simulates nothing: the quasi-static one is its physics
-        parts.append("--engine quasistatic")
-    else:
-        parts.append(f"--engine {engine}")
+    if engine == "quasistatic" and "physics_limit_surface" in r:
+        parts.append(f"--limit-surface {r['physics_limit_surface'][i]}")
     return " ".join(parts)
+
+
+def _jaw_push_command(r: dict, i: int) -> str:
+    """The `evtjax push --jaw-contact-mm` command that reruns trial i of a friction_condition
+    table (its planned configuration push, on the study's engine)."""
+    return " ".join(
+        [
+            f"evtjax push --object {r['object'][i]}",
+            f"--contact-mm={r['contact_0_x_mm'][i]:.4f},{r['contact_0_y_mm'][i]:.4f}",
+            f"--jaw-contact-mm={r['contact_1_x_mm'][i]:.4f},{r['contact_1_y_mm'][i]:.4f}",
+            f"--direction-deg={r['direction_deg'][i]:.4f}",
+            f"--asynchrony-mm={r['planner_asynchrony_mm'][i]:g}",
+            _true_flags(r, i),
+        ]
+    )
+
+
+def zmtep_why_lines(r: dict, what: str, commands, listed: int = 20) -> list[str]:
+    """Why each ZMTEP failure happened (experiments.zmtep.failure_causes; `what` says what
+    failed): each cause's share of the failures (broken rollouts included), the share no
+    mechanism explains (physics_unnamed or unexplained), and up to `listed` of those with
+    commands(i), the command that reruns failure i."""
+    if "cause" not in r:
+        return []
+    cause = r["cause"]
+    lines = [f"## Why it failed (each {what}, by cause)", ""]
+    if not (cause != "").any():
+        return lines + ["No such failure.", ""]
+    lines += markdown_table(["cause", "failures"], cause_rows(ZMTEP_CAUSES, [cause]))
+    open_ = np.isin(cause, ("physics_unnamed", "unexplained"))
+    lines += [
+        f"Unexplained (physics_unnamed or unexplained): {rate_cell(open_[cause != ''])}. "
+        f"asynchrony_beyond: the fingers' touches more than {ASYNCHRONY_MM:g} mm of travel "
+        "apart (the planner assumes 0); after it, the same plan rerun on the quasi-static "
+        "engine translated and MuJoCo departed from it: jaw_bounce, touch asynchrony more than "
+        f"{JAW_BOUNCE_MM:g} mm off the quasi-static one; contact_lost, a finger left its edge "
+        f"mid-push; finger_slip, the contacts slid more than {SLIP_MM:g} mm further along their "
+        "edges; physics_unnamed, none of these. unexplained: the quasi-static rerun rotated too.",
+    ]
+    index = np.flatnonzero(open_)
+    return lines + _listed_lines(
+        "Unexplained failures", [commands(i) for i in index[:listed]], index.size, listed
+    )
 
 
 def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray) -> list[str]:
@@ -741,7 +812,22 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     fig.savefig(out_dir / "translation_joint.png", dpi=110)
     plt.close(fig)
     lines += ["![translation and rotation errors](translation_joint.png)", ""]
-    return lines + _held_out_translation_lines(r)
+    every = {k: np.asarray(v) for k, v in results.items()}
+    why = zmtep_why_lines(
+        every,
+        f"plan that promised translation (Eq. 5 at every push, the true friction at least the "
+        f"assumed one) with a push that turned more than {PLAN_MAX_ROTATION_DEG:g}°",
+        lambda i: _chunk_command(every, i),
+    )
+    return lines + _held_out_translation_lines(r) + why
+
+
+def _chunk_command(r: dict, i: int) -> str:
+    """The `evtjax run` command that reruns the chunk of trial i (a plan of two pushes has no
+    one-push command: its second starts where the first left the object)."""
+    c = int(r["chunk"][i])
+    where = f"{r['object'][i]}, trial {r['trial'][i]}"
+    return f"evtjax run STUDY.toml --chunks {c}:{c + 1} --out DIR  # {where}"
 
 
 def _held_out_translation_lines(r: dict) -> list[str]:
@@ -808,7 +894,8 @@ def _asynchrony_table(r: dict, planned: np.ndarray) -> list[str]:
 def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) -> list[str]:
     """Pure-translation success of single ZMTEP pushes against alpha / delta (Eq. 5: alpha >= 2
     delta is sufficient)."""
-    r = {k: np.asarray(v)[valid] for k, v in results.items()}
+    every = {k: np.asarray(v) for k, v in results.items()}
+    r = {k: v[valid] for k, v in every.items()}
     m = r["planned"].astype(bool)
     ratio, ok = r["alpha_over_delta"][m], r["translated"][m].astype(bool)
     lines = ["## Pure translation against alpha / delta (Eq. 5)", ""]
@@ -841,7 +928,11 @@ def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) 
         fig.savefig(out_dir / "translation_vs_alpha_over_delta.png", dpi=110)
         plt.close(fig)
         lines += ["![success vs alpha/delta](translation_vs_alpha_over_delta.png)", ""]
-    return lines
+    return lines + zmtep_why_lines(
+        every,
+        "push where Eq. 5 holds that rotated past the threshold",
+        lambda i: _jaw_push_command(every, i),
+    )
 
 
 REPORT_SECTIONS = {

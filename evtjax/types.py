@@ -218,6 +218,9 @@ class JawOutcome:
     touched: (2,) bool per finger. touch_travel: (2,) m, pusher travel at each finger's first
         contact (0 where never touched): their difference is the asynchrony that happened.
     max_penetration: () m. broken: () bool. at_rest: () bool.
+    slid: (2,) m per finger, how far its contact point slid along the outline from its first
+        touch to its last (signed arc length; a stable configuration sticks). contact_lost: (2,)
+        bool per finger, it lost contact mid-push (sim.outcome.jaw_finger_tracks).
     """
 
     pose_start: jax.Array
@@ -231,6 +234,8 @@ class JawOutcome:
     max_penetration: jax.Array
     broken: jax.Array
     at_rest: jax.Array
+    slid: jax.Array
+    contact_lost: jax.Array
 
 
 # --- voting ----------------------------------------------------------------------------------

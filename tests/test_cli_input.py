@@ -385,6 +385,10 @@ CASES = [
     ("push-distance-negative", lambda c: [*PUSH, "--distance-mm", "-5"], "--distance-mm"),
     ("push-config", lambda c: [*PUSH, "--config", "Z"], "--config"),
     ("push-engine", lambda c: [*PUSH, "--engine", "bullet"], "--engine"),
+    ("push-jaw-contact-nan", lambda c: [*PUSH, "--jaw-contact-mm=nan,0"], "--jaw-contact-mm"),
+    ("push-asynchrony-100", lambda c: [*PUSH, "--asynchrony-mm", "100"], "--asynchrony-mm"),
+    ("push-asynchrony-alone", lambda c: [*PUSH, "--asynchrony-mm", "1"], "--jaw-contact-mm"),
+    ("push-jaw-no-direction", lambda c: [*PUSH, "--jaw-contact-mm", "0,40"], "--direction-deg"),
     # --- replay: numbers (checked before the paths) and paths
     ("replay-mu-p-negative", lambda c: ["replay", "x.json", "--mu-p", "-1"], "--mu-p"),
     ("replay-mu-p-nan", lambda c: ["replay", "x.json", "--mu-p", "nan"], "--mu-p"),

@@ -443,6 +443,8 @@ def test_error_table_counts_pushes_and_plans():
         touch_asynchrony=np.zeros((3, 2)),
         touched=np.ones((3, 2, 2), bool),
         broken=np.zeros(3, bool),
+        slid=np.zeros((3, 2, 2)),
+        contact_lost=np.zeros((3, 2, 2), bool),
         n_pushes=np.array([1, 2, 1]),
     )
     rows = execute.error_table(["a", "a", "b"], result)

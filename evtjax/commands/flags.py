@@ -342,6 +342,17 @@ def add_engine_flags(p, engines: tuple[str, ...]) -> None:
     )
 
 
+def add_asynchrony_flag(p, when: str = "") -> None:
+    """--asynchrony-mm of the two-finger pushes (`translate`, `push --jaw-contact-mm`)."""
+    p.add_argument(
+        "--asynchrony-mm",
+        type=number("a finger asynchrony", -20.0, 20.0, unit="mm"),
+        default=0.0,
+        help=f"{when}finger 1 touches this much finger travel after finger 0, [-20, 20] "
+        "(default 0)",
+    )
+
+
 def engine_push_config(args):
     """The sim.config.PushConfig the engine flags ask for."""
     return PushConfig(quasistatic=QuasistaticConfig(limit_surface=args.limit_surface))

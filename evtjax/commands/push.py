@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from evtjax.commands.flags import (
+    add_asynchrony_flag,
     add_engine_flags,
     angle_deg,
     distance_mm,
@@ -15,6 +16,7 @@ from evtjax.commands.flags import (
     speed_mm_s,
     true_com,
 )
+from evtjax.errors import input_error
 from evtjax.sim.config import MU_G, MU_P
 from evtjax.sim.scene import PRESSURE_MODELS
 
@@ -62,30 +64,40 @@ def add(sub) -> None:
         help="ground pressure model (default pads; 'uniform': the quasi-static engine only)",
     )
     add_engine_flags(p, ("mujoco", "mjx", "quasistatic"))
+    p.add_argument(
+        "--jaw-contact-mm",
+        type=point_mm(),
+        metavar="X,Y",
+        help="a second contact: push with the two-finger jaw instead (--contact-mm is finger "
+        "0's, this finger 1's, both moving along --direction-deg from 10 mm behind their "
+        "contacts, as a planned ZMTEP push in `evtjax run` and `evtjax translate`)",
+    )
+    add_asynchrony_flag(p, "with --jaw-contact-mm, ")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
     p.set_defaults(run=run)
 
 
 def run(args) -> None:
-    import numpy as np
-
     from evtjax.objects import get_object
     from evtjax.sim.engines import default_engine
-    from evtjax.sim.push import finger_pushes, make_params, push, snap_to_outline
-    from evtjax.sim.scene import SceneConfig, build_scene
 
     spec = get_object(args.object)
     true_com(spec, None, args.config, flag="--config")  # refuses a configuration it lacks
     # The CoM is --com-mm or the origin; --config gives the mass and inertia only.
     com, _ = true_com(spec, args.com_mm, None, default=None)
-    scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-    contact, normal = snap_to_outline(scene, args.contact_mm)
-    if args.direction_deg is None:
-        direction = normal
-    else:
-        a = math.radians(args.direction_deg)
-        direction = np.array([math.cos(a), math.sin(a)])
-    params = make_params(
+    engine = args.engine or default_engine()
+    if args.jaw_contact_mm is not None:
+        _print(args, _jaw_row(args, spec, com, engine))
+        return
+    if args.asynchrony_mm:
+        raise input_error("command line", "--asynchrony-mm", "--jaw-contact-mm beside it")
+    _print(args, _finger_row(args, spec, com, engine))
+
+
+def _params(args, spec, com):
+    from evtjax.sim.push import make_params
+
+    return make_params(
         spec,
         1,
         config=args.config,
@@ -94,14 +106,26 @@ def run(args) -> None:
         mu_g=args.mu_g,
         speed=args.speed_mm_s * 1e-3,
     )
+
+
+def _finger_row(args, spec, com, engine: str) -> dict:
+    import numpy as np
+
+    from evtjax.sim.push import finger_pushes, push, snap_to_outline
+    from evtjax.sim.scene import SceneConfig, build_scene
+
+    scene = build_scene(spec, SceneConfig(pressure=args.pressure))
+    contact, normal = snap_to_outline(scene, args.contact_mm)
+    if args.direction_deg is None:
+        direction = normal
+    else:
+        a = math.radians(args.direction_deg)
+        direction = np.array([math.cos(a), math.sin(a)])
     pushes = finger_pushes(contact[None], direction[None], distance=args.distance_mm * 1e-3)
-    engine = args.engine or default_engine()
+    params = _params(args, spec, com)
     out = push(scene, params, pushes, engine=engine, config=engine_push_config(args))
-    row = {
-        "object": spec.name,
-        "engine": engine,
-        "limit_surface": args.limit_surface if engine == "quasistatic" else None,
-        "pressure": args.pressure,
+    return {
+        **_head(args, spec, com, engine),
         "contact_mm": [round(float(v) * 1e3, 3) for v in np.asarray(out.contact)[0]],
         "direction_deg": round(math.degrees(math.atan2(*np.asarray(out.direction)[0][::-1])), 3),
         "com_mm": [round(float(v) * 1e3, 3) for v in com],
@@ -116,19 +140,85 @@ def run(args) -> None:
         "broken": bool(out.broken[0]),
         "at_rest": bool(out.at_rest[0]),
     }
+
+
+def _head(args, spec, com, engine: str) -> dict:
+    return {
+        "object": spec.name,
+        "engine": engine,
+        "limit_surface": args.limit_surface if engine == "quasistatic" else None,
+        "pressure": args.pressure,
+    }
+
+
+def _jaw_row(args, spec, com, engine: str) -> dict:
+    """One two-finger push as execute_plans runs a planned one (the fingers start the planner's
+    approach behind their contacts), and its outcome."""
+    import numpy as np
+
+    from evtjax.sim.config import PushConfig
+    from evtjax.sim.push import push_jaw
+    from evtjax.sim.scene import SceneConfig, build_scene
+    from evtjax.types import JawPush
+    from evtjax.zmtep.planner import TranslateConfig
+
+    if args.direction_deg is None:
+        raise input_error("command line", "--direction-deg", "a direction with --jaw-contact-mm")
+    a = math.radians(args.direction_deg)
+    # The widest opening the flags allow: the scene's stroke only bounds the opening.
+    scene = build_scene(spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=0.5))
+    pushes = JawPush(
+        contacts=np.array([[args.contact_mm, args.jaw_contact_mm]]),
+        direction=np.array([[math.cos(a), math.sin(a)]]),
+        distance=np.array([args.distance_mm * 1e-3]),
+        asynchrony=np.array([args.asynchrony_mm * 1e-3]),
+        pose=np.zeros((1, 3)),
+    )
+    config = PushConfig(
+        gap=TranslateConfig().approach, quasistatic=engine_push_config(args).quasistatic
+    )
+    out = push_jaw(scene, _params(args, spec, com), pushes, engine=engine, config=config)
+    touched, travel = np.asarray(out.touched[0], bool), np.asarray(out.touch_travel[0])
+    mm = lambda v: [round(float(x) * 1e3, 3) for x in np.ravel(v)]  # noqa: E731
+    return {
+        **_head(args, spec, com, engine),
+        "contacts_mm": [mm(args.contact_mm), mm(args.jaw_contact_mm)],
+        "direction_deg": args.direction_deg,
+        "com_mm": mm(com),
+        "asynchrony_mm": args.asynchrony_mm,
+        "dtheta_deg": round(math.degrees(float(out.dtheta[0])), 3),
+        "dx_mm": round(float(out.displacement[0, 0]) * 1e3, 3),
+        "dy_mm": round(float(out.displacement[0, 1]) * 1e3, 3),
+        "touched": touched.tolist(),
+        "touch_asynchrony_mm": mm(travel[1] - travel[0])[0] if touched.all() else None,
+        "slid_mm": mm(out.slid[0]),
+        "contact_lost": np.asarray(out.contact_lost[0], bool).tolist(),
+        "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
+        "broken": bool(out.broken[0]),
+        "at_rest": bool(out.at_rest[0]),
+    }
+
+
+def _print(args, row: dict) -> None:
     if args.json:
         print_json(row)
         return
+    jaw = "contacts_mm" in row
+    where = row["contacts_mm"] if jaw else [row["contact_mm"]]
+    at = " and ".join(f"({x:.1f}, {y:.1f})" for x, y in where)
     print(
-        f"{spec.name}: push at ({row['contact_mm'][0]:.1f}, {row['contact_mm'][1]:.1f}) mm, "
-        f"{row['direction_deg']:.1f} deg, {args.speed_mm_s:g} mm/s, {engine}, {args.pressure}"
+        f"{row['object']}: {'jaw ' if jaw else ''}push at {at} mm, {row['direction_deg']:.1f} "
+        f"deg, {args.speed_mm_s:g} mm/s, {row['engine']}, {args.pressure}"
     )
+    turn = f"  dtheta {row['dtheta_deg']:+.2f} deg, displacement ({row['dx_mm']:+.2f}, "
+    turn += f"{row['dy_mm']:+.2f}) mm"
+    if jaw:
+        print(f"{turn}, touch asynchrony {row['touch_asynchrony_mm']} mm, slid {row['slid_mm']} mm")
+        print(f"  touched {row['touched']}, ", end="")
+    else:
+        print(f"{turn}, initial sense {row['initial_sense']:+d}, slid {row['slid_mm']:+.2f} mm")
+        print("  ", end="")
     print(
-        f"  dtheta {row['dtheta_deg']:+.2f} deg, displacement ({row['dx_mm']:+.2f}, "
-        f"{row['dy_mm']:+.2f}) mm, initial sense {row['initial_sense']:+d}, "
-        f"slid {row['slid_mm']:+.2f} mm"
-    )
-    print(
-        f"  contact lost {row['contact_lost']}, max penetration "
-        f"{row['max_penetration_mm']:.3f} mm, broken {row['broken']}"
+        f"contact lost {row['contact_lost']}, max penetration {row['max_penetration_mm']:.3f} "
+        f"mm, broken {row['broken']}"
     )

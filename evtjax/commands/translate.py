@@ -8,6 +8,7 @@ from pathlib import Path
 
 from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
+    add_asynchrony_flag,
     add_estimate_flags,
     calibration_flags,
     count,
@@ -46,12 +47,7 @@ def add(sub) -> None:
         help="take the CoM region from this JSON's region_mm (e.g. `evtjax estimate --json`) "
         "instead of estimating it",
     )
-    p.add_argument(
-        "--asynchrony-mm",
-        type=number("a finger asynchrony", -20.0, 20.0, unit="mm"),
-        default=0.0,
-        help="finger 1 touches this much finger travel after finger 0, [-20, 20] (default 0)",
-    )
+    add_asynchrony_flag(p)
     p.add_argument(
         "--max-stroke-mm",
         type=number("a jaw opening", 10.0, 500.0, unit="mm"),

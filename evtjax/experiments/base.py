@@ -134,6 +134,19 @@ def engine_choices() -> tuple[str, ...]:
     return ("mujoco", "mvt", *[e for e in ENGINES if e != "mujoco"])
 
 
+def rerun_columns(values: Mapping, n: int, limit_surface: bool = False) -> dict:
+    """(n,) columns of the fixed physics settings `evtjax push` needs, besides the per-trial
+    columns, to rerun a trial (the reports' lists of unexplained failures)."""
+    out = {
+        "physics_engine": np.full(n, values["physics.engine"]),
+        "physics_pressure": np.full(n, values["physics.pressure"]),
+        "physics_distance_mm": np.full(n, float(values["physics.distance_mm"])),
+    }
+    if limit_surface:
+        out["physics_limit_surface"] = np.full(n, values["physics.limit_surface"])
+    return out
+
+
 def push_config(values: Mapping) -> PushConfig:
     """How a study's pushes run besides the trial quantities (the quasi-static engine's surface)."""
     return PushConfig(quasistatic=QuasistaticConfig(limit_surface=values["physics.limit_surface"]))

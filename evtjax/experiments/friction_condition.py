@@ -6,8 +6,14 @@ import jax
 import numpy as np
 
 from evtjax.errors import EvtjaxError
-from evtjax.experiments.base import Experiment, deg
-from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
+from evtjax.experiments.base import Experiment, deg, rerun_columns
+from evtjax.experiments.zmtep import (
+    execute_and_rerun,
+    failure_causes,
+    outcome_columns,
+    zmtep_fields,
+    zmtep_setup,
+)
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
 from evtjax.zmtep.planner import Plan, configuration_push
@@ -59,12 +65,32 @@ def _run_friction_condition(
         "broken": np.zeros(n, bool),
     }
     index = np.flatnonzero(planned)
+    out |= _plan_columns(plans, index, n)
+    threshold = v["success.max_rotation_deg"]
+    result = rerun = None
     if index.size:
-        result = execute_planned(study, spec, params, com, config, plans, index, tconfig)
+        result, rerun = execute_and_rerun(study, spec, params, com, config, plans, index, tconfig)
         out["rotation_deg"][index] = np.degrees(np.abs(result.relative_rotation[:, 0]))
         out["relative_translation_mm"][index] = result.relative_translation[:, 0] * 1e3
         out["broken"][index] = result.broken
-    out["translated"] = out["rotation_deg"] <= v["success.max_rotation_deg"]
+    out |= outcome_columns(n, index, result, rerun, threshold)
+    out["translated"] = out["rotation_deg"] <= threshold
+    failed = planned & out["eq5_holds"] & ~out["translated"]
+    out["cause"] = failure_causes(out, failed, threshold)
+    return out | rerun_columns(v, n, limit_surface=True)
+
+
+def _plan_columns(plans, index, n) -> dict:
+    """The executed configurations (NaN where there is no plan): contacts (mm, in O), push
+    direction (deg) and jaw opening (mm), what `evtjax push --jaw-contact-mm` reruns."""
+    out = {f"contact_{k}_{a}_mm": np.full(n, np.nan) for k in (0, 1) for a in "xy"}
+    out |= {"direction_deg": np.full(n, np.nan), "width_mm": np.full(n, np.nan)}
+    pushes = [plans[i].pushes[0] for i in index]
+    for p, i in zip(pushes, index, strict=True):
+        for k in (0, 1):
+            out[f"contact_{k}_x_mm"][i], out[f"contact_{k}_y_mm"][i] = p.contacts[k] * 1e3
+        out["direction_deg"][i] = deg(np.arctan2(p.direction[1], p.direction[0]))
+        out["width_mm"][i] = p.width * 1e3
     return out
 
 

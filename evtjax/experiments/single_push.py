@@ -19,6 +19,7 @@ from evtjax.experiments.base import (
     engine_choices,
     physics_fields,
     push_config,
+    rerun_columns,
     sample_coms,
     sample_contacts,
     trial_physics_params,
@@ -155,11 +156,7 @@ def _run_single_push(
     out["cause_band"], out["cause_evt1"] = failure_causes(out, draws.d_e, draws.theta_e)
     # What `evtjax push` needs besides the per-trial columns to rerun a trial (the report's
     # list of unexplained failures).
-    v, n = study.values, len(sense)
-    out["physics_engine"] = np.full(n, v["physics.engine"])
-    out["physics_pressure"] = np.full(n, v["physics.pressure"])
-    out["physics_distance_mm"] = np.full(n, float(v["physics.distance_mm"]))
-    return out
+    return out | rerun_columns(study.values, len(sense))
 
 
 # Why a rule cut the true CoM away, in the order checked (issue 14's categories). The first five

@@ -8,7 +8,13 @@ import numpy as np
 from evtjax.calibrated import PLAN_MAX_ROTATION_DEG, calibrated_stable, plan_success
 from evtjax.errors import EvtjaxError
 from evtjax.experiments.base import Experiment, check_calibration, validate_block_objects
-from evtjax.experiments.zmtep import execute_planned, zmtep_fields, zmtep_setup
+from evtjax.experiments.zmtep import (
+    execute_and_rerun,
+    failure_causes,
+    outcome_columns,
+    zmtep_fields,
+    zmtep_setup,
+)
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study
 from evtjax.zmtep.planner import plan_translation
@@ -48,13 +54,14 @@ def _run_translation(
         [np.cos(angle), np.sin(angle)], 1
     )
     plans, why = _plans(stables, target, tconfig)
+    assumed = np.array([np.nan if isinstance(s, EvtjaxError) else s.assumed_mu_p for s in stables])
     out = {
         "block_config": config,
         "com_x_mm": com[:, 0] * 1e3,
         "com_y_mm": com[:, 1] * 1e3,
         "planned": np.array([p is not None for p in plans]),
         "unplanned_reason": why,
-        **_executed(study, spec, params, com, config, plans, tconfig, ""),
+        **_executed(study, spec, params, com, config, plans, tconfig, "", assumed),
         "spans_plane": np.array(
             [not isinstance(s, EvtjaxError) and s.spans_plane for s in stables]
         ),
@@ -66,7 +73,9 @@ def _run_translation(
             s if isinstance(s, EvtjaxError) else calibrated_stable(calib, spec.category, s)
             for s in stables
         ]
-        out |= _calibrated_columns(study, spec, params, com, config, ranked, target, tconfig)
+        out |= _calibrated_columns(
+            study, spec, params, com, config, ranked, target, tconfig, assumed
+        )
         out["broken"] |= out["calibrated_broken"]
     return out
 
@@ -85,9 +94,11 @@ def _plans(stables, target, tconfig):
     return plans, why.astype(str)
 
 
-def _executed(study, spec, params, com, config, plans, tconfig, prefix: str) -> dict:
+def _executed(study, spec, params, com, config, plans, tconfig, prefix: str, assumed_mu_p) -> dict:
     """The plans executed: pushes, errors against the target and relative to the pusher (per
-    push), Eq. 5 and broken rollouts; columns named with `prefix`, NaN where there is no plan."""
+    push), Eq. 5 and broken rollouts, the quasi-static rerun and why a plan that promised
+    translation rotated (`cause`, as friction_condition's); columns named with `prefix`, NaN
+    where there is no plan. assumed_mu_p: (n,) the friction each plan was made with."""
     n = len(plans)
     out = {
         "n_pushes": np.zeros(n, np.int64),
@@ -101,8 +112,9 @@ def _executed(study, spec, params, com, config, plans, tconfig, prefix: str) -> 
         "broken": np.zeros(n, bool),
     }
     index = np.flatnonzero([p is not None for p in plans])
+    result = rerun = None
     if index.size:
-        result = execute_planned(study, spec, params, com, config, plans, index, tconfig)
+        result, rerun = execute_and_rerun(study, spec, params, com, config, plans, index, tconfig)
         out["n_pushes"][index] = result.n_pushes
         out["translation_error_mm"][index] = result.translation_error * 1e3
         out["rotation_error_deg"][index] = np.degrees(np.abs(result.rotation_error))
@@ -115,10 +127,17 @@ def _executed(study, spec, params, com, config, plans, tconfig, prefix: str) -> 
             all(p.friction_ok for p in plans[i].pushes) for i in index
         ]
         out["broken"][index] = result.broken
+    out |= outcome_columns(n, index, result, rerun, PLAN_MAX_ROTATION_DEG)
+    rotation = np.fmax(out["relative_rotation_deg_1"], out["relative_rotation_deg_2"])
+    # The planner's promise: every push meets Eq. 5 and the true friction is at least the one
+    # it planned with (then its configurations are stable for every true normal within delta).
+    promised = out["friction_condition_ok"] & (params["true_mu_p"] >= assumed_mu_p)
+    failed = promised & ~(rotation <= PLAN_MAX_ROTATION_DEG)
+    out["cause"] = failure_causes(out, failed, PLAN_MAX_ROTATION_DEG)
     return {prefix + k: v for k, v in out.items()}
 
 
-def _calibrated_columns(study, spec, params, com, config, ranked, target, tconfig) -> dict:
+def _calibrated_columns(study, spec, params, com, config, ranked, target, tconfig, assumed):
     """The plans from the calibrated ranking, executed on the same trials: predicted success
     per plan and per push (NaN where a plan has no such push) beside the observed success, every
     push of the plan within calibration's 2 deg relative rotation."""
@@ -126,7 +145,7 @@ def _calibrated_columns(study, spec, params, com, config, ranked, target, tconfi
     n = len(plans)
     out = {"calibrated_planned": np.array([p is not None for p in plans])}
     out["calibrated_unplanned_reason"] = why
-    out |= _executed(study, spec, params, com, config, plans, tconfig, "calibrated_")
+    out |= _executed(study, spec, params, com, config, plans, tconfig, "calibrated_", assumed)
     out["predicted_success"] = np.full(n, np.nan)
     for k in (1, 2):
         out[f"predicted_success_{k}"] = np.full(n, np.nan)

@@ -21,10 +21,11 @@ from evtjax.experiments.base import (
     sample_coms,
     trial_physics_params,
 )
+from evtjax.experiments.single_push import SLIP_MM
 from evtjax.objects import ObjectSpec
 from evtjax.perception import Camera, perceive
 from evtjax.schema import Field, Study, param_key
-from evtjax.zmtep.execute import execute_plans
+from evtjax.zmtep.execute import TranslationResult, execute_plans
 from evtjax.zmtep.planner import PlanningRegion, TranslateConfig, plan_configurations
 
 
@@ -151,8 +152,9 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
     return com, config, per_trial, tconfig
 
 
-def execute_planned(study, spec, params, com, config, plans, index, tconfig):
-    """The plans of trials `index` on the jaw scene with those trials' true parameters."""
+def execute_planned(study, spec, params, com, config, plans, index, tconfig, engine=None):
+    """The plans of trials `index` on the jaw scene with those trials' true parameters, on the
+    study's engine or `engine`."""
 
     v = study.values
     scene = cached_scene(spec, v["physics.pressure"], pusher="jaw", max_stroke=tconfig.max_stroke)
@@ -164,7 +166,135 @@ def execute_planned(study, spec, params, com, config, plans, index, tconfig):
         physics_params,
         [plans[i] for i in index],
         asynchrony=params["planner_asynchrony_mm"][index] * 1e-3,
-        engine=v["physics.engine"],
+        engine=engine or v["physics.engine"],
         config=tconfig,
         quasistatic=push_config(v).quasistatic,
     )
+
+
+def execute_and_rerun(study, spec, params, com, config, plans, index, tconfig):
+    """The plans of trials `index` on the study's engine, and the same plans (true CoM,
+    friction, speed, commanded asynchrony) on the quasi-static engine, where the theorems hold
+    exactly: where the two disagree, the physics departed from the theory's model."""
+    result = execute_planned(study, spec, params, com, config, plans, index, tconfig)
+    if study.values["physics.engine"] == "quasistatic":
+        return result, result
+    rerun = execute_planned(
+        study, spec, params, com, config, plans, index, tconfig, engine="quasistatic"
+    )
+    return result, rerun
+
+
+def plan_outcomes(result: TranslationResult) -> dict:
+    """(B,) per plan, its worst push: the largest |rotation| relative to the pusher (deg), the
+    touch asynchrony and finger slide of largest size (mm, signed; NaN where a finger never
+    touched), every finger of every push touched, a finger lost contact, broken."""
+    pushed = np.arange(2)[None, :] < result.n_pushes[:, None]
+
+    def worst(x):  # (B, P, ...) -> (B,): the entry of largest size over the pushes made
+        x = np.where(pushed.reshape(pushed.shape + (1,) * (x.ndim - 2)), x, 0.0)
+        x = x.reshape(len(x), -1)
+        k = np.argmax(np.nan_to_num(np.abs(x), nan=np.inf), axis=1)
+        return np.take_along_axis(x, k[:, None], 1)[:, 0]
+
+    return {
+        "rotation_deg": np.degrees(np.abs(worst(result.relative_rotation))),
+        "touch_asynchrony_mm": worst(result.touch_asynchrony) * 1e3,
+        "slid_mm": worst(result.slid) * 1e3,
+        "touched": (result.touched | ~pushed[:, :, None]).all((1, 2)),
+        "contact_lost": (result.contact_lost & pushed[:, :, None]).any((1, 2)),
+        "broken": np.asarray(result.broken, bool),
+    }
+
+
+def outcome_columns(n: int, index: np.ndarray, result, rerun, max_rotation_deg: float) -> dict:
+    """(n,) columns of the executed plans of trials `index` (NaN / False elsewhere; result and
+    rerun None where nothing ran): the study engine's (plan_outcomes; its rotation and broken
+    stay the experiment's own columns) and, prefixed qs_, the quasi-static rerun's, with
+    qs_translated."""
+    out = {}
+    for prefix, res in (("", result), ("qs_", rerun)):
+        values = {} if res is None else plan_outcomes(res)
+        for name, kind in _OUTCOME_KINDS.items():
+            if prefix or name not in ("rotation_deg", "broken"):
+                column = np.full(n, np.nan) if kind == "f" else np.zeros(n, bool)
+                if res is not None:
+                    column[index] = values[name]
+                out[prefix + name] = column
+    out["qs_translated"] = out["qs_rotation_deg"] <= max_rotation_deg
+    return out
+
+
+_OUTCOME_KINDS = dict(
+    rotation_deg="f",
+    touch_asynchrony_mm="f",
+    slid_mm="f",
+    touched="b",
+    contact_lost="b",
+    broken="b",
+)
+
+
+# Why a push that the theory promised would translate did not, in order: the first that holds.
+# The theorem's assumptions first (broken: tipped or penetrated; a finger never touched; the
+# fingers did not touch together), then the quasi-static rerun of the same plan: where it
+# translated, the physics departed from the theory's model, by the first mechanism measured in
+# the rollout; where it rotated too, the theory, the planner or this code is wrong.
+ZMTEP_CAUSES = (
+    "broken",
+    "finger_missed",
+    "asynchrony_beyond",
+    "jaw_bounce",
+    "contact_lost",
+    "finger_slip",
+    "physics_unnamed",
+    "unexplained",
+)
+# The planner assumes both fingers touch at once (TranslateConfig has no asynchrony; the
+# planner.asynchrony_mm field is an execution error it never sees). A finger 1 mm late lets
+# the object turn by about 1 mm / opening before both touch, 1.1 deg at the narrowest openings
+# these studies plan (about 50 mm), half the 2 deg success threshold.
+ASYNCHRONY_MM = 1.0
+# The touch travels are float32: a measured 1.0000011 mm is 1 mm, not beyond it.
+_FLOAT32_MM = 1e-4
+# Twice the quasi-static engine's step (QuasistaticConfig.step, 0.5 mm): its touch travel is
+# known to one step, so a smaller difference from MuJoCo's is no bounce.
+JAW_BOUNCE_MM = 1.0
+
+
+def failure_causes(c: dict, failed: np.ndarray, max_rotation_deg: float) -> np.ndarray:
+    """(B,) str: '' where a push did not fail, else the first of ZMTEP_CAUSES that holds, from
+    the columns of outcome_columns and `broken`. failed: (B,) bool, a push (or plan) that the
+    theory promised would translate rotated past max_rotation_deg.
+
+    finger_slip: MuJoCo's contacts slid SLIP_MM further along their edges than the
+    quasi-static rerun's (a stable configuration sticks; the rerun's own slide is its 0.5 mm
+    step). On friction_condition.toml (issue 14) it was every failure, and half the pushes that
+    translated slid as far; MuJoCo's rotation follows slide / opening (correlation 0.96). In four
+    rectangle pushes examined step by step (two failures, two that translated), the fingers'
+    friction cones were full in 44-88% of the in-push steps, the vertical friction taking a
+    median 53-93% of the cone's radius against the slider hopping on its pads (its ground
+    contact unloaded in 37-46% of the steps): too little friction was left in the plane, and
+    the contacts crept along their edges.
+    """
+    qs_ok = np.asarray(c["qs_rotation_deg"]) <= max_rotation_deg
+    asynchrony = np.asarray(c["touch_asynchrony_mm"], float)
+    with np.errstate(invalid="ignore"):
+        bounce = np.abs(asynchrony - c["qs_touch_asynchrony_mm"]) > JAW_BOUNCE_MM
+        slip = np.abs(c["slid_mm"]) - np.abs(c["qs_slid_mm"]) > SLIP_MM
+        checks = dict(
+            broken=np.asarray(c["broken"], bool),
+            finger_missed=~np.asarray(c["touched"], bool),
+            asynchrony_beyond=np.abs(asynchrony) > ASYNCHRONY_MM + _FLOAT32_MM,
+            jaw_bounce=qs_ok & bounce,
+            contact_lost=qs_ok & np.asarray(c["contact_lost"], bool) & ~c["qs_contact_lost"],
+            finger_slip=qs_ok & slip,
+            physics_unnamed=qs_ok,
+        )
+    open_ = np.asarray(failed, bool).copy()
+    cause = np.where(open_, "unexplained", "").astype(object)
+    for name, hit in checks.items():
+        hit = open_ & hit
+        cause[hit] = name
+        open_ &= ~hit
+    return cause.astype(str)

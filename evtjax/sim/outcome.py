@@ -232,3 +232,35 @@ def reduce_jaw(
         )
 
     return jax.lax.map(one, (qpos, pose0, start, direction, offsets), batch_size=16)
+
+
+def jaw_finger_tracks(outline, poses, travel, start, direction, offsets, *, radius, th) -> dict:
+    """Each finger's contact history from a jaw push's K recorded instants (host numpy, either
+    engine): how far its contact point slid along the outline from its first touch to its last
+    (signed arc length, m, 0 where it never touched; touches within th.touch_tol, as
+    reduce_finger's `slid`) and whether it lost contact mid-push (no contact within th.lost_tol
+    for more than th.lost_travel of pusher travel after its first touch).
+
+    outline: (V, 2) m. poses: (B, K, 3) the slider's world poses; travel: (B, K) m the pusher's;
+    start: (B, 2) m the pusher body at t = 0; direction: (B, 2) world; offsets: (B, 2, 2) m.
+    Returns slid (B, 2) m and contact_lost (B, 2) bool.
+    """
+    boundary = geometry.Outline(np.asarray(outline, dtype=float))
+    poses, travel = np.asarray(poses, dtype=float), np.asarray(travel, dtype=float)
+    body = start[:, None, :] + travel[..., None] * direction[:, None, :]
+    rows, half = np.arange(len(poses)), boundary.perimeter / 2
+    slid, lost = np.zeros((len(poses), 2)), np.zeros((len(poses), 2), bool)
+    for k in range(2):
+        local = geometry.rotate(body + offsets[:, None, k] - poses[..., :2], -poses[..., 2])
+        s, dist = boundary.project(local.reshape(-1, 2))
+        s, gap = s.reshape(travel.shape), dist.reshape(travel.shape) - radius
+        touch, near = gap <= th.touch_tol, gap <= th.lost_tol
+        first = np.argmax(touch, axis=1)
+        last = travel.shape[1] - 1 - np.argmax(touch[:, ::-1], axis=1)
+        along = s[rows, last] - s[rows, first]
+        slid[:, k] = np.where(touch.any(1), np.mod(along + half, 2 * half) - half, 0.0)
+        touched_at = np.maximum.accumulate(np.where(near, travel, -np.inf), axis=1)
+        after = np.arange(travel.shape[1])[None, :] >= first[:, None]
+        gone = after & (travel - touched_at > th.lost_travel)
+        lost[:, k] = touch.any(1) & gone.any(1)
+    return {"slid": slid, "contact_lost": lost}

@@ -32,7 +32,7 @@ from evtjax.sim import engines, quasistatic
 from evtjax.sim.compiled import compiled_call
 from evtjax.sim.config import MU_G, MU_P, PushConfig
 from evtjax.sim.engines import default_engine, simulate, trial_models
-from evtjax.sim.outcome import outline_geometry, reduce_finger, reduce_jaw
+from evtjax.sim.outcome import jaw_finger_tracks, outline_geometry, reduce_finger, reduce_jaw
 from evtjax.sim.scene import Scene
 from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
 
@@ -450,7 +450,27 @@ def push_jaw(
     motion = _jaw_motion(start, direction, host["speed"], gap, distance, asynchrony, config)
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
-        return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))
+        fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
+    else:
+        fields = _simulate_jaw(
+            scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames
+        )
+    tracks = jaw_finger_tracks(
+        scene.outline,
+        fields["poses"],
+        fields["travel"],
+        start,
+        direction,
+        finger_offsets,
+        radius=r,
+        th=config.thresholds,
+    )
+    return JawOutcome(**fields, **tracks)
+
+
+def _simulate_jaw(scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames):
+    """The JawOutcome fields the MuJoCo engines' rollouts give (reduce_jaw)."""
+    start, direction = motion.start, motion.direction
     qpos, _, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
     args = (
@@ -465,9 +485,8 @@ def push_jaw(
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
         frames=tuple(int(f) for f in frames),
-        radius=r,
+        radius=scene.config.finger_radius,
         dt=scene.config.solver.timestep,
         th=config.thresholds,
     )
-    reduced = compiled_call(_REDUCERS, "reduce_jaw", reduce_jaw, static, args)
-    return JawOutcome(**reduced)
+    return compiled_call(_REDUCERS, "reduce_jaw", reduce_jaw, static, args)

@@ -28,6 +28,8 @@ class TranslationResult:
         object's rotation over the push (the pusher does not turn).
     touch_asynchrony: (B, 2) m, finger 1's minus finger 0's travel at first touch.
     touched: (B, 2, 2) bool, per push and finger. broken: (B,) bool, any push broken.
+    slid: (B, 2, 2) m, per push and finger, how far its contact slid along the outline.
+    contact_lost: (B, 2, 2) bool, per push and finger, it lost contact mid-push.
     n_pushes: (B,) int.
     """
 
@@ -39,6 +41,8 @@ class TranslationResult:
     touch_asynchrony: np.ndarray
     touched: np.ndarray
     broken: np.ndarray
+    slid: np.ndarray
+    contact_lost: np.ndarray
     n_pushes: np.ndarray
 
 
@@ -69,6 +73,7 @@ def execute_plans(
     pose = np.zeros((batch, 3))
     nan2 = lambda: np.full((batch, 2), np.nan)  # noqa: E731
     rel_t, rel_r, async_, touched = nan2(), nan2(), nan2(), np.zeros((batch, 2, 2), bool)
+    slid, lost = np.full((batch, 2, 2), np.nan), np.zeros((batch, 2, 2), bool)
     broken = np.zeros(batch, bool)
     n_pushes = np.array([len(p.pushes) for p in plans])
     push_config = PushConfig(gap=config.approach, quasistatic=quasistatic or QuasistaticConfig())
@@ -100,6 +105,8 @@ def execute_plans(
         rel_r[index, k] = np.asarray(out.dtheta, dtype=float)
         async_[index, k] = np.where(hit.all(1), tt[:, 1] - tt[:, 0], np.nan)
         touched[index, k] = hit
+        slid[index, k] = np.asarray(out.slid, dtype=float)
+        lost[index, k] = np.asarray(out.contact_lost, bool)
         broken[index] |= np.asarray(out.broken, bool)
     targets = np.stack([p.target for p in plans])
     return TranslationResult(
@@ -111,6 +118,8 @@ def execute_plans(
         touch_asynchrony=async_,
         touched=touched,
         broken=broken,
+        slid=slid,
+        contact_lost=lost,
         n_pushes=n_pushes,
     )
 
