@@ -86,15 +86,26 @@ def test_native_loads_are_the_solver_contact_forces(monkeypatch, pressure):
         assert np.all((np.asarray(frac) >= 0) & (np.asarray(frac) <= 1))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14, open: with the floating finger tip the finger's contact is loaded in "
-    "about 90-99% of the steps, but the slider still hops off its pads (MuJoCo's convex contacts "
-    "push a sliding contact apart in proportion to mu x slip): the ground holds it in about 75%",
+# A convex polygon, a concave one and the notched U. The ground holds on all three since the
+# slider presses with 50 times its weight (SolverConfig.ground_load_factor); the U's first push
+# slides along its edge, and a sliding finger contact chatters the way the ground's did.
+@pytest.mark.parametrize(
+    "name",
+    [
+        "rectangle",
+        "l-shape",
+        pytest.param(
+            "u-shape",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="issue 14, open: a finger contact sliding along the edge (the U's first "
+                "push slides 0.4 mm and turns 6 deg in 10 mm) is pushed apart in proportion to "
+                "mu_p x slip by MuJoCo's convex contacts, as the ground was: loaded in 91% of "
+                "the steps",
+            ),
+        ),
+    ],
 )
-# A convex polygon, a concave one and the notched U: the goal fails on all ten objects alike
-# today (the suite's time is better spent elsewhere until it holds).
-@pytest.mark.parametrize("name", ["rectangle", "l-shape", "u-shape"])
 def test_native_pushes_hold_their_contacts(name):
     spec, params, pushes = _pushes(name, 2, 0.05, seed=1)
     out = push(build_scene(spec), params, pushes, engine="mujoco")

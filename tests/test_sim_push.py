@@ -16,7 +16,7 @@ from evtjax.sim.compiled import TRACE_COUNTS
 from evtjax.sim.config import OutcomeThresholds
 from evtjax.sim.outcome import outline_geometry, reduce_finger
 from evtjax.sim.push import finger_pushes, make_params, push, push_jaw, snap_to_outline
-from evtjax.sim.scene import SceneConfig, build_scene
+from evtjax.sim.scene import SceneConfig, SolverConfig, build_scene
 from evtjax.sim.solver_study import solver_study, study_pushes
 from evtjax.types import JawPush
 
@@ -135,10 +135,13 @@ def test_com_through_ipos_changes_the_outcome(native, case):
     assert right < -math.radians(1.0) and left > math.radians(1.0), (case, right, left)
 
 
-def test_mjx_agrees_with_native(native, mjx_runs):
-    fast = slice(len(OFFSETS) * (len(SPEEDS) - 1), None)  # the native runs at the same speed
-    for case, (_, _, _, out_mjx) in mjx_runs.items():
-        out = jax.tree_util.tree_map(lambda x: x[fast], native[case][3])
+def test_mjx_agrees_with_native(mjx_runs):
+    """The same pushes and ground model on both engines: MJX presses the slider on the ground
+    with its weight alone (sim.engines.ground_load_factor), so native MuJoCo does here too."""
+    for case, (_, params, pushes, out_mjx) in mjx_runs.items():
+        solver = SolverConfig(ground_load_factor=1.0)
+        scene = build_scene(get_object(case[0]), SceneConfig(pressure=case[1], solver=solver))
+        out = push(scene, params, pushes, engine="mujoco")
         theta, theta_mjx = np.asarray(out.dtheta), np.asarray(out_mjx.dtheta)
         print(
             case,

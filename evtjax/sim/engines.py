@@ -56,7 +56,16 @@ _VARIED_FIELDS = (
     "dof_invweight0",
     "pair_friction",
     "geom_pos",
+    "body_gravcomp",
 )
+
+
+def ground_load_factor(scene: Scene, engine: str) -> float:
+    """How many times its weight the slider presses on the ground on this engine
+    (SolverConfig.ground_load_factor on native MuJoCo; 1 on MJX: under the 50-fold load MJX's
+    slider dropped 0.5-1.5 mm into the ground during pushes, at 30 and 150 mm/s, where native
+    MuJoCo's stayed within 0.01 mm of its rest height; a 1 mm ground margin did not help)."""
+    return scene.config.solver.ground_load_factor if engine == "mujoco" else 1.0
 
 
 def _principal_inertia(inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,10 +79,12 @@ def _principal_inertia(inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def trial_models(
-    scene: Scene, params: dict, finger_offsets: np.ndarray | None
+    scene: Scene, params: dict, finger_offsets: np.ndarray | None, engine: str = "mujoco"
 ) -> list[mujoco.MjModel]:
-    """One MjModel per trial with its true parameters and recomputed derived constants."""
+    """One MjModel per trial with its true parameters and recomputed derived constants, for
+    `engine` (its ground load factor)."""
     b = scene.slider_body
+    factor = ground_load_factor(scene, engine)
     models = []
     data = mujoco.MjData(scene.model)
     for i in range(len(params["mass"])):
@@ -82,7 +93,9 @@ def trial_models(
         m.body_ipos[b] = [*params["com"][i], params["com_height"][i]]
         m.body_inertia[b], m.body_iquat[b] = _principal_inertia(params["inertia"][i])
         m.pair_friction[scene.finger_pairs, :2] = params["mu_p"][i]
-        m.pair_friction[scene.ground_pairs, :2] = params["mu_g"][i]
+        # The ground carries `factor` x the weight, at mu_g / factor: the same friction force.
+        m.body_gravcomp[b] = 1.0 - factor
+        m.pair_friction[scene.ground_pairs, :2] = params["mu_g"][i] / factor
         if finger_offsets is not None:
             m.geom_pos[scene.finger_geoms, :2] = finger_offsets[i]
         # Mass and inertia feed body/dof invweight0 (constraint softness) and dof_M0.

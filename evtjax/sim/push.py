@@ -31,7 +31,7 @@ from evtjax.objects import ObjectSpec
 from evtjax.sim import engines, quasistatic
 from evtjax.sim.compiled import compiled_call
 from evtjax.sim.config import MU_G, MU_P, PushConfig
-from evtjax.sim.engines import default_engine, simulate, trial_models
+from evtjax.sim.engines import default_engine, ground_load_factor, simulate, trial_models
 from evtjax.sim.outcome import jaw_finger_tracks, outline_geometry, reduce_finger, reduce_jaw
 from evtjax.sim.scene import Scene
 from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
@@ -329,7 +329,8 @@ def push(
         jnp.asarray(motion.direction, jnp.float32),
         jnp.asarray(cmd_travel, jnp.float32),
         jnp.asarray(moving),
-        jnp.asarray(host["mass"] * gravity, jnp.float32),
+        # What the ground carries: the contact-load threshold is a share of it.
+        jnp.asarray(host["mass"] * gravity * ground_load_factor(scene, engine), jnp.float32),
         outline_geometry(scene),
     )
     static = dict(
@@ -358,14 +359,14 @@ def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
             f"n_steps: expected at least {math.ceil(motion.stop_time.max() / solver.timestep)} "
             f"steps for the slowest push, got {steps}"
         )
-    models = trial_models(scene, host, finger_offsets)
+    models = trial_models(scene, host, finger_offsets, engine)
     batch = len(models)
     m0 = scene.model
     qpos0 = np.tile(m0.qpos0, (batch, 1))
     qvel0 = np.zeros((batch, m0.nv))
     a = scene.slider_qpos
     qpos0[:, a : a + 2] = pose0[:, :2]
-    qpos0[:, a + 2] = 0.0
+    qpos0[:, a + 2] = scene.rest_height
     qpos0[:, a + 3 : a + 7] = np.stack(
         [np.cos(pose0[:, 2] / 2), 0 * pose0[:, 2], 0 * pose0[:, 2], np.sin(pose0[:, 2] / 2)], 1
     )

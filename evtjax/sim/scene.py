@@ -69,6 +69,15 @@ class SolverConfig:
     with the MVT (99.9% inside the cone), so the stiffer ground stays (issue 14).
     Euler, not implicitfast: with implicitfast and 10 Newton iterations native MuJoCo let the
     slider bounce (penetration 4-10 mm) in this scene; Euler matched 100 iterations.
+    ground_load_factor: the slider presses on the ground with this many times its
+    weight (an extra downward force at its CoM, MuJoCo's gravcomp), and the ground pairs carry
+    mu_g / ground_load_factor, so the ground's friction force, the pressure distribution and the
+    slider's inertia are unchanged. The hop above comes from the ground friction: on a
+    frictionless ground the pads stay loaded in every step, and its separating velocity scales
+    with mu, while the load that pulls the pads back scales with the weight. At 50 the
+    pads stay loaded in every step of issue 14's pushes (`evtjax bench engines
+    --discriminating`), and the slider sinks 0.05 mm (it starts there: Scene.rest_height). A
+    stiffer ground impedance (solimp 0.98-0.995) let a 150 mm/s touch drive the pads 3 mm in.
     """
 
     timestep: float = 2e-3
@@ -83,6 +92,7 @@ class SolverConfig:
     contact_timeconst: float = 4e-3
     ground_timeconst: float = 4e-3
     ground_dampratio: float = 1.0
+    ground_load_factor: float = 50.0
 
     @property
     def drive_kv(self) -> float:
@@ -156,6 +166,7 @@ class Scene:
     ground_load_slots / finger_load_slots: sensordata indices of the normal force of each contact
     slot of the load sensors (slider-ground, finger-slider); their sum is that side's total normal
     force in the step (native MuJoCo reads them from mujoco.rollout's sensordata).
+    rest_height: m, the slider origin's height at rest on the ground (below 0: sunk in).
     """
 
     spec: ObjectSpec
@@ -177,6 +188,7 @@ class Scene:
     ground_pairs: np.ndarray
     ground_load_slots: np.ndarray
     finger_load_slots: np.ndarray
+    rest_height: float = 0.0
 
     @property
     def thickness(self) -> float:
@@ -386,7 +398,22 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
         model = mujoco.MjModel.from_xml_string(xml)
     except ValueError as err:  # a bug here, not a user error: keep the MJCF in the message
         raise RuntimeError(f"generated MJCF for {spec.name} did not compile: {err}") from err
-    return _scene(spec, config, xml, model, outline, pieces, pads, com_template, n_fingers, ground)
+    scene = _scene(spec, config, xml, model, outline, pieces, pads, com_template, n_fingers, ground)
+    return dataclasses.replace(scene, rest_height=_rest_height(scene))
+
+
+def _rest_height(scene: Scene, seconds: float = 0.4) -> float:
+    """m, the slider's height once it has sunk into the ground under its load (the pusher far
+    away): pushes start there, so the ground_load_factor-fold load does not drop it into the
+    ground at the first step. The sink is an acceleration balance, so it barely depends on the
+    trial's mass (under 1 um between the shell alone and the heaviest lead blocks)."""
+    model, data = scene.model, mujoco.MjData(scene.model)
+    far = np.array([10.0, 10.0])
+    data.qpos[scene.pusher_qpos] = far
+    data.ctrl[:] = np.concatenate([far, np.zeros(model.nu - 2)])
+    for _ in range(int(seconds / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    return float(data.qpos[scene.slider_qpos + 2])
 
 
 def _ground_geom_names(config: SceneConfig, n_pieces: int, n_pads: int) -> list[str]:
@@ -525,7 +552,7 @@ def _mjcf(spec: ObjectSpec, config: SceneConfig, *, slider, fingers, pairs, mesh
   </asset>
   <worldbody>
     <geom name="ground" type="plane" size="0 0 1" contype="0" conaffinity="0"/>
-    <body name="slider" pos="0 0 0">
+    <body name="slider" pos="0 0 0" gravcomp="{_f(1.0 - solver.ground_load_factor)}">
       <freejoint name="slider"/>
 {slider}
     </body>
