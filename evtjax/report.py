@@ -235,7 +235,9 @@ def _contacts_held_lines(results: dict, valid: np.ndarray, held: float = 0.99) -
 
     return [
         f"**Contacts held** (fraction of in-push steps with a loaded ground contact, >= 1% of the "
-        f"slider's weight, and a loaded finger contact, >= 1% of the push's mean): both >= "
+        f"load the ground carries (native MuJoCo: 50 times the slider's weight, "
+        f"SolverConfig.ground_load_factor), and a loaded finger contact, >= 1% of the push's "
+        f"mean): both >= "
         f"{held:g} in {rate_cell(both)} of the pushes; ground {spread(ground)}; finger "
         f"{spread(finger)}.",
         "",

@@ -107,10 +107,11 @@ def _rest(pos, yaw_u, dt, th) -> jax.Array:
 
 def contact_fractions(loads, moving, weight, th) -> tuple[jax.Array, jax.Array]:
     """Fractions of a push's in-push steps (from the first step with a finger load to the
-    finger's stop) with a loaded ground contact (total normal force >= th.ground_load x the
-    slider's weight) and a loaded finger contact (>= th.finger_load x the window's mean finger
-    normal force). loads: (T, 2) N (ground, finger); moving: (T,) bool; weight: () N.
-    Both are 0 for a push that never loaded the finger."""
+    finger's stop) with a loaded ground contact (total normal force >= th.ground_load x the load
+    the ground carries: the slider's weight times the engine's ground_load_factor) and a loaded
+    finger contact (>= th.finger_load x the window's mean finger normal force). loads: (T, 2) N
+    (ground, finger); moving: (T,) bool; weight: () N, that load. Both are 0 for a push that
+    never loaded the finger."""
     ground, finger = loads[:, 0], loads[:, 1]
     pressed = finger > 0
     window = (jnp.arange(finger.shape[0]) >= jnp.argmax(pressed)) & moving & jnp.any(pressed)
