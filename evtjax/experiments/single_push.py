@@ -224,8 +224,8 @@ def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray)
     changed = (c["initial_sense"] != 0) & (c["sense"] != 0) & (c["initial_sense"] != c["sense"])
     failed = {"band": ~c["kept_band"], "evt1": ~c["kept_evt1"], "evt2": changed}
     # Which assumptions each theorem needs: the rules hold for any push within the execution
-    # bounds (C_p only down to alpha >= delta - theta_e); EVT 2 speaks of the true push, inside
-    # the cone on a straight edge, whatever its error.
+    # bounds (C_p only down to alpha >= |phi| + delta - theta_e); EVT 2 speaks of the true push,
+    # inside the cone on a straight edge, whatever its error.
     skip = {
         "band": {"evt1_alpha", "push_outside_cone", "curved_edge"},
         "evt1": {"push_outside_cone", "curved_edge"},

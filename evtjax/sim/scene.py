@@ -61,12 +61,12 @@ class SolverConfig:
     contact_timeconst: s, the finger contacts' soft-constraint time constant (solref, damping 1).
     MuJoCo's default 20 ms lets a 0.1 kg slider sink 0.4 mm into the finger; 4 ms keeps
     penetration near 0.1 mm and stays at >= 2 timesteps, MuJoCo's stability rule.
-    ground_timeconst, ground_dampratio: the slider-ground contacts' solref. At 4 ms a sliding
-    slider hops off its pads every other step (MuJoCo's convex contacts push a sliding contact
+    ground_timeconst, ground_dampratio: the slider-ground contacts' solref. Under its weight
+    alone (ground_load_factor 1), at 4 ms a sliding slider hops off its pads every other step (MuJoCo's convex contacts push a sliding contact
     apart at about mu x its slip speed): evt2_sliding's pushes stand on the ground in a median
     75% of their steps. At 10 ms they did in 94%, but the slider then tipped onto its edge in
     1.9% of those pushes (penetration over 2 mm: broken) against 0.04%, for the same agreement
-    with the MVT (99.9% inside the cone), so the stiffer ground stays (issue 14).
+    with the MVT (99.9% inside the cone), so the stiffer ground stayed (issue 14).
     Euler, not implicitfast: with implicitfast and 10 Newton iterations native MuJoCo let the
     slider bounce (penetration 4-10 mm) in this scene; Euler matched 100 iterations.
     ground_load_factor: the slider presses on the ground with this many times its
@@ -75,9 +75,9 @@ class SolverConfig:
     slider's inertia are unchanged. The hop above comes from the ground friction: on a
     frictionless ground the pads stay loaded in every step, and its separating velocity scales
     with mu, while the load that pulls the pads back scales with the weight. At 50 the
-    pads stay loaded in every step of issue 14's pushes (`evtjax bench engines
-    --discriminating`), and the slider sinks 0.05 mm (it starts there: Scene.rest_height). A
-    stiffer ground impedance (solimp 0.98-0.995) let a 150 mm/s touch drive the pads 3 mm in.
+    pads stay loaded in every step of evt2_sliding's and the discriminating pushes (`evtjax bench engines
+    --discriminating`), and the slider sinks 0.005-0.03 mm (it starts there: Scene.rest_height).
+    A stiffer ground impedance (solimp 0.98-0.995) let a 150 mm/s touch drive the pads 3 mm in.
     """
 
     timestep: float = 2e-3
