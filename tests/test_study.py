@@ -739,7 +739,7 @@ def test_every_evt2_sense_change_gets_its_cause():
     where the quasi-static rerun kept its sense."""
     from evtjax.experiments.single_push import failure_causes
 
-    n = 10
+    n = 11
     c = _constructed_trials(n)
     c["sense"][:] = -1  # every push turned the MVT's way first, then the other way
     c["qs_sense"][:] = -1  # and so did the quasi-static rerun, except where set below
@@ -754,6 +754,8 @@ def test_every_evt2_sense_change_gets_its_cause():
     c["slid_mm"][6] = 3.0
     c["contact_offset_mm"][8] = 2.5  # beyond d_e: no excuse for EVT 2
     c["initial_sense"][9] = 0  # undecided at first: no change to explain
+    # The rerun turned the other way from the start: only MuJoCo's first 2 mm differ.
+    c["qs_initial_sense"][10] = -1
     causes = failure_causes(c, 2e-3, np.radians(3.0), near)
     assert list(causes["evt2"]) == [
         "broken",
@@ -766,4 +768,5 @@ def test_every_evt2_sense_change_gets_its_cause():
         "physics_unnamed",
         "physics_unnamed",
         "",
+        "physics_touch_impact",
     ]

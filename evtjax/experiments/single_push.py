@@ -167,8 +167,9 @@ def _run_single_push(
 # Why a rule cut the true CoM away, or EVT 2's sense changed, in the order checked (issue 14's
 # categories). First the assumptions a theorem needs that did not hold; then "physics_*": the
 # same push on the quasi-static engine does not fail (qs_* columns), and the MuJoCo rollout names
-# the departure from quasi-static pushing: the contact slid over SLIP_MM more than there, the
-# finger's or the ground's contact was loaded in under HELD_FRAC of the steps. A disagreement
+# the departure from quasi-static pushing: only the initial sense differs from the rerun's (the
+# touch's impact), the contact slid over SLIP_MM more than there, the finger's or the ground's
+# contact was loaded in under HELD_FRAC of the steps. A disagreement
 # without a named departure is "physics_unnamed", and the report counts it as unexplained, like
 # "unexplained": the quasi-static engine fails too, with every assumption met.
 ASSUMPTION_CAUSES = (
@@ -182,7 +183,13 @@ ASSUMPTION_CAUSES = (
     "curved_edge",
     "sense_changed_in_push",
 )
-PHYSICS_CAUSES = ("physics_slip", "physics_finger_contact", "physics_ground_hop", "physics_unnamed")
+PHYSICS_CAUSES = (
+    "physics_touch_impact",
+    "physics_slip",
+    "physics_finger_contact",
+    "physics_ground_hop",
+    "physics_unnamed",
+)
 FAILURE_CAUSES = (*ASSUMPTION_CAUSES, *PHYSICS_CAUSES, "unexplained")
 UNEXPLAINED_CAUSES = ("physics_unnamed", "unexplained")
 HELD_FRAC = 0.99
@@ -216,6 +223,10 @@ def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray)
         # The rules read the final sense, the MVT speaks of the initial one: where the push turned
         # the MVT's way first, EVT 2's premises (in the cone, on a straight edge) did not hold.
         sense_changed_in_push=(c["initial_sense"] == mvt) & (c["sense"] != c["initial_sense"]),
+        # The finger touches at full speed: the impact turns a slider that barely turns over the
+        # first 2 mm, so only the initial sense differs from the quasi-static rerun's.
+        physics_touch_impact=(c["initial_sense"] != c["qs_initial_sense"])
+        & (c["sense"] == c["qs_sense"]),
         physics_slip=np.abs(c["slid_mm"] - c["qs_slid_mm"]) > SLIP_MM,
         physics_finger_contact=np.asarray(c["finger_contact_frac"]) < HELD_FRAC,
         physics_ground_hop=np.asarray(c["ground_contact_frac"]) < HELD_FRAC,
