@@ -123,10 +123,11 @@ def _rest(pos, yaw_u, dt, th) -> jax.Array:
 
 def contact_fractions(loads, moving, weight, th) -> tuple[jax.Array, jax.Array]:
     """Fractions of a push's in-push steps (from the first step with a finger load to the
-    finger's stop) with a loaded ground contact (total normal force >= th.ground_load x the
-    slider's weight) and a loaded finger contact (>= th.finger_load x the window's mean finger
-    normal force). loads: (T, 2) N (ground, finger); moving: (T,) bool; weight: () N.
-    Both are 0 for a push that never loaded the finger."""
+    finger's stop) with a loaded ground contact (total normal force >= th.ground_load x the load
+    the ground carries: the slider's weight times the engine's ground_load_factor) and a loaded
+    finger contact (>= th.finger_load x the window's mean finger normal force). loads: (T, 2) N
+    (ground, finger); moving: (T,) bool; weight: () N, that load. Both are 0 for a push that
+    never loaded the finger."""
     ground, finger = loads[:, 0], loads[:, 1]
     pressed = finger > 0
     window = (jnp.arange(finger.shape[0]) >= jnp.argmax(pressed)) & moving & jnp.any(pressed)
@@ -248,3 +249,35 @@ def reduce_jaw(
         )
 
     return jax.lax.map(one, (qpos, pose0, start, direction, offsets), batch_size=GROUP)
+
+
+def jaw_finger_tracks(outline, poses, travel, start, direction, offsets, *, radius, th) -> dict:
+    """Each finger's contact history from a jaw push's K recorded instants (host numpy, either
+    engine): how far its contact point slid along the outline from its first touch to its last
+    (signed arc length, m, 0 where it never touched; touches within th.touch_tol, as
+    reduce_finger's `slid`) and whether it lost contact mid-push (no contact within th.lost_tol
+    for more than th.lost_travel of pusher travel after its first touch).
+
+    outline: (V, 2) m. poses: (B, K, 3) the slider's world poses; travel: (B, K) m the pusher's;
+    start: (B, 2) m the pusher body at t = 0; direction: (B, 2) world; offsets: (B, 2, 2) m.
+    Returns slid (B, 2) m and contact_lost (B, 2) bool.
+    """
+    boundary = geometry.Outline(np.asarray(outline, dtype=float))
+    poses, travel = np.asarray(poses, dtype=float), np.asarray(travel, dtype=float)
+    body = start[:, None, :] + travel[..., None] * direction[:, None, :]
+    rows, half = np.arange(len(poses)), boundary.perimeter / 2
+    slid, lost = np.zeros((len(poses), 2)), np.zeros((len(poses), 2), bool)
+    for k in range(2):
+        local = geometry.rotate(body + offsets[:, None, k] - poses[..., :2], -poses[..., 2])
+        s, dist = boundary.project(local.reshape(-1, 2))
+        s, gap = s.reshape(travel.shape), dist.reshape(travel.shape) - radius
+        touch, near = gap <= th.touch_tol, gap <= th.lost_tol
+        first = np.argmax(touch, axis=1)
+        last = travel.shape[1] - 1 - np.argmax(touch[:, ::-1], axis=1)
+        along = s[rows, last] - s[rows, first]
+        slid[:, k] = np.where(touch.any(1), np.mod(along + half, 2 * half) - half, 0.0)
+        touched_at = np.maximum.accumulate(np.where(near, travel, -np.inf), axis=1)
+        after = np.arange(travel.shape[1])[None, :] >= first[:, None]
+        gone = after & (travel - touched_at > th.lost_travel)
+        lost[:, k] = touch.any(1) & gone.any(1)
+    return {"slid": slid, "contact_lost": lost}

@@ -31,8 +31,8 @@ from evtjax.objects import ObjectSpec
 from evtjax.sim import engines, outcome, quasistatic
 from evtjax.sim.compiled import compiled_call
 from evtjax.sim.config import MU_G, MU_P, PushConfig
-from evtjax.sim.engines import default_engine, simulate, trial_models
-from evtjax.sim.outcome import outline_geometry, reduce_finger, reduce_jaw
+from evtjax.sim.engines import default_engine, ground_load_factor, simulate, trial_models
+from evtjax.sim.outcome import jaw_finger_tracks, outline_geometry, reduce_finger, reduce_jaw
 from evtjax.sim.scene import Scene
 from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
 
@@ -323,7 +323,8 @@ def push(
     moving = t[None, :] < motion.stop_time[:, None]
     gravity = float(np.linalg.norm(scene.model.opt.gravity))
     trials = (qpos, loads, motion.start, motion.direction, cmd_travel, moving)
-    trials = (*trials, host["mass"] * gravity)
+    # What the ground carries: the contact-load threshold is a share of it.
+    trials = (*trials, host["mass"] * gravity * ground_load_factor(scene, engine))
     static = dict(
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
@@ -370,14 +371,14 @@ def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
             f"n_steps: expected at least {math.ceil(motion.stop_time.max() / solver.timestep)} "
             f"steps for the slowest push, got {steps}"
         )
-    models = trial_models(scene, host, finger_offsets)
+    models = trial_models(scene, host, finger_offsets, engine)
     batch = len(models)
     m0 = scene.model
     qpos0 = np.tile(m0.qpos0, (batch, 1))
     qvel0 = np.zeros((batch, m0.nv))
     a = scene.slider_qpos
     qpos0[:, a : a + 2] = pose0[:, :2]
-    qpos0[:, a + 2] = 0.0
+    qpos0[:, a + 2] = scene.rest_height
     qpos0[:, a + 3 : a + 7] = np.stack(
         [np.cos(pose0[:, 2] / 2), 0 * pose0[:, 2], 0 * pose0[:, 2], np.sin(pose0[:, 2] / 2)], 1
     )
@@ -462,16 +463,36 @@ def push_jaw(
     motion = _jaw_motion(start, direction, host["speed"], gap, distance, asynchrony, config)
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
-        return JawOutcome(**quasistatic.run_jaw(scene, host, *jaw, n_frames, config))
+        fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
+    else:
+        fields = _simulate_jaw(
+            scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames
+        )
+    tracks = jaw_finger_tracks(
+        scene.outline,
+        fields["poses"],
+        fields["travel"],
+        start,
+        direction,
+        finger_offsets,
+        radius=r,
+        th=config.thresholds,
+    )
+    return JawOutcome(**fields, **tracks)
+
+
+def _simulate_jaw(scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames):
+    """The JawOutcome fields the MuJoCo engines' rollouts give (reduce_jaw)."""
+    start, direction = motion.start, motion.direction
     qpos, _, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
     static = dict(
         a=scene.slider_qpos,
         pusher_qpos=tuple(int(a) for a in scene.pusher_qpos),
         frames=tuple(int(f) for f in frames),
-        radius=r,
+        radius=scene.config.finger_radius,
         dt=scene.config.solver.timestep,
         th=config.thresholds,
     )
     trials = (qpos, pose0, start, direction, finger_offsets)
-    return JawOutcome(**_reduce("reduce_jaw", reduce_jaw, static, trials, outline_geometry(scene)))
+    return _reduce("reduce_jaw", reduce_jaw, static, trials, outline_geometry(scene))
