@@ -277,7 +277,7 @@ def test_bad_targets_and_setups(setup):
     assert not half.spans_plane
     with pytest.raises(EvtjaxError, match="not reachable"):
         planner.plan_translation(half, [-0.1, -0.1])
-    with pytest.raises(EvtjaxError, match="stroke of 20 mm"):
+    with pytest.raises(EvtjaxError, match=r"stroke of 20 mm .* --assumed-mu-p"):
         planner.plan_configurations(
             spec,
             contacts,

@@ -447,7 +447,11 @@ def plan_configurations(
             need = host["width"][unstroked].min()
             raise EvtjaxError(
                 f"{spec.name}: no stable configuration fits the stroke of "
-                f"{config.max_stroke * 1e3:g} mm (the narrowest needs {need * 1e3:.1f} mm)"
+                f"{config.max_stroke * 1e3:g} mm (the narrowest needs {need * 1e3:.1f} mm): "
+                f"the CoM region ({region_area_mm2(region):.0f} mm^2) needs a wider tolerance "
+                f"range than the assumed friction mu_p {mu_p:.3f} gives within the stroke "
+                "(assert a larger lower bound with --assumed-mu-p, e.g. a high-friction wrap, "
+                "or allow a wider --max-stroke-mm)"
             )
         raise EvtjaxError(
             f"{spec.name}: no stable configuration: no pair of contacts has {config.limits} "
