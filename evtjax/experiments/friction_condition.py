@@ -16,7 +16,7 @@ from evtjax.experiments.zmtep import (
 )
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
-from evtjax.zmtep.planner import Plan, configuration_push
+from evtjax.zmtep.planner import Plan, configuration_push, separation_over_region_width
 
 
 def fields() -> dict[str, Field]:
@@ -40,7 +40,7 @@ def _run_friction_condition(
     com, config, stables, tconfig = zmtep_setup(study, spec, params, key, trials)
     pick = np.asarray(jax.random.uniform(param_key(key, "configuration"), (n,)))
     plans = []
-    delta = np.full(n, np.nan)
+    delta, separation, width, ratio = np.full((4, n), np.nan)
     for i in range(n):
         if isinstance(stables[i], EvtjaxError):
             plans.append(None)
@@ -49,6 +49,9 @@ def _run_friction_condition(
         push_ = configuration_push(stables[i], k, v["physics.distance_mm"] * 1e-3)
         plans.append(Plan(push_.direction * push_.distance, (push_,)))
         delta[i] = stables[i].configs["delta"][k]
+        (separation[i],), (width[i],), (ratio[i],) = separation_over_region_width(
+            push_.contacts[None], push_.direction[None], stables[i].region.hull
+        )
     planned = np.array([p is not None for p in plans])
     alpha = np.arctan(params["true_mu_p"])
     out = {
@@ -60,6 +63,10 @@ def _run_friction_condition(
         "delta_deg": deg(delta),
         "alpha_over_delta": alpha / np.maximum(delta, 1e-9),
         "eq5_holds": alpha >= 2 * delta,
+        # What calibrate keys zmtep_push by besides alpha / delta (NaN where not planned).
+        "contact_separation_mm": separation * 1e3,
+        "region_width_mm": width * 1e3,
+        "separation_over_region_width": ratio,
         "rotation_deg": np.full(n, np.nan),
         "relative_translation_mm": np.full(n, np.nan),
         "broken": np.zeros(n, bool),

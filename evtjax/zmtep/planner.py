@@ -365,6 +365,19 @@ class StableSet:
         return groups
 
 
+def separation_over_region_width(contacts, directions, region_hull):
+    """How far apart a configuration's contacts are against how wide the CoM region is across
+    its push: contacts (K, 2, 2) m, directions (K, 2) unit n_d, region_hull (H, 2) m. Returns
+    (K,) m the distance between the two contacts, (K,) m the region's extent along
+    left_normal(n_d) (max - min of its hull's projections), and (K,) their ratio."""
+    contacts = np.asarray(contacts, dtype=float).reshape(-1, 2, 2)
+    across = left_normal(np.asarray(directions, dtype=float).reshape(-1, 2))
+    separation = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)
+    extent = np.asarray(region_hull, dtype=float) @ across.T  # (H, K)
+    width = extent.max(axis=0) - extent.min(axis=0)
+    return separation, width, separation / np.maximum(width, 1e-12)
+
+
 def largest_gap(angles) -> float:
     """rad, the widest angle between consecutive directions (2 pi for none): directions
     positively span R^2 exactly when it is below pi."""
