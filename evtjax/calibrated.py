@@ -17,15 +17,23 @@ from pathlib import Path
 import numpy as np
 
 from evtjax.errors import EvtjaxError, input_error
+from evtjax.zmtep.planner import separation_over_region_width
 
 FORMAT = "evtjax-calibration"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 CONFIDENCE = 0.95  # one-sided
 DELTA_MINUS_ALPHA_EDGES_DEG = tuple(float(x) for x in np.arange(-30.0, 30.1, 2.5))
 ALPHA_OVER_DELTA_EDGES = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
+# A ZMTEP configuration's contact separation over the CoM region's width across its push
+# (evtjax.zmtep.planner.separation_over_region_width): steps of 2 where the planned pushes lie
+# (about 3 to 17 with the studies' 5 mm octagon, 6 to 13 in 10-90% of them), wider beyond.
+SEPARATION_RATIO_EDGES = (2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0)
 # A ZMTEP push translated when |rotation| stays within this (friction_condition's default).
 PLAN_MAX_ROTATION_DEG = 2.0
 REGION_RULES = ("band", "evt1")
+# Key fields that are themselves bins of a known quantity: a value the file has no bin for had
+# no trials, so its bound is that of 0 failures in 0 (1), not a refusal.
+BINNED_KEYS = ("separation_bin",)
 # rule -> (key fields besides the bin, the binned quantity, its edges, the rate only grows
 # towards larger values of it).
 RULES = {
@@ -41,7 +49,14 @@ RULES = {
         DELTA_MINUS_ALPHA_EDGES_DEG,
         True,
     ),
-    "zmtep_push": (("category",), "alpha_over_delta", ALPHA_OVER_DELTA_EDGES, False),
+    # Monotone in alpha / delta within each separation bin only: the theory (Eq. 5) says
+    # nothing about how the rate moves with the separation, so the bins are not pooled across it.
+    "zmtep_push": (
+        ("category", "separation_bin"),
+        "alpha_over_delta",
+        ALPHA_OVER_DELTA_EDGES,
+        False,
+    ),
     "zmtep_plan": (("category", "n_pushes"), None, (), True),
 }
 
@@ -61,6 +76,20 @@ def key_value(v):
     if isinstance(v, int | np.integer):
         return int(v)
     return round(float(v), 6)
+
+
+def bin_edges() -> dict[str, list[float]]:
+    """The edges a calibration file records and must match (`bin_edges`)."""
+    return {
+        "delta_minus_alpha_deg": list(DELTA_MINUS_ALPHA_EDGES_DEG),
+        "alpha_over_delta": list(ALPHA_OVER_DELTA_EDGES),
+        "separation_over_region_width": list(SEPARATION_RATIO_EDGES),
+    }
+
+
+def separation_bin(ratio) -> np.ndarray:
+    """(n,) the `separation_bin` key of contact separations over region widths `ratio` (n,)."""
+    return bin_index(ratio, SEPARATION_RATIO_EDGES)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -85,11 +114,7 @@ def load_calibration(path: Path) -> dict:
     if calib.get("format_version") != FORMAT_VERSION:
         raise input_error(path, "format_version", str(FORMAT_VERSION), calib.get("format_version"))
     edges = calib.get("bin_edges")
-    want = {
-        "delta_minus_alpha_deg": list(DELTA_MINUS_ALPHA_EDGES_DEG),
-        "alpha_over_delta": list(ALPHA_OVER_DELTA_EDGES),
-    }
-    for name, values in want.items():
+    for name, values in bin_edges().items():
         if not isinstance(edges, dict) or edges.get(name) != values:
             raise input_error(path, f"bin_edges.{name}", f"{values}", None)
     if not isinstance(calib.get("rules"), dict):
@@ -111,6 +136,8 @@ def rule_bound(calib: dict, rule: str, key: dict, value: float | None = None) ->
         want = key_value(key[name])
         have = sorted({b[name] for b in matching}, key=str)
         matching = [b for b in matching if _same(b[name], want)]
+        if not matching and name in BINNED_KEYS:
+            return 1.0
         if not matching:
             raise input_error(path, f"rules.{rule}.{name}", f"a bin for {want!r}", have)
     b = 0 if quantity is None else int(bin_index([value], edges)[0])
@@ -224,22 +251,31 @@ def predicted_containment(uppers, pushed) -> np.ndarray:
 # ZMTEP: calibrated success of the stable configurations
 
 
-def configuration_success(calib: dict, category: str, alpha: float, delta) -> np.ndarray:
+def configuration_success(
+    calib: dict, category: str, alpha: float, delta, separation_ratio
+) -> np.ndarray:
     """(K,) lower bounds on each configuration's success (one push translating within
-    2 deg), from the zmtep_push bins at alpha / delta: alpha (rad) the assumed friction's half
-    angle, delta (K,) rad the configurations' larger normal bound."""
-    delta = np.asarray(delta, float)
-    ratio = alpha / np.maximum(delta, 1e-9)
+    2 deg), from the zmtep_push bins of its separation bin at alpha / delta: alpha (rad) the
+    assumed friction's half angle, delta (K,) rad the configurations' larger normal bound,
+    separation_ratio (K,) their contact separation over the CoM region's width across the push
+    (evtjax.zmtep.planner.separation_over_region_width)."""
+    ratio = alpha / np.maximum(np.asarray(delta, float), 1e-9)
+    keys = [
+        {"category": category, "separation_bin": int(b)} for b in separation_bin(separation_ratio)
+    ]
     return np.array(
-        [1.0 - rule_bound(calib, "zmtep_push", {"category": category}, r) for r in ratio]
+        [1.0 - rule_bound(calib, "zmtep_push", k, r) for k, r in zip(keys, ratio, strict=True)]
     )
 
 
 def calibrated_stable(calib: dict, category: str, stable):
     """The stable set (evtjax.zmtep.planner.StableSet) with each configuration's calibrated
-    success at alpha_assumed / delta, which then ranks the configurations first."""
+    success at alpha_assumed / delta in the bin of its own contact separation over the region's
+    width, which then ranks the configurations first."""
+    c = stable.configs
+    *_, separation = separation_over_region_width(c["contacts"], c["direction"], stable.region.hull)
     success = configuration_success(
-        calib, category, math.atan(stable.assumed_mu_p), stable.configs["delta"]
+        calib, category, math.atan(stable.assumed_mu_p), c["delta"], separation
     )
     return dataclasses.replace(stable, success=success)
 

@@ -6,8 +6,9 @@ Bins are keyed by what the algorithm knows when it decides: for the region rules
 evt1 C_p; single_push runs, pushes along the estimated normal) the category, the edge kind, the
 assumed d_e and theta_e, the execution errors' `applied_scale`, the true normal's
 `normal_error_scale` and delta - alpha; for one ZMTEP
-push (friction_condition runs) the category and alpha / delta; for a ZMTEP plan (translation
-runs) the category and its number of pushes. Each bin keeps its own count, failures and bound
+push (friction_condition runs) the category, the bin of the contact separation over the CoM
+region's width across the push, and alpha / delta; for a ZMTEP plan (translation runs) the
+category and its number of pushes. Each bin keeps its own count, failures and bound
 (`upper`), and `upper_monotone`, made monotone where the theory says the rate can only grow
 (larger delta - alpha, smaller alpha / delta; see monotone_bounds): the one the choices use.
 """
@@ -21,15 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from evtjax.calibrated import (
-    ALPHA_OVER_DELTA_EDGES,
     CONFIDENCE,
-    DELTA_MINUS_ALPHA_EDGES_DEG,
     FORMAT,
     FORMAT_VERSION,
     PLAN_MAX_ROTATION_DEG,
     RULES,
+    bin_edges,
     bin_index,
     key_value,
+    separation_bin,
 )
 from evtjax.errors import EvtjaxError
 from evtjax.objects import load_library
@@ -166,14 +167,20 @@ def _single_push_rows(study, table: dict, library) -> dict[str, dict]:
     }
 
 
-def _zmtep_rows(experiment: str, table: dict) -> dict[str, dict]:
+def _zmtep_rows(run_dir: Path, experiment: str, table: dict) -> dict[str, dict]:
     """zmtep_push rows (friction_condition) or zmtep_plan rows (translation): planned, not
     broken; a failure is a push (any push of the plan) that turned more than 2 deg."""
     keep = table["planned"] & ~table["broken"]
     if experiment == "friction_condition":
+        if "separation_over_region_width" not in table:
+            raise EvtjaxError(
+                f"{run_dir}: no column separation_over_region_width (a friction_condition run "
+                "from before it was recorded; rerun it with `evtjax run` into a new directory)"
+            )
         return {
             "zmtep_push": {
                 "category": table["category"][keep].astype(str),
+                "separation_bin": separation_bin(table["separation_over_region_width"][keep]),
                 "alpha_over_delta": table["alpha_over_delta"][keep],
                 "failed": ~(table["rotation_deg"][keep] <= PLAN_MAX_ROTATION_DEG),
             }
@@ -214,7 +221,7 @@ def calibrate(run_dirs: list[Path]) -> dict:
         if manifest["experiment"] == "single_push":
             found = _single_push_rows(study, table, library)
         else:
-            found = _zmtep_rows(manifest["experiment"], table)
+            found = _zmtep_rows(run_dir, manifest["experiment"], table)
         for rule, r in found.items():
             rows.setdefault(rule, []).append(r)
         sources.append(_source(run_dir, manifest, study, len(table["trial"])))
@@ -227,10 +234,7 @@ def calibrate(run_dirs: list[Path]) -> dict:
         "format_version": FORMAT_VERSION,
         "confidence": CONFIDENCE,
         "evtjax_version": versions()["evtjax"],
-        "bin_edges": {
-            "delta_minus_alpha_deg": list(DELTA_MINUS_ALPHA_EDGES_DEG),
-            "alpha_over_delta": list(ALPHA_OVER_DELTA_EDGES),
-        },
+        "bin_edges": bin_edges(),
         "plan_max_rotation_deg": PLAN_MAX_ROTATION_DEG,
         "sources": sources,
         "rules": rules,

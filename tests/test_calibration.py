@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
+from shapely.geometry import Polygon
 
 from evtjax import calibrated, calibration, region
 from evtjax.cli import main
@@ -46,7 +47,7 @@ def test_synthetic_table_recovers_counts_and_bounds():
     failed = np.concatenate([np.arange(n) < k for n, k in planted.values()])
     bins = calibration.bin_rule("evt1", _rows(x, failed))
     found = {b["bin"]: b for b in bins}
-    edges = calibration.DELTA_MINUS_ALPHA_EDGES_DEG
+    edges = calibrated.DELTA_MINUS_ALPHA_EDGES_DEG
     for v, (n, k) in planted.items():
         b = found[int(calibration.bin_index([v], edges)[0])]
         assert (b["n"], b["failures"]) == (n, k)
@@ -168,6 +169,70 @@ def test_unfinished_run_is_refused(tiny_run, capsys):
     assert not (tiny_run / "x.json").exists()
 
 
+FRICTION = """\
+# Issue 18's zmtep_push test: 4 single ZMTEP pushes on the quasi-static engine.
+name = "friction_tiny"
+experiment = "friction_condition"
+objects = ["rectangle"]
+trials = 4
+chunk_size = 4
+seed = 5
+
+[physics]
+engine = "quasistatic"
+distance_mm = 40.0
+
+[planner]
+max_stroke_mm = 200.0
+"""
+
+
+@pytest.fixture(scope="module")
+def friction_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("friction")
+    (root / "friction.toml").write_text(FRICTION)
+    assert main(["run", str(root / "friction.toml"), "--out", str(root / "run"), "--quiet"]) == 0
+    return root
+
+
+def test_friction_condition_records_the_separation(friction_run):
+    from evtjax.study.store import read_results
+
+    r = read_results(friction_run / "run")
+    planned = r["planned"]
+    assert planned.any()
+    # Against the executed contacts' columns, and the 5 mm octagon's extent across any
+    # direction: between its two widths, 2 r cos(22.5 deg) and 2 r.
+    dx, dy = (r[f"contact_1_{a}_mm"] - r[f"contact_0_{a}_mm"] for a in "xy")
+    np.testing.assert_allclose(r["contact_separation_mm"][planned], np.hypot(dx, dy)[planned])
+    width = r["region_width_mm"][planned]
+    assert np.all((width >= 10 * np.cos(np.pi / 8) - 1e-9) & (width <= 10 + 1e-9))
+    ratio = r["separation_over_region_width"]
+    np.testing.assert_allclose(ratio[planned], r["contact_separation_mm"][planned] / width)
+    assert np.isnan(ratio[~planned]).all()
+    out = friction_run / "calib.json"
+    assert main(["calibrate", str(friction_run / "run"), "--out", str(out)]) == 0
+    bins = json.loads(out.read_text())["rules"]["zmtep_push"]
+    kept = planned & ~r["broken"]
+    assert {b["separation_bin"] for b in bins} == set(calibrated.separation_bin(ratio[kept]))
+    assert sum(b["n"] for b in bins) == kept.sum()
+
+
+def test_friction_run_without_the_separation_is_refused(friction_run, capsys, monkeypatch):
+    # A run from before the column: its results as they were, less that column.
+    read = calibration.read_results
+
+    def older(run_dir):
+        return {k: v for k, v in read(run_dir).items() if k != "separation_over_region_width"}
+
+    monkeypatch.setattr(calibration, "read_results", older)
+    out = friction_run / "old.json"
+    assert main(["calibrate", str(friction_run / "run"), "--out", str(out)]) == 2
+    line = _one_line(capsys)
+    assert f"{friction_run / 'run'}: no column separation_over_region_width (" in line
+    assert "rerun it" in line and not out.exists()
+
+
 def _estimate(calib: Path, *extra) -> list[str]:
     return [
         "estimate",
@@ -187,9 +252,9 @@ def _estimate(calib: Path, *extra) -> list[str]:
 def test_other_format_version_or_bins_refused(tiny_run, tmp_path, capsys):
     calib = json.loads((tiny_run / "calib.json").read_text())
     other = tmp_path / "other.json"
-    other.write_text(json.dumps(calib | {"format_version": 2}))
+    other.write_text(json.dumps(calib | {"format_version": 1}))  # before separation_bin
     assert main(_estimate(other, "--target-containment", "0.5")) == 2
-    assert _one_line(capsys).endswith(f"{other}: format_version: expected 1, got 2")
+    assert _one_line(capsys).endswith(f"{other}: format_version: expected 2, got 1")
     # The file's bins are for d_e 2 mm: an estimate assuming 5 mm is refused, naming the field.
     assert (
         main(_estimate(tiny_run / "calib.json", "--target-containment", "0.5", "--d-e-mm", "5"))
@@ -252,24 +317,92 @@ def test_without_calibration_nothing_changes(capsys):
     np.testing.assert_array_equal(a.regions.bits, b.regions.bits)
 
 
-def _zmtep_calibration(tmp_path: Path) -> dict:
-    """A calibration file with zmtep_push bins only: 40 pushes at alpha / delta 1.2 of which 8
-    rotated, 200 at 3.5 with none."""
-    ratio = np.r_[np.full(40, 1.2), np.full(200, 3.5)]
-    failed = np.r_[np.arange(40) < 8, np.zeros(200, bool)]
-    rows = {"category": np.full(240, "convex_polygonal"), "alpha_over_delta": ratio}
+def _zmtep_rows(planted: dict) -> dict:
+    """zmtep_push rows of the convex polygonal category, shuffled (seed 0): planted maps
+    (separation over region width, alpha / delta) to (pushes, failures)."""
+    sep = np.concatenate([np.full(n, s) for (s, _), (n, _) in planted.items()])
+    ratio = np.concatenate([np.full(n, r) for (_, r), (n, _) in planted.items()])
+    failed = np.concatenate([np.arange(n) < k for n, k in planted.values()])
+    order = np.random.default_rng(0).permutation(len(sep))
+    return {
+        "category": np.full(len(sep), "convex_polygonal"),
+        "separation_bin": calibrated.separation_bin(sep[order]),
+        "alpha_over_delta": ratio[order],
+        "failed": failed[order],
+    }
+
+
+def _zmtep_calibration(tmp_path: Path, planted: dict | None = None) -> dict:
+    """A calibration file with zmtep_push bins only; by default, in every separation bin, 40
+    pushes at alpha / delta 1.2 of which 8 rotated and 200 at 3.5 with none."""
+    if planted is None:
+        middles = [1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 14.0, 20.0]  # one per separation bin
+        planted = {(s, r): c for s in middles for r, c in ((1.2, (40, 8)), (3.5, (200, 0)))}
     calib = {
         "format": calibration.FORMAT,
         "format_version": calibration.FORMAT_VERSION,
-        "bin_edges": {
-            "delta_minus_alpha_deg": list(calibration.DELTA_MINUS_ALPHA_EDGES_DEG),
-            "alpha_over_delta": list(calibration.ALPHA_OVER_DELTA_EDGES),
-        },
-        "rules": {"zmtep_push": calibration.bin_rule("zmtep_push", rows | {"failed": failed})},
+        "bin_edges": calibrated.bin_edges(),
+        "rules": {"zmtep_push": calibration.bin_rule("zmtep_push", _zmtep_rows(planted))},
     }
     path = tmp_path / "zmtep.json"
     calibration.write_calibration(path, calib)
     return calibrated.load_calibration(path)
+
+
+def test_zmtep_rates_are_recovered_per_separation_bin(tmp_path):
+    # Separations 3 (bin [2, 4)) and 9 ([8, 10)) region widths: 20 in 100 rotated at alpha /
+    # delta 3.5 in the first, none of 100 in the second (and 5 in 50 at 1.2).
+    planted = {(3.0, 3.5): (100, 20), (9.0, 3.5): (100, 0), (9.0, 1.2): (50, 5)}
+    bins = calibration.bin_rule("zmtep_push", _zmtep_rows(planted))
+    at = {(b["separation_bin"], b["bin"]): b for b in bins}
+    assert {b["separation_bin"] for b in bins} == set(calibrated.separation_bin([3, 9])) == {1, 4}
+    for (s, r), (n, k) in planted.items():
+        (sep,) = calibrated.separation_bin([s])
+        (b,) = calibration.bin_index([r], calibrated.ALPHA_OVER_DELTA_EDGES)
+        assert (at[(sep, b)]["n"], at[(sep, b)]["failures"]) == (n, k)
+        assert at[(sep, b)]["upper"] == pytest.approx(_beta_upper(k, n), rel=1e-9)
+    assert sum(b["n"] for b in bins) == 250
+    # Monotone within a separation bin only: at 3.5 ([3, 4), bin 7) the second's bound pools
+    # its own bins at and below 3.5 (5 in 150), never the first bin's 20 failures (25 in 250).
+    assert at[(4, 7)]["upper_monotone"] == pytest.approx(_beta_upper(5, 150))
+    assert at[(1, 7)]["upper_monotone"] == pytest.approx(_beta_upper(20, 100))
+    calib = _zmtep_calibration(tmp_path, planted)
+    alpha, delta = np.radians(7.0), np.radians([2.0, 2.0, 2.0])  # alpha / delta 3.5
+    success = calibrated.configuration_success(
+        calib, "convex_polygonal", alpha, delta, [3.0, 9.0, 30.0]
+    )
+    # 30 region widths: a separation bin no push fell in, so nothing is known (bound 1).
+    assert success == pytest.approx([1 - _beta_upper(20, 100), 1 - _beta_upper(5, 150), 0.0])
+
+
+def test_configuration_success_uses_its_own_separation(tmp_path):
+    from evtjax.zmtep.planner import PlanningRegion, StableSet, separation_over_region_width
+
+    calib = _zmtep_calibration(tmp_path, {(3.0, 3.5): (100, 20), (9.0, 3.5): (100, 0)})
+    # A 10 mm square region and two configurations pushing along +x with the same delta:
+    # contacts 30 mm and 90 mm apart (3 and 9 region widths across the push).
+    square = np.array([[0, 0], [0.01, 0], [0.01, 0.01], [0, 0.01]])
+    region = PlanningRegion.from_outline(square, "test")
+    contacts = np.array([[[0.0, -0.01], [0.0, 0.02]], [[0.0, -0.04], [0.0, 0.05]]])
+    directions = np.array([[1.0, 0.0], [1.0, 0.0]])
+    separation, width, ratio = separation_over_region_width(contacts, directions, region.hull)
+    miny, maxy = Polygon(square).bounds[1::2]  # the extent across +x, from shapely
+    np.testing.assert_allclose(width, [maxy - miny] * 2, atol=1e-12)
+    np.testing.assert_allclose((separation, ratio), ([0.03, 0.09], [3.0, 9.0]), atol=1e-12)
+    configs = {
+        "direction": directions,
+        "width": np.array([0.08, 0.08]),
+        "contacts": contacts,
+        "margin": np.array([0.01, 0.01]),
+        "delta": np.radians([2.0, 2.0]),
+    }
+    stable = StableSet(configs, np.array([True, True]), 2, region, float(np.tan(np.radians(7.0))))
+    ranked = calibrated.calibrated_stable(calib, "convex_polygonal", stable)
+    assert ranked.success == pytest.approx([1 - _beta_upper(20, 100), 1 - _beta_upper(0, 100)])
+    # The other way round, each keeps its own bin's bound.
+    swapped = dataclasses.replace(stable, configs=configs | {"contacts": contacts[::-1]})
+    again = calibrated.calibrated_stable(calib, "convex_polygonal", swapped)
+    assert again.success == pytest.approx(ranked.success[::-1])
 
 
 def test_translate_prefers_the_highest_calibrated_success(tmp_path):
@@ -278,12 +411,12 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
     calib = _zmtep_calibration(tmp_path)
     alpha = np.radians(10.0)
     delta = np.radians([10.0 / 1.2, 10.0 / 3.5])  # alpha / delta 1.2 and 3.5
-    success = calibrated.configuration_success(calib, "convex_polygonal", alpha, delta)
+    success = calibrated.configuration_success(calib, "convex_polygonal", alpha, delta, [9, 9])
     # 1.2 lies in the bin [1, 1.5): its rate is at most the pooled one of it and the bins below
     # (8 in 40); 3.5 in [3, 4): pooled with everything below it (8 in 240).
     assert success == pytest.approx([1 - _beta_upper(8, 40), 1 - _beta_upper(8, 240)])
     with pytest.raises(EvtjaxError, match=r"rules\.zmtep_push\.category: expected a bin for"):
-        calibrated.configuration_success(calib, "concave_curved", alpha, delta)
+        calibrated.configuration_success(calib, "concave_curved", alpha, delta, [9, 9])
     # Two configurations along the target: the wider one is the uncalibrated choice, the one
     # with the larger alpha / delta the calibrated one.
     configs = {
