@@ -359,6 +359,12 @@ _EDGE_KEYS = {
 }
 
 
+def parse_object(raw: dict, path: Path) -> ObjectSpec:
+    """An asset's table (as TOML gives it) to a validated ObjectSpec; `path` names it in errors.
+    Objects built in code (evtjax.procedural) come through here too."""
+    return _parse_object(raw, path)
+
+
 def _parse_object(raw: dict, path: Path) -> ObjectSpec:
     _check_keys(raw, _TOP_KEYS, path, "")
     name = _string(raw, "name", path)
