@@ -312,6 +312,40 @@ def uniform_push_indices(contacts: Contacts, pushes: int, key: jax.Array) -> np.
     return out
 
 
+def uniform_pushes(
+    contacts: Contacts,
+    push_fn: PushFn,
+    key_phase: jax.Array,
+    key_errors: jax.Array,
+    k: int,
+    d_e: float,
+    theta_e: float,
+) -> dict[str, np.ndarray]:
+    """K pushes per trial as QP-uniform (and PushNet) makes them: contacts evenly spaced around
+    the perimeter from a random phase, along the estimated normals, execution errors uniform
+    within d_e (m) and theta_e (rad). Returns (B, K, ...) arrays: contact, direction (commanded),
+    actual_contact, actual_direction, dtheta, displacement, broken."""
+    batch = np.asarray(contacts.valid).shape[0]
+    index = uniform_push_indices(contacts, k, key_phase)
+    rows = np.arange(batch)[:, None]
+    out = {"contact": np.asarray(contacts.p)[rows, index]}
+    out["direction"] = np.asarray(contacts.n)[rows, index]
+    shapes = {"actual_contact": (2,), "actual_direction": (2,), "dtheta": (), "displacement": (2,)}
+    out |= {name: np.zeros((batch, k, *shape)) for name, shape in shapes.items()}
+    out["broken"] = np.zeros((batch, k), bool)
+    for j in range(k):
+        key_offset, key_turn = jax.random.split(jax.random.fold_in(key_errors, j))
+        offset = d_e * np.asarray(jax.random.uniform(key_offset, (batch,), minval=-1))
+        turn = theta_e * np.asarray(jax.random.uniform(key_turn, (batch,), minval=-1))
+        result = push_fn(out["contact"][:, j], out["direction"][:, j], offset, turn)
+        out["actual_contact"][:, j] = result.contact
+        out["actual_direction"][:, j] = result.direction
+        out["dtheta"][:, j] = result.dtheta
+        out["displacement"][:, j] = result.displacement
+        out["broken"][:, j] = np.asarray(result.broken, bool)
+    return out
+
+
 def _no_region(batch: int) -> tuple[jax.Array, jax.Array]:
     return jnp.zeros((batch, 0, 2)), jnp.zeros((batch, 0))
 
@@ -351,30 +385,9 @@ def run_qp_uniform(
     batch, k = com.shape[0], config.pushes
     key_support, key_phase, key_errors = jax.random.split(key, 3)
     support = support_batch(key_support, spec.outline, batch, config.n_support)
-    index = uniform_push_indices(contacts, k, key_phase)
-    rows = np.arange(batch)[:, None]
-    p_cmd = np.asarray(contacts.p)[rows, index]
-    n_cmd = np.asarray(contacts.n)[rows, index]
-    fields = {
-        name: np.zeros((batch, k, *shape))
-        for name, shape in [
-            ("actual_contact", (2,)),
-            ("actual_direction", (2,)),
-            ("dtheta", ()),
-            ("displacement", (2,)),
-        ]
-    }
-    broken = np.zeros((batch, k), bool)
-    for j in range(k):
-        key_offset, key_turn = jax.random.split(jax.random.fold_in(key_errors, j))
-        offset = config.d_e * np.asarray(jax.random.uniform(key_offset, (batch,), minval=-1))
-        turn = config.theta_e * np.asarray(jax.random.uniform(key_turn, (batch,), minval=-1))
-        result = push_fn(p_cmd[:, j], n_cmd[:, j], offset, turn)
-        fields["actual_contact"][:, j] = result.contact
-        fields["actual_direction"][:, j] = result.direction
-        fields["dtheta"][:, j] = result.dtheta
-        fields["displacement"][:, j] = result.displacement
-        broken[:, j] = np.asarray(result.broken, bool)
+    pushes = uniform_pushes(contacts, push_fn, key_phase, key_errors, k, config.d_e, config.theta_e)
+    fields = {n: pushes[n] for n in ("dtheta", "displacement", "actual_contact")}
+    broken = pushes["broken"]
     used = _subset_masks(k)[None] & ~broken[:, None, :]  # (B, K counts, K pushes)
     g, h = _no_region(batch * k)
     solved = solve_batch(
@@ -387,7 +400,6 @@ def run_qp_uniform(
         h,
         config,
     )
-    pushes = dict(contact=p_cmd, direction=n_cmd, broken=broken, **fields)
     return _record(solved, support, com, pushes, (batch, k))
 
 
