@@ -1046,3 +1046,19 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_training_curve(curve: dict, path: Path) -> None:
+    """`evtjax train pushnet`'s figure: the training loss (mean error / R over the pushes) and
+    the held-out error after the last push (mm) against the Adam step."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(curve["step"], curve["train_loss"], label="train loss (error / R)")
+    ax.set_xlabel("step")
+    ax.set_ylabel("train loss (error / R)")
+    twin = ax.twinx()
+    twin.plot(curve["check_step"], curve["check_error_mm"], "o-", color="C1", label="held-out")
+    twin.set_ylabel("held-out error after the last push (mm)", color="C1")
+    fig.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -18,7 +18,7 @@ ROOT = PACKAGE.parent
 # Bottom to top: a module may import its own layer (without a circle) and the layers below.
 LAYERS = (
     ("errors", "types", "geometry", "schema"),
-    ("objects", "stats"),
+    ("objects", "stats", "procedural"),
     ("region", "perception", "scene"),
     ("voting", "sim"),
     ("estimate",),
@@ -56,7 +56,15 @@ STAGES = {
         "registry",
     ),
     "study": ("store", "loading", "runner", "cluster"),
-    "estimate": ("contacts", "algorithm1", "push_sources", "output", "baselines"),
+    "estimate": (
+        "contacts",
+        "algorithm1",
+        "push_sources",
+        "output",
+        "baselines",
+        "pushnet",
+        "pushnet_train",
+    ),
     "zmtep": ("planner", "execute"),
     "replay": ("dataset", "analysis", "report", "sim_to_real"),
 }
