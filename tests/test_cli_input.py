@@ -210,7 +210,12 @@ def _translate_flag(case: str, flag: str, value: str):
 
 PUSH = ["push", "--object", "rectangle", "--contact-mm", "0,-40"]
 
+
 # (case id, argv builder, what the one line must name). A builder gets the Ctx.
+def _train_argv(c):
+    return ["train", "pushnet", "--out", c.path("t")]
+
+
 CASES = [
     # --- the command itself
     ("no-command", lambda c: [], "COMMAND"),
@@ -312,6 +317,16 @@ CASES = [
         lambda c: ["calibrate", c.run_dir(), "--out", c.file() + "/c.json"],
         "a-file",
     ),
+    # --- train
+    ("train-no-model", lambda c: ["train", "--out", c.path("t")], "model"),
+    ("train-seed-negative", lambda c: [*_train_argv(c), "--seed", "-1"], "--seed"),
+    ("train-objects-0", lambda c: [*_train_argv(c), "--objects", "0"], "--objects"),
+    ("train-trials-1", lambda c: [*_train_argv(c), "--trials", "1"], "--trials"),
+    ("train-pushes-4", lambda c: [*_train_argv(c), "--pushes", "4"], "--pushes"),
+    ("train-steps-text", lambda c: [*_train_argv(c), "--steps", "many"], "--steps"),
+    ("train-batch-0", lambda c: [*_train_argv(c), "--batch", "0"], "--batch"),
+    ("train-out-read-only", lambda c: ["train", "pushnet", "--out", c.read_only() + "/t"], "ro"),
+    ("train-out-under-file", lambda c: ["train", "pushnet", "--out", c.file() + "/t"], "a-file"),
     # --- translate: numbers
     ("translate-target-1e6", lambda c: [*TRA, "--target-mm=1e6,0"], "--target-mm"),
     ("translate-target-nan", lambda c: [*TRA, "--target-mm", "nan,0"], "--target-mm"),

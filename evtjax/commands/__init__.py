@@ -13,5 +13,6 @@ COMMANDS = (
     "translate",
     "calibrate",
     "bench",
+    "train",
 )
 # (commands.flags and commands.trial are shared helpers, not subcommands.)

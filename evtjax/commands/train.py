@@ -1,0 +1,116 @@
+"""`evtjax train pushnet`: train the PushNet-style CoM estimator on procedural objects and the
+quasi-static engine; write its checkpoint (npz + JSON), held-out check set and training curve."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from evtjax.commands.flags import SEED_RANGE, count
+from evtjax.errors import EvtjaxError
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a learned estimator (pushnet) on evtjax's own simulated pushes",
+        description="Procedural objects (never the library's), random CoMs, frictions and "
+        "pushes on the quasi-static engine; Adam on the CoM error after each push. The defaults "
+        "reproduce the checkpoint that ships in the package (assets/pushnet).",
+    )
+    p.add_argument("model", choices=("pushnet",))
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--seed", type=count("a seed", *SEED_RANGE), default=0)
+    p.add_argument(
+        "--objects",
+        type=count("an object count", 1, 10000),
+        default=None,
+        help="procedural objects (default 16)",
+    )
+    p.add_argument(
+        "--trials",
+        type=count("a trial count", 2, 100000),
+        default=None,
+        help="CoMs and frictions per object (default 64)",
+    )
+    p.add_argument(
+        "--pushes",
+        type=count("a push count", 8, 4096),
+        default=None,
+        help="simulated pushes per trial (default 32; at least 8)",
+    )
+    p.add_argument(
+        "--steps",
+        type=count("a step count", 1, 10**7),
+        default=None,
+        help="Adam steps (default 1500)",
+    )
+    p.add_argument(
+        "--batch",
+        type=count("a batch size", 1, 65536),
+        default=None,
+        help="trials per step (default 128)",
+    )
+    p.set_defaults(run=run)
+
+
+class _Bar:
+    """progress(stage, done, total) as a tqdm bar on stderr per stage."""
+
+    def __init__(self):
+        self.bar, self.stage = None, None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        from tqdm import tqdm
+
+        if stage != self.stage:
+            self.close()
+            unit = {"data": "object", "train": "step"}[stage]
+            self.bar = tqdm(total=total, desc=stage, unit=unit, file=sys.stderr, dynamic_ncols=True)
+            self.stage = stage
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run(args) -> None:
+    import dataclasses
+    import json
+
+    import jax
+    import numpy as np
+
+    from evtjax.estimate.pushnet import count_params, save_checkpoint
+    from evtjax.estimate.pushnet_train import TrainConfig, train
+    from evtjax.report import plot_training_curve
+    from evtjax.study.store import check_writable
+
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise EvtjaxError(f"--out: {args.out}: cannot create it ({err.strerror})") from None
+    check_writable(args.out)
+    chosen = {k: getattr(args, k) for k in ("objects", "trials", "pushes", "steps", "batch")}
+    config = TrainConfig(**{k: v for k, v in chosen.items() if v is not None})
+    bar = _Bar()
+    try:
+        params, curve, check, record = train(jax.random.key(args.seed), config, bar)
+    finally:
+        bar.close()
+    record = {"seed": args.seed, **record}
+    npz = save_checkpoint(args.out, params, config.network, record)
+    np.savez(args.out / "pushnet_check.npz", **check)
+    (args.out / "training_curve.json").write_text(json.dumps(curve, indent=1) + "\n")
+    plot_training_curve(curve, args.out / "training_curve.png")
+    size_kb = npz.stat().st_size / 1024
+    print(
+        f"pushnet: {count_params(params)} parameters ({size_kb:.0f} KB), "
+        f"{record['simulated_pushes']} simulated pushes in {record['data_seconds']} s, "
+        f"fitted in {record['fit_seconds']} s; held-out error after "
+        f"{dataclasses.asdict(config.network)['max_pushes']} pushes "
+        f"{record['check_error_mm'][-1]:.2f} mm (centroid guess "
+        f"{record['check_centroid_error_mm']:.2f} mm)"
+    )
+    print(f"wrote {args.out}", file=sys.stderr)
