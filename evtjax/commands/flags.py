@@ -196,7 +196,7 @@ def non_negative_float(text: str) -> float:
     return number("a number >= 0", 0.0, math.inf)(text)
 
 
-METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
+METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 
 
 def add_estimate_flags(p) -> None:
@@ -211,7 +211,8 @@ def add_estimate_flags(p) -> None:
         "--method",
         choices=METHODS,
         default="evt",
-        help="evt: Algorithm 1 with +C_n; evt1: with C_p",
+        help="evt: Algorithm 1 with +C_n; evt1: with C_p; qp-uniform, qp-evt: the QP "
+        "baselines; pushnet: the learned estimator (shipped checkpoint) on random pushes",
     )
     p.add_argument(
         "--mu-p",
@@ -291,8 +292,8 @@ def calibration_flags(args, need_target: bool) -> None:
     from evtjax.calibrated import load_calibration
 
     load_calibration(args.calibration)  # another format or version: refused before any work
-    if args.target_containment is not None and args.method == "qp-uniform":
-        raise EvtjaxError("--target-containment: qp-uniform keeps no region (use evt or evt1)")
+    if args.target_containment is not None and args.method in ("qp-uniform", "pushnet"):
+        raise EvtjaxError(f"--target-containment: {args.method} keeps no region (use evt or evt1)")
 
 
 def true_com(spec, com_mm, blocks: str | None, flag: str = "--blocks", default: str | None = "A"):

@@ -15,7 +15,7 @@ import numpy as np
 from evtjax import region
 from evtjax.commands.flags import engine_push_config, true_com
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.estimate import baselines
+from evtjax.estimate import baselines, pushnet
 from evtjax.estimate.algorithm1 import (
     EstimateConfig,
     EstimateRecord,
@@ -51,11 +51,11 @@ class SingleEstimate:
     spec: ObjectSpec
     grid: RegionGrid
     com: np.ndarray
-    record: EstimateRecord | None  # None for qp-uniform, which keeps no region
+    record: EstimateRecord | None  # None for qp-uniform and pushnet, which keep no region
     regions: list
     contacts: Contacts
     method: str
-    qp: object = None  # baselines.QPRecord for the QP methods
+    qp: object = None  # baselines.QPRecord for the QP methods, a PushNetRecord for pushnet
     calibration: dict | None = None  # --calibration: the choice, its prediction and cost
 
     def summary(self) -> dict:
@@ -217,6 +217,11 @@ def run_single_estimate(args) -> SingleEstimate:
     if args.method == "qp-uniform":
         qp = baselines.run_qp_uniform(spec, batched, coms, push_fn, key_qp, qp_config)
         return SingleEstimate(spec, grid, com, None, [], contacts, args.method, qp)
+    if args.method == "pushnet":
+        net = pushnet.run_pushnet(
+            spec, batched, coms, push_fn, key_qp, args.pushes, config.d_e, config.theta_e
+        )
+        return SingleEstimate(spec, grid, com, None, [], contacts, args.method, net)
     regions = [jax.tree.map(lambda x: x[0], initial_regions(grid, spec, 1))]
     history = baselines.RegionHistory()
 

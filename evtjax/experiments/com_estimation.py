@@ -5,6 +5,7 @@ whether the true CoM stays in the region.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -17,7 +18,7 @@ import numpy as np
 from evtjax import geometry, region
 from evtjax.calibrated import estimate_schedule, predicted_containment
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.estimate import baselines
+from evtjax.estimate import baselines, pushnet
 from evtjax.estimate.algorithm1 import EstimateConfig, initial_regions, region_stats, run_algorithm1
 from evtjax.estimate.contacts import outline_contacts
 from evtjax.estimate.output import region_outline_mm
@@ -39,7 +40,7 @@ from evtjax.objects import ObjectSpec, load_library
 from evtjax.perception import Camera, perceive
 from evtjax.schema import Field, Study, column_name, param_key
 
-ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt")
+ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 # The columns of Algorithm 1 calibrated by algorithm.calibration (beside the uncalibrated ones).
 CALIBRATED = "evt_calibrated"
 
@@ -55,7 +56,8 @@ def fields() -> dict[str, Field]:
         "algorithm.methods": Field(
             "choices",
             ["evt", "evt1"],
-            "evt: Algorithm 1 with +C_n; evt1: with C_p; every method runs on the same trials",
+            "evt: Algorithm 1 with +C_n; evt1: with C_p; pushnet: the learned estimator (the "
+            "shipped checkpoint) on random pushes; every method runs on the same trials",
             choices=ESTIMATE_METHODS,
         ),
         "algorithm.pushes": Field("int", 8, "most pushes per trial (T)", lo=1, hi=64),
@@ -210,6 +212,21 @@ def _run_com_estimation(
         )
         _qp_columns(out, "qp_uniform", qp, np.asarray(error0))
         out["qp_uniform_broken_pushes"] = qp.broken.sum(axis=1)
+    if "pushnet" in methods:
+        net = pushnet.run_pushnet(
+            spec,
+            batched,
+            com,
+            push_fn,
+            param_key(key, "pushnet"),
+            pushes=v["algorithm.pushes"],
+            d_e=qp_config.d_e,
+            theta_e=qp_config.theta_e,
+            checkpoint=_shipped_pushnet(),
+        )
+        # Its "initial" error is the guess before any push: the outline's centroid.
+        _qp_columns(out, "pushnet", net, net.centroid_error)
+        out["pushnet_broken_pushes"] = net.broken.sum(axis=1)
     if v["algorithm.calibration"] is not None:
         calibrated = (spec, grid, contacts, batched, com, push_fn, np.arctan(params["true_mu_p"]))
         out |= _calibrated_columns(study, out, key, *calibrated)
@@ -217,6 +234,12 @@ def _run_com_estimation(
     for method in methods + ((CALIBRATED,) if CALIBRATED in _prefixes(out) else ()):
         out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
+
+
+@functools.cache
+def _shipped_pushnet():
+    """The shipped checkpoint, read once per process."""
+    return pushnet.load_checkpoint()
 
 
 def _prefixes(out: dict) -> set[str]:
