@@ -9,48 +9,28 @@ from pathlib import Path
 from evtjax.commands.flags import SEED_RANGE, count
 from evtjax.errors import EvtjaxError
 
+# The sizes a user may change: flag, converter, help (defaults: TrainConfig's, which the
+# shipped checkpoint was trained with).
+_SIZES = (
+    ("--objects", count("an object count", 1, 10000), "procedural objects (16)"),
+    ("--trials", count("a trial count", 2, 100000), "CoMs and frictions per object (64)"),
+    ("--pushes", count("a push count", 8, 4096), "simulated pushes per trial, at least 8 (32)"),
+    ("--steps", count("a step count", 1, 10**7), "Adam steps (1500)"),
+    ("--batch", count("a batch size", 1, 65536), "trials per Adam step (128)"),
+)
+
+
+_DEFAULTS = " The defaults reproduce the checkpoint that ships in the package (assets/pushnet)."
+
 
 def add(sub) -> None:
-    p = sub.add_parser(
-        "train",
-        help="train a learned estimator (pushnet) on evtjax's own simulated pushes",
-        description="Procedural objects (never the library's), random CoMs, frictions and "
-        "pushes on the quasi-static engine; Adam on the CoM error after each push. The defaults "
-        "reproduce the checkpoint that ships in the package (assets/pushnet).",
-    )
+    text = "train a learned estimator (pushnet) on evtjax's own simulated pushes"
+    p = sub.add_parser("train", help=text, description=__doc__ + _DEFAULTS)
     p.add_argument("model", choices=("pushnet",))
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--seed", type=count("a seed", *SEED_RANGE), default=0)
-    p.add_argument(
-        "--objects",
-        type=count("an object count", 1, 10000),
-        default=None,
-        help="procedural objects (default 16)",
-    )
-    p.add_argument(
-        "--trials",
-        type=count("a trial count", 2, 100000),
-        default=None,
-        help="CoMs and frictions per object (default 64)",
-    )
-    p.add_argument(
-        "--pushes",
-        type=count("a push count", 8, 4096),
-        default=None,
-        help="simulated pushes per trial (default 32; at least 8)",
-    )
-    p.add_argument(
-        "--steps",
-        type=count("a step count", 1, 10**7),
-        default=None,
-        help="Adam steps (default 1500)",
-    )
-    p.add_argument(
-        "--batch",
-        type=count("a batch size", 1, 65536),
-        default=None,
-        help="trials per step (default 128)",
-    )
+    for flag, convert, text in _SIZES:
+        p.add_argument(flag, type=convert, default=None, help=text)
     p.set_defaults(run=run)
 
 

@@ -81,17 +81,30 @@ class QPConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class QPRecord:
+class PushHistory:
+    """The pushes of B trials (B, K, ...) numpy: contact, direction (commanded; (B, K, 2) m and
+    unit), actual_contact, actual_direction, dtheta (B, K) rad, displacement (B, K, 2) m of the
+    O origin, broken (B, K). The estimators' records extend it."""
+
+    contact: np.ndarray
+    direction: np.ndarray
+    actual_contact: np.ndarray
+    actual_direction: np.ndarray
+    dtheta: np.ndarray
+    displacement: np.ndarray
+    broken: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class QPRecord(PushHistory):
     """Per trial and push count (B, K, ...) numpy arrays; index k uses k + 1 pushes.
 
     estimate: (B, K, 2) m, the weighted support point. error: (B, K) m, to the true CoM.
     weights: (B, K, S). n_used: (B, K) pushes that entered the QP (pushed, not broken, moved).
     slack: (B, K) m, how far the estimate lies outside the region's hull (QP-EVT; 0 otherwise).
     converged: (B, K) bool, Clarabel found a solution (else the estimate is the support mean).
-    support: (B, S, 2) m.
-    contact, actual_contact (B, K, 2) m; direction, actual_direction (B, K, 2) unit; dtheta
-    (B, K) rad; displacement (B, K, 2) m; broken (B, K): the pushes (QP-uniform: in perimeter
-    order; QP-EVT: Algorithm 1's rounds).
+    support: (B, S, 2) m. The pushes (PushHistory): QP-uniform's in perimeter order, QP-EVT's
+    Algorithm 1's rounds.
     """
 
     estimate: np.ndarray
@@ -101,13 +114,6 @@ class QPRecord:
     slack: np.ndarray
     converged: np.ndarray
     support: np.ndarray
-    contact: np.ndarray
-    direction: np.ndarray
-    actual_contact: np.ndarray
-    actual_direction: np.ndarray
-    dtheta: np.ndarray
-    displacement: np.ndarray
-    broken: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------

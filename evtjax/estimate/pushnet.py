@@ -30,7 +30,7 @@ import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.estimate.algorithm1 import PushFn
-from evtjax.estimate.baselines import uniform_pushes
+from evtjax.estimate.baselines import PushHistory, uniform_pushes
 from evtjax.objects import ObjectSpec, assets_dir
 from evtjax.perception import Camera, render_mask
 from evtjax.types import Contacts
@@ -229,9 +229,9 @@ def load_checkpoint(directory: Path | None = None) -> tuple[dict, PushNetConfig,
 
 
 @dataclasses.dataclass(frozen=True)
-class PushNetRecord:
-    """Per trial and push count (B, K, ...) numpy arrays, index k after k + 1 pushes (the push
-    fields as in baselines.QPRecord, so the same summaries and columns read it).
+class PushNetRecord(PushHistory):
+    """Per trial and push count (B, K, ...) numpy arrays, index k after k + 1 pushes (the pushes
+    as PushHistory, in the order fed, so the QP baselines' summaries and columns read it).
 
     estimate (B, K, 2) m; error (B, K) m; n_used (B, K) valid pushes seen; centroid_error (B,)
     m, the error of guessing the outline's centroid (the O origin)."""
@@ -240,13 +240,6 @@ class PushNetRecord:
     error: np.ndarray
     n_used: np.ndarray
     centroid_error: np.ndarray
-    contact: np.ndarray
-    direction: np.ndarray
-    actual_contact: np.ndarray
-    actual_direction: np.ndarray
-    dtheta: np.ndarray
-    displacement: np.ndarray
-    broken: np.ndarray
 
 
 @functools.partial(jax.jit)
