@@ -213,20 +213,7 @@ def _run_com_estimation(
         _qp_columns(out, "qp_uniform", qp, np.asarray(error0))
         out["qp_uniform_broken_pushes"] = qp.broken.sum(axis=1)
     if "pushnet" in methods:
-        net = pushnet.run_pushnet(
-            spec,
-            batched,
-            com,
-            push_fn,
-            param_key(key, "pushnet"),
-            pushes=v["algorithm.pushes"],
-            d_e=qp_config.d_e,
-            theta_e=qp_config.theta_e,
-            checkpoint=_shipped_pushnet(),
-        )
-        # Its "initial" error is the guess before any push: the outline's centroid.
-        _qp_columns(out, "pushnet", net, net.centroid_error)
-        out["pushnet_broken_pushes"] = net.broken.sum(axis=1)
+        _pushnet_columns(out, spec, batched, com, push_fn, param_key(key, "pushnet"), qp_config)
     if v["algorithm.calibration"] is not None:
         calibrated = (spec, grid, contacts, batched, com, push_fn, np.arctan(params["true_mu_p"]))
         out |= _calibrated_columns(study, out, key, *calibrated)
@@ -234,6 +221,25 @@ def _run_com_estimation(
     for method in methods + ((CALIBRATED,) if CALIBRATED in _prefixes(out) else ()):
         out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
+
+
+def _pushnet_columns(out, spec, contacts, com, push_fn, key, qp_config) -> None:
+    """PushNet's columns like QP-uniform's: its pushes sampled as QP-uniform samples them (its
+    pushes, d_e and theta_e); its "initial" error is the guess before any push, the outline's
+    centroid."""
+    net = pushnet.run_pushnet(
+        spec,
+        contacts,
+        com,
+        push_fn,
+        key,
+        pushes=qp_config.pushes,
+        d_e=qp_config.d_e,
+        theta_e=qp_config.theta_e,
+        checkpoint=_shipped_pushnet(),
+    )
+    _qp_columns(out, "pushnet", net, net.centroid_error)
+    out["pushnet_broken_pushes"] = net.broken.sum(axis=1)
 
 
 @functools.cache
