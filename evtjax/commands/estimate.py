@@ -46,9 +46,11 @@ def run(args) -> None:
     for i, rec in enumerate(summary["pushes"], 1):
         x, y = rec["contact_mm"]
         dth = "—" if rec["dtheta_deg"] is None else f"{rec['dtheta_deg']:.2f}"
+        # qp-uniform and pushnet keep no region: no area, no containment.
+        area = "—" if rec["area_mm2"] is None else f"{rec['area_mm2']:.1f}"
         print(
             f"{i:>4} ({x:7.1f},{y:7.1f}) {rec['direction_deg']:8.1f} {dth:>10} "
-            f"{rec['area_mm2']:9.1f} {rec['error_mm']:8.2f} {rec['contained']}"
+            f"{area:>9} {rec['error_mm']:8.2f} {rec['contained']}"
         )
     ex, ey = summary["estimate_mm"]
     print(
