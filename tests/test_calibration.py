@@ -170,12 +170,13 @@ def test_unfinished_run_is_refused(tiny_run, capsys):
 
 
 FRICTION = """\
-# Issue 18's zmtep_push test: 4 single ZMTEP pushes on the quasi-static engine.
+# Issue 18's zmtep_push test: 6 single ZMTEP pushes on the quasi-static engine (the shape of
+# test_zmtep_causes' study, so a suite run compiles their rollouts once).
 name = "friction_tiny"
 experiment = "friction_condition"
 objects = ["rectangle"]
-trials = 4
-chunk_size = 4
+trials = 6
+chunk_size = 6
 seed = 5
 
 [physics]

@@ -74,14 +74,13 @@ def native():
 
 @pytest.fixture(scope="module")
 def mjx_runs():
-    # Two compiles (one per scene): a convex polygon with pads, a concave one with corners; the
-    # fast pushes only (fewer steps: MJX on CPU is the slow engine).
+    # One compile: the default scene (a convex polygon on pads), the fast pushes only (fewer
+    # steps). MJX on CPU is the slow engine and its compile the suite's most expensive (about
+    # 24 s a scene), so the corners model is not compared on MJX here.
     before = TRACE_COUNTS["mjx_rollout"]
-    runs = {
-        case: run_case(*case, "mjx", (COM_SHIFT, -COM_SHIFT), speeds=SPEEDS[-1:])
-        for case in (("rectangle", "pads"), ("l-shape", "corners"))
-    }
-    assert TRACE_COUNTS["mjx_rollout"] - before == 2
+    case = ("rectangle", "pads")
+    runs = {case: run_case(*case, "mjx", (COM_SHIFT, -COM_SHIFT), speeds=SPEEDS[-1:])}
+    assert TRACE_COUNTS["mjx_rollout"] - before == 1
     return runs
 
 

@@ -271,13 +271,14 @@ SMOKE = {
 
 @pytest.mark.parametrize("experiment", sorted(SMOKE))
 def test_every_experiment_runs_with_physics_and_reports(experiment, tmp_path):
-    """Smoke test: every experiment, two trials of a hexagon with the simulator, a report."""
+    """Smoke test: every experiment, two trials of the rectangle with the simulator, a report
+    (the rectangle: most other study tests push it, so its scenes and rollouts compile once)."""
     from evtjax.experiments.registry import EXPERIMENTS
 
     assert set(SMOKE) == set(EXPERIMENTS)
     path = tmp_path / "smoke.toml"
     path.write_text(
-        f'# smoke\nname = "smoke"\nexperiment = "{experiment}"\nobjects = ["hexagon"]\n'
+        f'# smoke\nname = "smoke"\nexperiment = "{experiment}"\nobjects = ["rectangle"]\n'
         f"trials = 2\nchunk_size = 2\nseed = 0\n" + SMOKE[experiment]
     )
     out = tmp_path / "run"
