@@ -314,7 +314,7 @@ def load_object(path: str | Path) -> ObjectSpec:
         raise EvtjaxError(f"{path}: no such object file") from None
     except tomllib.TOMLDecodeError as err:
         raise EvtjaxError(f"{path}: not valid TOML: {err}") from None
-    return _parse_object(raw, path)
+    return parse_object(raw, path)
 
 
 def load_library(directory: str | Path | None = None) -> dict[str, ObjectSpec]:
@@ -362,10 +362,6 @@ _EDGE_KEYS = {
 def parse_object(raw: dict, path: Path) -> ObjectSpec:
     """An asset's table (as TOML gives it) to a validated ObjectSpec; `path` names it in errors.
     Objects built in code (evtjax.procedural) come through here too."""
-    return _parse_object(raw, path)
-
-
-def _parse_object(raw: dict, path: Path) -> ObjectSpec:
     _check_keys(raw, _TOP_KEYS, path, "")
     name = _string(raw, "name", path)
     category = _string(raw, "category", path)

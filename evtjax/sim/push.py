@@ -353,7 +353,7 @@ def _reduce(name, fn, static, trials, geom) -> dict:
     out = compiled_call(_REDUCERS, name, fn, static, (*(device(x) for x in trials), geom))
     if padded == batch:
         return out
-    return {k: jnp.asarray(np.asarray(v)[:batch]) for k, v in out.items()}
+    return {k: v[:batch] for k, v in out.items()}
 
 
 def _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps):
