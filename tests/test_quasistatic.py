@@ -759,9 +759,12 @@ def test_rim_coms_no_nan_no_broken(random_rollouts):
 
 
 def test_same_shape_batches_trace_once(random_rollouts):
-    """Each object's first batch traced the rollout once; further batches of that shape (new
-    CoMs, frictions and pushes) trace nothing and give new outcomes."""
-    assert all(run["traced"] == 1 for run in random_rollouts.values())
+    """The first batch of each support shape traced the rollout once: the rectangle's 29 and the
+    L's 21 pads share 32 rows and the outlines one padded shape, so the L traced nothing; the
+    ellipse's 52 take 64. Further batches of that shape (new CoMs, frictions and pushes) trace
+    nothing and give new outcomes."""
+    assert ROLLOUT_OBJECTS == ("rectangle", "ellipse", "l-shape")
+    assert [run["traced"] for run in random_rollouts.values()] == [1, 1, 0]
     run = random_rollouts[ROLLOUT_OBJECTS[0]]
     before = TRACE_COUNTS["quasistatic_finger"]
     again = _rollout(ROLLOUT_OBJECTS[0], run["com"], run["mu"], run["contact"], run["direction"])

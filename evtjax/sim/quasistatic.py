@@ -126,10 +126,11 @@ def support_loads(
     return jnp.maximum(0.0, a.T @ y)
 
 
-def load_residual(points: jax.Array, loads: jax.Array, com: jax.Array) -> jax.Array:
+def load_residual(
+    points: jax.Array, loads: jax.Array, com: jax.Array, size: jax.Array
+) -> jax.Array:
     """() m: how far the loads' centre of pressure is from the CoM, plus how far their sum is
-    from 1 (in m per unit of missing load, scaled by the points' size)."""
-    size = jnp.max(jnp.linalg.norm(points - jnp.mean(points, 0), axis=1))
+    from 1 (in m per unit of missing load, scaled by the points' size () m)."""
     return jnp.linalg.norm(loads @ points - com) + size * jnp.abs(jnp.sum(loads) - 1.0)
 
 
@@ -350,17 +351,18 @@ def finger_twist(slider, c, n, v_p, mu, warm, iterations):
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["vertices", "edges", "inv_length2", "starts", "lengths"],
-    meta_fields=["perimeter", "window"],
+    data_fields=["vertices", "edges", "inv_length2", "starts", "lengths", "perimeter", "count"],
+    meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
 class _Outline:
-    """The physics outline for contact search (device side; static per scene).
+    """The physics outline for contact search (device side, all of it data, so that one compile
+    serves every object).
 
-    vertices, edges: (V, 2) m, each segment's start and its vector to the next vertex.
-    inv_length2: (V,) 1/m^2. starts, lengths: (V,) m, arc length at each vertex, segment lengths.
-    window: segments searched on each side of the last contact's (0: all of them). A step
-    moves the finger at most 1-2 mm along the outline, under one curved segment.
+    vertices, edges: (V, 2) m, each segment's start and its vector to the next vertex, padded to
+    a multiple of _OUTLINE_ROWS rows (never searched). inv_length2: (V,) 1/m^2. starts, lengths:
+    (V,) m, arc length at each vertex, segment lengths. perimeter: () m. count: () int32, the
+    segments that are the outline's.
     """
 
     vertices: jax.Array
@@ -368,26 +370,33 @@ class _Outline:
     inv_length2: jax.Array
     starts: jax.Array
     lengths: jax.Array
-    perimeter: float
-    window: int
+    perimeter: jax.Array
+    count: jax.Array
 
 
+# Segments searched on each side of the last contact's: a step moves the finger at most 1-2 mm
+# along the outline, under one curved segment. An outline of up to 2 _WINDOW + 1 segments is
+# searched whole.
 _WINDOW = 4
+# The library's outlines have 3-91 vertices: one padded shape for all of them.
+_OUTLINE_ROWS = 128
 
 
 def _outline(scene: Scene) -> _Outline:
     b = geometry.Outline(scene.outline)
     edges = np.roll(scene.outline, -1, axis=0) - scene.outline
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    window = _WINDOW if len(scene.outline) > 2 * _WINDOW + 1 else 0
+    n = len(scene.outline)
+    rows = _OUTLINE_ROWS * -(-n // _OUTLINE_ROWS)
+    pad = lambda x: np.concatenate([x, np.repeat(x[-1:], rows - n, axis=0)])  # noqa: E731
+    f32 = lambda x: jnp.asarray(pad(np.asarray(x, dtype=float)), jnp.float32)  # noqa: E731
     return _Outline(
         f32(scene.outline),
         f32(edges),
         f32(1.0 / np.sum(edges**2, axis=1)),
         f32(b.starts),
         f32(b.lengths),
-        b.perimeter,
-        window,
+        jnp.asarray(b.perimeter, jnp.float32),
+        jnp.asarray(n, jnp.int32),
     )
 
 
@@ -399,28 +408,35 @@ def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: fl
     case), the overlaps radius - distance (2,) m (> 0 when pushing; -inf where there is no
     second wall). Then the first point's arc length, how many separate stretches of the
     searched segments lie within tol, and the nearest segment's index."""
-    n_seg = outline.vertices.shape[0]
-    if outline.window:
-        idx = jnp.mod(k_prev + jnp.arange(-outline.window, outline.window + 1), n_seg)
-    else:
-        idx = jnp.arange(n_seg)
+    n_seg = outline.count
+    offsets = jnp.arange(-_WINDOW, _WINDOW + 1)
+    # A short outline is searched whole, each segment once and in its cyclic order.
+    lo = jnp.minimum(_WINDOW, (n_seg - 1) // 2)
+    hi = jnp.minimum(_WINDOW, n_seg - 1 - lo)
+    searched = (offsets >= -lo) & (offsets <= hi)
+    idx = jnp.mod(k_prev + offsets, n_seg)
     a, ab = outline.vertices[idx], outline.edges[idx]
     rel = finger - a
     t = jnp.clip(jnp.sum(rel * ab, -1) * outline.inv_length2[idx], 0.0, 1.0)
     nearest = a + t[:, None] * ab  # (W, 2) each segment's nearest point
     off = finger - nearest
-    d2 = jnp.sum(off * off, -1)
+    d2 = jnp.where(searched, jnp.sum(off * off, -1), jnp.inf)
     j = jnp.argmin(d2)
     k = idx[j]
-    far = jnp.sum((nearest - nearest[j]) ** 2, -1) > (0.5 * radius) ** 2
+    far = searched & (jnp.sum((nearest - nearest[j]) ** 2, -1) > (0.5 * radius) ** 2)
     j2 = jnp.argmin(jnp.where(far, d2, jnp.inf))
     points = jnp.stack([nearest[j], nearest[j2]])
     dist = jnp.sqrt(jnp.stack([d2[j], d2[j2]]))
     normals = (points - finger) / jnp.maximum(dist, 1e-12)[:, None]
     overlaps = jnp.stack([radius - dist[0], jnp.where(jnp.any(far), radius - dist[1], -jnp.inf)])
     arc = outline.starts[k] + t[j] * outline.lengths[k]
-    stretches = geometry.count_runs(d2 <= (radius + tol) ** 2, cyclic=not outline.window)
-    return points, normals, overlaps, arc, stretches, k
+    near = searched & (d2 <= (radius + tol) ** 2)
+    runs = geometry.count_runs(near, cyclic=False)
+    # On a whole outline the last searched segment is next to the first: a run over that join
+    # is one stretch, counted twice above (all segments near is a single run already).
+    whole = n_seg <= 2 * _WINDOW + 1
+    joined = whole & near[_WINDOW - lo] & near[_WINDOW + hi] & (runs > 1)
+    return points, normals, overlaps, arc, runs - joined.astype(jnp.int32), k
 
 
 _MAX_TURN = 0.05  # rad per move
@@ -542,11 +558,13 @@ def _close(overlap, closing, limit):
 
 
 def _slider(points, com, size, qs: QuasistaticConfig, valid=None) -> tuple[Slider, jax.Array]:
+    """One trial's slider on supports points (S, 2) m (valid: the rows that are supports, as
+    for `support_loads`) of size `size` () m, and its `load_residual` (m)."""
     loads = support_loads(points, com, valid=valid)
     r = (points - com) / size
     m_max = loads @ jnp.linalg.norm(r, axis=1)
     slider = Slider(r, loads, m_max**2, qs.limit_surface, qs.smoothing)
-    return slider, load_residual(points, loads, com)
+    return slider, load_residual(points, loads, com, size)
 
 
 def _cold(k) -> dict:
@@ -561,13 +579,28 @@ _GROUP = 64
 
 
 def finger_rollout(
-    points, com, mu_p, start, direction, travel, segment, outline, steps, *, size, radius, qs, th
+    points,
+    valid,
+    size,
+    com,
+    mu_p,
+    start,
+    direction,
+    travel,
+    segment,
+    outline,
+    steps,
+    *,
+    radius,
+    qs,
+    th,
 ):
     """Outcomes of B single-finger pushes (the fields of types.PushOutcome the physics decides),
-    the slider starting at the canonical pose. points: (S, 2) m supports; com: (B, 2) m;
+    the slider starting at the canonical pose. points: (S, 2) m supports, valid (S,) the rows
+    that are (`support_loads`), size () m their size (`_supports`); com: (B, 2) m;
     mu_p: (B,); start: (B, 2) m finger centre at t = 0; direction: (B, 2) unit; travel: (B,) m;
     segment: (B,) int32, the outline segment of the contact (where the search starts);
-    steps: `_step_data`, the step and the step count (data, so that neither compiles anew).
+    steps: the step, its cap and the step count (`run_finger`; data, so that none compiles anew).
 
     Groups of _GROUP trials run one after another (lax.map); within a group the steps run over
     all its trials (scan outside, vmap inside), so that the two-wall solve, which a finger in a
@@ -583,7 +616,7 @@ def finger_rollout(
         for x in (com, mu_p, start, direction, travel, segment)
     ]
     run = functools.partial(
-        _finger_group, points, outline, steps, size=size, radius=radius, qs=qs, th=th
+        _finger_group, points, valid, size, outline, steps, radius=radius, qs=qs, th=th
     )
     out = jax.lax.map(lambda g: run(*g), tuple(grouped))
     return {k: v.reshape(padded, *v.shape[2:])[:batch] for k, v in out.items()}
@@ -637,12 +670,26 @@ def _group_twists(one, two, args, second, matters):
 
 
 def _finger_group(
-    points, outline, steps, com, mu_p, start, direction, travel, segment, *, size, radius, qs, th
+    points,
+    valid,
+    size,
+    outline,
+    steps,
+    com,
+    mu_p,
+    start,
+    direction,
+    travel,
+    segment,
+    *,
+    radius,
+    qs,
+    th,
 ):
     """`finger_rollout` for one group of trials (the same arguments, batched)."""
     step = steps["length"]
     batch = com.shape[0]
-    sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs))(com)
+    sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs, valid))(com)
     geometry_at = jax.vmap(
         functools.partial(_finger_geometry, outline, radius=radius, qs=qs, th=th),
         in_axes=(0, None, 0, 0, 0, 0, 0),
@@ -756,21 +803,12 @@ def first_twist(scene, com, contact, normal, direction, mu_p, qs: QuasistaticCon
     return _twist_on(points, com, contact, normal, direction, mu_p, qs)
 
 
-# `_twist_on` pads the supports to a multiple of this (rows without load) and passes their size
-# as data, so that one compile serves every object with up to this many supports.
-_TWIST_SUPPORTS = 64
-
-
 def _twist_on(points, com, contact, normal, direction, mu_p, qs, rows=None):
-    """`first_twist` on supports points (S, 2) m, padded to `rows` (default: the next multiple
-    of _TWIST_SUPPORTS)."""
-    size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
-    rows = rows or _TWIST_SUPPORTS * -(-len(points) // _TWIST_SUPPORTS)
-    padded = points[np.minimum(np.arange(rows), len(points) - 1)]
-    valid = jnp.asarray(np.arange(rows) < len(points))
+    """`first_twist` on supports points (S, 2) m, padded to `rows` (default: `_supports`')."""
+    padded, valid, size = _supports(points, rows)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     trials = (f32(x) for x in (com, contact, normal, direction, mu_p))
-    args = (f32(padded), valid, f32(size), *trials)
+    args = (padded, valid, size, *trials)
     xi, sticks = compiled_call(_EXECUTABLES, "quasistatic_twist", contact_twist, dict(qs=qs), args)
     return np.asarray(xi), np.asarray(sticks)
 
@@ -859,23 +897,21 @@ def run_finger(
 ) -> dict:
     """Host entry: B single-finger pushes on the quasi-static engine: the trials' com and mu_p
     from host (numpy, as sim.push checks them), the finger's start (B, 2) m, direction (B, 2)
-    and travel (B,) m in O. Compiled once per scene geometry, batch size and configuration
-    (the step and the push length are data). Returns the PushOutcome fields the physics
+    and travel (B,) m in O. Compiled once per batch bucket and configuration (`_run`: the
+    object, the step and the push length are data). Returns the PushOutcome fields the physics
     decides."""
+    qs = config.quasistatic
     segment = geometry.nearest_segment(scene.outline, start)[0]
     trials = (host["com"], host["mu_p"], start, direction, travel)
-    steps = _step_data(travel, config.quasistatic)
-    return _run("quasistatic_finger", finger_rollout, scene, config, trials, segment, {}, steps)
-
-
-def _step_data(travel: np.ndarray, qs: QuasistaticConfig) -> dict:
-    """The step of `finger_rollout` as data: its length (m), 3 steps (m, the second stage's cap,
-    rounded from float64 as a constant would be) and how many steps the longest travel (B,) m
-    takes."""
-    return dict(
+    steps = dict(
         length=jnp.asarray(qs.step, jnp.float32),
-        limit=jnp.asarray(3 * qs.step, jnp.float32),
+        limit=jnp.asarray(3 * qs.step, jnp.float32),  # the second stage's cap, as in f32
         count=jnp.asarray(_steps(travel, qs), jnp.int32),
+    )
+    # The step travels as data: configurations that differ in it alone share a compile.
+    static_qs = dataclasses.replace(qs, step=1.0)
+    return _run(
+        "quasistatic_finger", finger_rollout, scene, config, trials, segment, steps, static_qs
     )
 
 
@@ -1008,6 +1044,8 @@ def _jaw_step(slider, outline, com, size, mu, pose, body0, body1, offsets, u_w, 
 
 def jaw_rollout(
     points,
+    valid,
+    size,
     com,
     mu_p,
     pose0,
@@ -1017,24 +1055,25 @@ def jaw_rollout(
     travel,
     segments,
     outline,
+    steps,
     *,
-    size,
     radius,
-    n_steps,
-    frames,
     qs,
     th,
 ):
-    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). points: (S, 2) m;
-    com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the slider's world pose; start: (B, 2) m the
-    jaw body (finger 0) at t = 0; direction: (B, 2) unit, world; offsets: (B, 2, 2) m, each
-    finger from the body, world; travel: (B,) m; segments: (B, 2) int32 search starts."""
+    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). points, valid, size:
+    the supports as for `finger_rollout`; com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the
+    slider's world pose; start: (B, 2) m the jaw body (finger 0) at t = 0; direction: (B, 2)
+    unit, world; offsets: (B, 2, 2) m, each finger from the body, world; travel: (B,) m;
+    segments: (B, 2) int32 search starts; steps: `_jaw_steps` (data, so that neither the push
+    length nor the frames compile anew)."""
     TRACE_COUNTS["quasistatic_jaw"] += 1
+    frames = steps["frames"]
 
     def one(com, mu, p0, b0, u, off, total, seg0):
-        slider, residual = _slider(points, com, size, qs)
+        slider, residual = _slider(points, com, size, qs, valid)
 
-        def step(carry, k):
+        def step(k, carry):
             pose, warm, st = carry
             s0 = jnp.minimum(k * qs.step, total)
             s = jnp.minimum((k + 1) * qs.step, total)
@@ -1056,41 +1095,47 @@ def jaw_rollout(
             )
             contact = -overlap <= th.touch_tol
             first = contact & ~st["touched"]
+            at = frames == k  # the frames that are this step
             st = dict(
                 touched=st["touched"] | contact,
                 touch_travel=jnp.where(first, s, st["touch_travel"]),
                 overlap=jnp.maximum(st["overlap"], jnp.max(overlap)),
+                finite=st["finite"] & jnp.all(jnp.isfinite(pose_new)),
+                poses=jnp.where(at[:, None], pose_new, st["poses"]),
+                travel=jnp.where(at, s, st["travel"]),
             )
-            return (pose_new, warm, st), (pose_new, s)
+            return pose_new, warm, st
 
         warm0 = dict(t=jnp.full(2, jnp.nan), slide=jnp.full((2, 3), jnp.nan), k=seg0)
         st0 = dict(
-            touched=jnp.zeros(2, bool), touch_travel=jnp.zeros(2), overlap=jnp.full((), -jnp.inf)
+            touched=jnp.zeros(2, bool),
+            touch_travel=jnp.zeros(2),
+            overlap=jnp.full((), -jnp.inf),
+            finite=jnp.ones((), bool),
+            poses=jnp.zeros((frames.shape[0], 3)),
+            travel=jnp.zeros(frames.shape[0]),
         )
-        (pose, _, st), (poses, s) = jax.lax.scan(step, (p0, warm0, st0), jnp.arange(n_steps))
-        return _jaw_outcome(p0, pose, poses, s, st, residual, size, frames, th)
+        pose, _, st = jax.lax.fori_loop(0, steps["count"], step, (p0, warm0, st0))
+        return _jaw_outcome(p0, pose, st, residual, size, th)
 
     return jax.vmap(one)(com, mu_p, pose0, start, direction, offsets, travel, segments)
 
 
-def _jaw_outcome(p0, pose, poses, travel, st, residual, size, frames, th) -> dict:
-    """The JawOutcome fields from the start and final poses (3,), the poses (T, 3) and body
-    travel (T,) after every step, and the contact history."""
+def _jaw_outcome(p0, pose, st, residual, size, th) -> dict:
+    """The JawOutcome fields from the start and final poses (3,) and the contact history (with
+    the poses and body travel at the frames)."""
     penetration = jnp.maximum(st["overlap"], 0.0)
-    idx = jnp.array(frames)
     return dict(
         pose_start=p0,
         pose_end=pose,
-        poses=poses[idx],
-        travel=travel[idx],
+        poses=st["poses"],
+        travel=st["travel"],
         dtheta=pose[2] - p0[2],
         displacement=pose[:2] - p0[:2],
         touched=st["touched"],
         touch_travel=st["touch_travel"],
         max_penetration=penetration,
-        broken=~jnp.all(jnp.isfinite(poses))
-        | (penetration > th.broken_penetration)
-        | (residual > 1e-3 * size),
+        broken=~st["finite"] | (penetration > th.broken_penetration) | (residual > 1e-3 * size),
         at_rest=jnp.ones((), bool),  # quasi-static: nothing moves once the jaw stops
     )
 
@@ -1098,49 +1143,70 @@ def _jaw_outcome(p0, pose, poses, travel, st, residual, size, frames, th) -> dic
 def run_jaw(scene, host, pose0, start, direction, offsets, travel, n_frames, config) -> dict:
     """Host entry: B parallel-jaw pushes on the quasi-static engine (numpy, SI; the world frame
     and arguments of sim.push.push_jaw). Returns the JawOutcome fields."""
-    n_steps = _steps(travel, config.quasistatic)
-    frames = tuple(int(f) for f in np.unique(np.linspace(0, n_steps - 1, n_frames).round()))
+    qs = config.quasistatic
+    n_steps = _steps(travel, qs)
+    # n_frames steps spread over the push; on a push of fewer steps the repeats are dropped
+    # after the call, as the MuJoCo engines do, so the device arrays keep their shape.
+    frames = np.linspace(0, n_steps - 1, n_frames).round().astype(int)
+    kept = np.unique(frames, return_index=True)[1]
     fingers = start[:, None, :] + offsets  # world, at t = 0
     local = geometry.rotate(fingers - pose0[:, None, :2], -pose0[:, None, 2])
     segments = geometry.nearest_segment(scene.outline, local.reshape(-1, 2))[0].reshape(-1, 2)
     trials = (host["com"], host["mu_p"], pose0, start, direction, offsets, travel)
-    extra = dict(frames=frames)
-    return _run("quasistatic_jaw", jaw_rollout, scene, config, trials, segments, extra)
+    steps = dict(count=jnp.asarray(n_steps, jnp.int32), frames=jnp.asarray(frames, jnp.int32))
+    out = _run("quasistatic_jaw", jaw_rollout, scene, config, trials, segments, steps, qs)
+    return dict(out, poses=out["poses"][:, kept], travel=out["travel"][:, kept])
 
 
 def _steps(travel: np.ndarray, qs: QuasistaticConfig) -> int:
-    """Steps the longest travel (B,) m takes (static per batch)."""
+    """Steps the longest travel (B,) m takes."""
     return int(np.ceil(float(np.max(travel)) / qs.step)) + 1
 
 
-def _run(name, rollout, scene, config, trials, segments, extra, steps=None) -> dict:
-    """The device call of a rollout: the scene's supports, the trials' arrays (B, ...) (float32),
-    their search segments and the outline, compiled once per signature and static values. steps:
-    the step as data (`_step_data`, passed last), else the step and step count are static."""
-    qs = config.quasistatic
-    points = support_points(scene, qs.uniform_n)
+# Supports are padded to a multiple of this many rows (without load; the library's pads number
+# 18-55), so that objects share a compile.
+_SUPPORT_ROWS = 32
+
+
+def _supports(points: np.ndarray, rows: int | None = None):
+    """Supports (S, 2) m for the device: padded to `rows` (default: the next multiple of
+    _SUPPORT_ROWS) by repeating the last, the rows that are supports (`support_loads`' valid)
+    and their size () m (the largest distance from their mean)."""
+    points = np.asarray(points, dtype=float)
+    rows = rows or _SUPPORT_ROWS * -(-len(points) // _SUPPORT_ROWS)
+    padded = points[np.minimum(np.arange(rows), len(points) - 1)]
+    size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return f32(padded), jnp.asarray(np.arange(rows) < len(points)), f32(size)
+
+
+def _batch_rows(batch: int) -> int:
+    """The batch a rollout of `batch` trials runs at: 16, 32, 64, then multiples of _GROUP, so
+    that a handful of shapes serve every batch size."""
+    if batch > _GROUP:
+        return _GROUP * -(-batch // _GROUP)
+    return max(16, 1 << (batch - 1).bit_length())
+
+
+def _run(name, rollout, scene, config, trials, segments, steps, qs) -> dict:
+    """The device call of a rollout: the scene's supports and outline (padded, `_supports` and
+    `_outline`), the trials' arrays (B, ...) (float32) and their search segments, padded to
+    `_batch_rows` by repeating the last trial, and `steps` (data). Compiled once per shape and
+    static values (qs: the configuration the rollout sees), so that objects, batch sizes and push
+    lengths share compiles."""
+    batch = len(trials[0])
+    idx = np.minimum(np.arange(_batch_rows(batch)), batch - 1)
     args = (
-        f32(points),
-        *(f32(x) for x in trials),
-        jnp.asarray(segments, jnp.int32),
+        *_supports(support_points(scene, qs.uniform_n)),
+        *(jnp.asarray(np.asarray(x)[idx], jnp.float32) for x in trials),
+        jnp.asarray(np.asarray(segments)[idx], jnp.int32),
         _outline(scene),
+        steps,
     )
-    static = dict(
-        size=float(np.max(np.linalg.norm(points - points.mean(0), axis=1))),
-        radius=scene.config.finger_radius,
-        qs=qs,
-        th=config.thresholds,
-        **extra,
-    )
-    if steps is None:
-        static["n_steps"] = _steps(trials[-1], qs)
-    else:
-        args = (*args, steps)
-        # The step travels as data: configurations that differ in it alone share a compile.
-        static["qs"] = dataclasses.replace(qs, step=1.0)
-    batched = range(1, len(trials) + 2)  # the trials and their segments
-    return _on_all_devices(name, rollout, static, args, batched=batched)
+    static = dict(radius=scene.config.finger_radius, qs=qs, th=config.thresholds)
+    batched = range(3, len(trials) + 4)  # the trials and their segments
+    out = _on_all_devices(name, rollout, static, args, batched=batched)
+    return {k: v[:batch] for k, v in out.items()}
 
 
 def _on_all_devices(name, fn, static, args, batched):
