@@ -100,7 +100,8 @@ def nearest_segment(vertices, points):
     xp = _xp(vertices, points)
     ab = xp.roll(vertices, -1, axis=0) - vertices
     rel = points[:, None, :] - vertices[None]
-    t = xp.clip(xp.sum(rel * ab, -1) / xp.sum(ab * ab, -1), 0.0, 1.0)
+    # A segment of zero length (padding, sim.outcome) is its start point, not NaN.
+    t = xp.clip(xp.sum(rel * ab, -1) / xp.maximum(xp.sum(ab * ab, -1), 1e-30), 0.0, 1.0)
     dist = xp.linalg.norm(rel - t[..., None] * ab, axis=-1)
     k = xp.argmin(dist, axis=1)
     rows = xp.arange(points.shape[0])

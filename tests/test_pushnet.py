@@ -24,32 +24,36 @@ SMALL = pushnet.PushNetConfig(mask_px=16, channels=(4, 4), hidden=16, max_pushes
 CHECK_TOLERANCE = (0.01, 0.05)
 
 
-def _tiny_set(key, n=16, k=4, p=16):
-    """n trials whose CoM is a fixed linear function of the first push's features."""
-    key_mask, key_x = jax.random.split(key)
-    mask = (jax.random.uniform(key_mask, (n, p, p)) > 0.5).astype(jnp.float32)
-    x = jax.random.normal(key_x, (n, k, pushnet.PUSH_FEATURES)) * 0.3
+def _tiny_set(seed, n=16, k=4, p=16):
+    """n trials whose CoM is a fixed linear function of the first push's features (numpy: eager
+    jax.random compiles each draw on its own)."""
+    rng = np.random.default_rng(seed)
+    mask = (rng.random((n, p, p)) > 0.5).astype(np.float32)
+    x = (rng.normal(size=(n, k, pushnet.PUSH_FEATURES)) * 0.3).astype(np.float32)
     com = 0.5 * x[:, 0, :2] - 0.3 * x[:, 0, 4:6]
-    return mask, x, jnp.ones((n, k), bool), com
+    return (jnp.asarray(a) for a in (mask, x, np.ones((n, k), bool), com))
 
 
 def test_training_steps_decrease_the_loss():
-    mask, x, valid, com = _tiny_set(jax.random.key(1))
+    mask, x, valid, com = _tiny_set(1)
     params = pushnet.init_params(jax.random.key(2), SMALL)
     optimizer = optax.adam(3e-3)
-    state = optimizer.init(params)
-    grad = jax.jit(jax.value_and_grad(pushnet_train.loss_fn))
-    first, _ = grad(params, mask, x, valid, com)
-    for _ in range(40):
-        loss, g = grad(params, mask, x, valid, com)
+
+    @jax.jit  # one compile; optax's update run eagerly compiles each of its operations
+    def step(params, state):
+        loss, g = jax.value_and_grad(pushnet_train.loss_fn)(params, mask, x, valid, com)
         updates, state = optimizer.update(g, state, params)
-        params = optax.apply_updates(params, updates)
-    last, _ = grad(params, mask, x, valid, com)
+        return optax.apply_updates(params, updates), state, loss
+
+    state = optimizer.init(params)
+    params, state, first = step(params, state)
+    for _ in range(40):
+        params, state, last = step(params, state)
     assert float(last) < 0.7 * float(first), (float(first), float(last))
 
 
 def test_the_jitted_step_runs_on_sampled_augmented_batches():
-    mask, x, valid, com = _tiny_set(jax.random.key(3), n=8, k=6)
+    mask, x, valid, com = _tiny_set(3, n=8, k=6)
     data = {"masks": mask, "trial_object": jnp.arange(8), "com": com, "x": x, "valid": valid}
     params = pushnet.init_params(jax.random.key(4), SMALL)
     optimizer = optax.adam(1e-3)
@@ -81,7 +85,7 @@ def test_checkpoint_round_trips(tmp_path):
     assert set(loaded) == set(params)
     for name in params:
         np.testing.assert_array_equal(np.asarray(loaded[name]), np.asarray(params[name]))
-    mask, x, valid, _ = _tiny_set(jax.random.key(7))
+    mask, x, valid, _ = _tiny_set(7)
     np.testing.assert_array_equal(
         np.asarray(pushnet.apply(loaded, mask, x, valid)),
         np.asarray(pushnet.apply(params, mask, x, valid)),

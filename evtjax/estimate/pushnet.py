@@ -118,6 +118,8 @@ def _dense(key, n_in, n_out):
     return w, jnp.zeros(n_out)
 
 
+# Jitted: run eagerly, each random draw and scaling compiled on its own (about 10 s on a CPU).
+@functools.partial(jax.jit, static_argnames=("config",))
 def init_params(key: jax.Array, config: PushNetConfig = PushNetConfig()) -> dict:
     """He-initialised weights (the GRU's Glorot-like), biases zero, the head near zero (so an
     untrained network guesses the centroid)."""

@@ -11,22 +11,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from evtjax import geometry
-from evtjax.sim.compiled import TRACE_COUNTS
+from evtjax.sim.compiled import TRACE_COUNTS, repeat_last
 from evtjax.sim.scene import Scene
 
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["vertices", "starts", "support", "support_radius", "samples"],
-    meta_fields=["perimeter"],
+    data_fields=["vertices", "starts", "perimeter", "support", "support_radius", "samples"],
+    meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
 class OutlineGeometry:
-    """Device-side copy of what the outcome needs from a scene (static per scene)."""
+    """Device-side copy of what the outcome needs from a scene, all of it data and padded to
+    shared shapes (`outline_geometry`), so that one compiled reduction serves every object."""
 
     vertices: jax.Array  # (V, 2) m
     starts: jax.Array  # (V,) m arc length at each vertex
-    perimeter: float
+    perimeter: jax.Array  # () m
     support: jax.Array  # (S, 3) m points in the slider frame whose height is the ground gap
     support_radius: jax.Array  # () m
     samples: jax.Array  # (K, 2) m points along the outline (geometry.Outline.samples)
@@ -44,6 +45,13 @@ SMALL_GROUP = 4
 # library's objects have at most 55 pads and 91 corners; the rows cost little beside the
 # outline's distance tables).
 SUPPORT_ROWS = 128
+# The outline is padded to a multiple of OUTLINE_ROWS vertices (the library's have 3-91) by
+# repeating its last vertex: the padding adds segments of zero length before the closing one,
+# so the polygon, its arc lengths and its nearest points stay what they were. Its samples (660-
+# 1072 at 0.5 mm) are padded to a multiple of SAMPLE_ROWS by repeating the last: a repeat
+# neither starts nor ends a stretch.
+OUTLINE_ROWS = 128
+SAMPLE_ROWS = 256
 
 
 def outline_geometry(scene: Scene) -> OutlineGeometry:
@@ -54,15 +62,14 @@ def outline_geometry(scene: Scene) -> OutlineGeometry:
     else:
         r = 0.0
         support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
-    rows = SUPPORT_ROWS * -(-len(support) // SUPPORT_ROWS)
-    support = support[np.minimum(np.arange(rows), len(support) - 1)]
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return OutlineGeometry(
-        jnp.asarray(scene.outline, jnp.float32),
-        jnp.asarray(b.starts, jnp.float32),
-        b.perimeter,
-        jnp.asarray(support, jnp.float32),
-        jnp.asarray(r, jnp.float32),
-        jnp.asarray(b.samples(), jnp.float32),
+        f32(repeat_last(scene.outline, OUTLINE_ROWS)),
+        f32(repeat_last(b.starts, OUTLINE_ROWS)),
+        f32(b.perimeter),
+        f32(repeat_last(support, SUPPORT_ROWS)),
+        f32(r),
+        f32(repeat_last(b.samples(), SAMPLE_ROWS)),
     )
 
 

@@ -37,7 +37,7 @@ import numpy as np
 from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
-from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
+from evtjax.sim.compiled import TRACE_COUNTS, compiled_call, repeat_last
 from evtjax.sim.config import PushConfig, QuasistaticConfig
 from evtjax.sim.scene import Scene
 
@@ -385,10 +385,7 @@ _OUTLINE_ROWS = 128
 def _outline(scene: Scene) -> _Outline:
     b = geometry.Outline(scene.outline)
     edges = np.roll(scene.outline, -1, axis=0) - scene.outline
-    n = len(scene.outline)
-    rows = _OUTLINE_ROWS * -(-n // _OUTLINE_ROWS)
-    pad = lambda x: np.concatenate([x, np.repeat(x[-1:], rows - n, axis=0)])  # noqa: E731
-    f32 = lambda x: jnp.asarray(pad(np.asarray(x, dtype=float)), jnp.float32)  # noqa: E731
+    f32 = lambda x: jnp.asarray(repeat_last(x, _OUTLINE_ROWS), jnp.float32)  # noqa: E731
     return _Outline(
         f32(scene.outline),
         f32(edges),
@@ -396,7 +393,7 @@ def _outline(scene: Scene) -> _Outline:
         f32(b.starts),
         f32(b.lengths),
         jnp.asarray(b.perimeter, jnp.float32),
-        jnp.asarray(n, jnp.int32),
+        jnp.asarray(len(scene.outline), jnp.int32),
     )
 
 
@@ -804,7 +801,7 @@ def first_twist(scene, com, contact, normal, direction, mu_p, qs: QuasistaticCon
 
 
 def _twist_on(points, com, contact, normal, direction, mu_p, qs, rows=None):
-    """`first_twist` on supports points (S, 2) m, padded to `rows` (default: `_supports`')."""
+    """`first_twist` on supports points (S, 2) m, padded as `_supports` pads them."""
     padded, valid, size = _supports(points, rows)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     trials = (f32(x) for x in (com, contact, normal, direction, mu_p))
@@ -1169,15 +1166,14 @@ _SUPPORT_ROWS = 32
 
 
 def _supports(points: np.ndarray, rows: int | None = None):
-    """Supports (S, 2) m for the device: padded to `rows` (default: the next multiple of
-    _SUPPORT_ROWS) by repeating the last, the rows that are supports (`support_loads`' valid)
-    and their size () m (the largest distance from their mean)."""
+    """Supports (S, 2) m for the device: padded to a multiple of `rows` (default _SUPPORT_ROWS)
+    by repeating the last, the rows that are supports (`support_loads`' valid) and their size
+    () m (the largest distance from their mean)."""
     points = np.asarray(points, dtype=float)
-    rows = rows or _SUPPORT_ROWS * -(-len(points) // _SUPPORT_ROWS)
-    padded = points[np.minimum(np.arange(rows), len(points) - 1)]
+    padded = repeat_last(points, rows or _SUPPORT_ROWS)
     size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return f32(padded), jnp.asarray(np.arange(rows) < len(points)), f32(size)
+    return f32(padded), jnp.asarray(np.arange(len(padded)) < len(points)), f32(size)
 
 
 def _batch_rows(batch: int) -> int:
@@ -1195,11 +1191,11 @@ def _run(name, rollout, scene, config, trials, segments, steps, qs) -> dict:
     static values (qs: the configuration the rollout sees), so that objects, batch sizes and push
     lengths share compiles."""
     batch = len(trials[0])
-    idx = np.minimum(np.arange(_batch_rows(batch)), batch - 1)
+    rows = _batch_rows(batch)
     args = (
         *_supports(support_points(scene, qs.uniform_n)),
-        *(jnp.asarray(np.asarray(x)[idx], jnp.float32) for x in trials),
-        jnp.asarray(np.asarray(segments)[idx], jnp.int32),
+        *(jnp.asarray(repeat_last(x, rows), jnp.float32) for x in trials),
+        jnp.asarray(repeat_last(segments, rows), jnp.int32),
         _outline(scene),
         steps,
     )
