@@ -305,16 +305,33 @@ def sample_in_convex_polygon(key: jax.Array, vertices: jax.Array, n: int) -> jax
 # Loading
 
 
+# Parsed files by path and text: studies and tests ask for objects again and again
+# (`get_object` reads the whole library), and parsing the library's files takes 0.3 s.
+_PARSED: dict[tuple[str, str], ObjectSpec] = {}
+
+
 def load_object(path: str | Path) -> ObjectSpec:
-    """Reads and validates one asset file; raises EvtjaxError naming the file and field."""
+    """Reads and validates one asset file; raises EvtjaxError naming the file and field. A file
+    whose text was read before is not parsed again (the spec is immutable: its arrays are
+    read-only)."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        text = path.read_text()
+        key = (str(path), text)
+        if key in _PARSED:
+            return _PARSED[key]
+        raw = tomllib.loads(text)
     except FileNotFoundError:
         raise EvtjaxError(f"{path}: no such object file") from None
     except tomllib.TOMLDecodeError as err:
         raise EvtjaxError(f"{path}: not valid TOML: {err}") from None
-    return parse_object(raw, path)
+    spec = parse_object(raw, path)
+    for field in dataclasses.fields(spec):
+        value = getattr(spec, field.name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    _PARSED[key] = spec
+    return spec
 
 
 def load_library(directory: str | Path | None = None) -> dict[str, ObjectSpec]:
