@@ -81,6 +81,13 @@ def corners(vertices, min_turn: float):
     return _xp(vertices).abs(turning_angles(vertices)) > min_turn
 
 
+def repeat_last(x, quantum: int) -> np.ndarray:
+    """x (N, ...) (host) padded to the next multiple of `quantum` rows by repeating its last row:
+    the shared shapes that let several objects or batch sizes run one compiled program."""
+    x = np.asarray(x)
+    return x[np.minimum(np.arange(quantum * -(-len(x) // quantum)), len(x) - 1)]
+
+
 def point_in_polygon(points, vertices):
     """(P,) bool: crossing-number (even-odd) test of points (P, 2) against a closed polygon
     (V, 2). Points exactly on an edge may fall either way."""

@@ -23,13 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import region, voting
+from evtjax import geometry, region, voting
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec, reaches_second_contact
 from evtjax.types import Band, Contacts, Region, RegionGrid
 
 VARIANTS = ("band", "evt1")
 SCORE_GROUP = 8  # trials scored together (see choose_pushes)
+HULL_ROWS = 256  # hull vertices are padded to a multiple of this (the library's have 3-247)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,7 +233,9 @@ def region_stats(grid, regions, com):
 
 def initial_regions(grid: RegionGrid, spec: ObjectSpec, batch: int) -> Region:
     """(B,) copies of A_CoM's initial value, the object's convex hull."""
-    hull = region.from_convex_polygon(grid, jnp.asarray(spec.hull, jnp.float32))
+    # Padded (repeated vertices are allowed), so that objects share one compile.
+    padded = geometry.repeat_last(spec.hull, HULL_ROWS)
+    hull = region.from_convex_polygon(grid, jnp.asarray(padded, jnp.float32))
     return Region(jnp.broadcast_to(hull.bits, (batch, *hull.bits.shape)))
 
 

@@ -32,10 +32,3 @@ def compiled_call(cache: dict, name: str, fn, static: dict, args: tuple):
         COMPILE_SECONDS[name] += time.perf_counter() - t0
         cache[key] = executable
     return executable(*args)
-
-
-def repeat_last(x, quantum: int) -> np.ndarray:
-    """x (N, ...) padded to the next multiple of `quantum` rows by repeating its last row: the
-    shared shapes that let several objects or batch sizes run one compiled program."""
-    x = np.asarray(x)
-    return x[np.minimum(np.arange(quantum * -(-len(x) // quantum)), len(x) - 1)]

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evtjax import geometry
-from evtjax.sim.compiled import TRACE_COUNTS, repeat_last
+from evtjax.sim.compiled import TRACE_COUNTS
 from evtjax.sim.scene import Scene
 
 
@@ -64,12 +64,12 @@ def outline_geometry(scene: Scene) -> OutlineGeometry:
         support = np.column_stack([scene.outline, np.zeros(len(scene.outline))])
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return OutlineGeometry(
-        f32(repeat_last(scene.outline, OUTLINE_ROWS)),
-        f32(repeat_last(b.starts, OUTLINE_ROWS)),
+        f32(geometry.repeat_last(scene.outline, OUTLINE_ROWS)),
+        f32(geometry.repeat_last(b.starts, OUTLINE_ROWS)),
         f32(b.perimeter),
-        f32(repeat_last(support, SUPPORT_ROWS)),
+        f32(geometry.repeat_last(support, SUPPORT_ROWS)),
         f32(r),
-        f32(repeat_last(b.samples(), SAMPLE_ROWS)),
+        f32(geometry.repeat_last(b.samples(), SAMPLE_ROWS)),
     )
 
 

@@ -37,7 +37,7 @@ import numpy as np
 from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
-from evtjax.sim.compiled import TRACE_COUNTS, compiled_call, repeat_last
+from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
 from evtjax.sim.config import PushConfig, QuasistaticConfig
 from evtjax.sim.scene import Scene
 
@@ -385,7 +385,7 @@ _OUTLINE_ROWS = 128
 def _outline(scene: Scene) -> _Outline:
     b = geometry.Outline(scene.outline)
     edges = np.roll(scene.outline, -1, axis=0) - scene.outline
-    f32 = lambda x: jnp.asarray(repeat_last(x, _OUTLINE_ROWS), jnp.float32)  # noqa: E731
+    f32 = lambda x: jnp.asarray(geometry.repeat_last(x, _OUTLINE_ROWS), jnp.float32)  # noqa: E731
     return _Outline(
         f32(scene.outline),
         f32(edges),
@@ -1170,7 +1170,7 @@ def _supports(points: np.ndarray, rows: int | None = None):
     by repeating the last, the rows that are supports (`support_loads`' valid) and their size
     () m (the largest distance from their mean)."""
     points = np.asarray(points, dtype=float)
-    padded = repeat_last(points, rows or _SUPPORT_ROWS)
+    padded = geometry.repeat_last(points, rows or _SUPPORT_ROWS)
     size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return f32(padded), jnp.asarray(np.arange(len(padded)) < len(points)), f32(size)
@@ -1194,8 +1194,8 @@ def _run(name, rollout, scene, config, trials, segments, steps, qs) -> dict:
     rows = _batch_rows(batch)
     args = (
         *_supports(support_points(scene, qs.uniform_n)),
-        *(jnp.asarray(repeat_last(x, rows), jnp.float32) for x in trials),
-        jnp.asarray(repeat_last(segments, rows), jnp.int32),
+        *(jnp.asarray(geometry.repeat_last(x, rows), jnp.float32) for x in trials),
+        jnp.asarray(geometry.repeat_last(segments, rows), jnp.int32),
         _outline(scene),
         steps,
     )
