@@ -57,6 +57,11 @@ def mvt_vote(
     return jnp.where(jnp.abs(m) <= tolerance, TRANSLATION, jnp.sign(m)).astype(jnp.int32)
 
 
+# mvt_vote over (B,) pushes, compiled once per batch size: run eagerly, vmap dispatches each of
+# its operations on its own (a tenth of a second per call on a CPU).
+mvt_votes = jax.jit(jax.vmap(mvt_vote))
+
+
 # A family spanning 180 deg or more leaves every point on either side of one of its lines; its
 # rules then keep everything, by this stand-in for an unbounded d_e (metres, far outside any grid).
 _KEEP_ALL_D_E = 1e3

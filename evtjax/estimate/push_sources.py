@@ -3,7 +3,6 @@ simulation) or pushes simulated on a scene (evtjax.sim)."""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,7 +22,7 @@ def mvt_push_fn(spec: ObjectSpec, com: np.ndarray, mu_p: np.ndarray) -> PushFn:
         s, _ = boundary.project(np.asarray(contact, dtype=float))
         actual, normal, _ = boundary.at(s + offset)
         actual_dir = np.asarray(geometry.rotate(jnp.asarray(direction), jnp.asarray(turn)))
-        sense = np.asarray(jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com))
+        sense = np.asarray(voting.mvt_votes(alpha, normal, actual, actual_dir, com))
         nan = np.full(len(s), np.nan)
         return PushResult(
             actual,
@@ -58,7 +57,7 @@ def physics_push_fn(
         actual = np.asarray(out.contact, dtype=float)
         actual_dir = np.asarray(out.direction, dtype=float)
         _, normal, _ = boundary.at(boundary.project(actual)[0])
-        predicted = jax.vmap(voting.mvt_vote)(alpha, normal, actual, actual_dir, com)
+        predicted = voting.mvt_votes(alpha, normal, actual, actual_dir, com)
         return PushResult(
             actual,
             actual_dir,

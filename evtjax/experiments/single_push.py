@@ -338,7 +338,7 @@ def _mvt_outcome(spec: ObjectSpec, d: _Draws):
     actual_contact, _, _ = boundary.at(s + d.offset)
     actual_direction = np.asarray(geometry.rotate(jnp.asarray(d.commanded), d.direction_error))
     sense = np.asarray(
-        jax.vmap(voting.mvt_vote)(d.alpha, d.normal_true, actual_contact, actual_direction, d.com)
+        voting.mvt_votes(d.alpha, d.normal_true, actual_contact, actual_direction, d.com)
     )
     columns = dict(
         dtheta_deg=np.full(n, np.nan),

@@ -96,7 +96,7 @@ def discriminating_pushes(spec, n: int, key: jax.Array) -> AgreementPushes:
 def mvt_senses(pushes: AgreementPushes) -> np.ndarray:
     """(B,) int, the sense the MVT gives each push (0: the deciding ray meets the CoM)."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    vote = jax.vmap(voting.mvt_vote)(
+    vote = voting.mvt_votes(
         jnp.arctan(f32(pushes.mu_p)),
         f32(pushes.normal),
         f32(pushes.contact),
