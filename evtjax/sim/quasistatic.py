@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -576,25 +577,10 @@ _GROUP = 64
 
 
 def finger_rollout(
-    points,
-    valid,
-    size,
-    com,
-    mu_p,
-    start,
-    direction,
-    travel,
-    segment,
-    outline,
-    steps,
-    *,
-    radius,
-    qs,
-    th,
+    supports, com, mu_p, start, direction, travel, segment, outline, steps, *, radius, qs, th
 ):
     """Outcomes of B single-finger pushes (the fields of types.PushOutcome the physics decides),
-    the slider starting at the canonical pose. points: (S, 2) m supports, valid (S,) the rows
-    that are (`support_loads`), size () m their size (`_supports`); com: (B, 2) m;
+    the slider starting at the canonical pose. supports: `_Supports`; com: (B, 2) m;
     mu_p: (B,); start: (B, 2) m finger centre at t = 0; direction: (B, 2) unit; travel: (B,) m;
     segment: (B,) int32, the outline segment of the contact (where the search starts);
     steps: the step, its cap and the step count (`run_finger`; data, so that none compiles anew).
@@ -612,9 +598,7 @@ def finger_rollout(
         x[idx].reshape(padded // group, group, *x.shape[1:])
         for x in (com, mu_p, start, direction, travel, segment)
     ]
-    run = functools.partial(
-        _finger_group, points, valid, size, outline, steps, radius=radius, qs=qs, th=th
-    )
+    run = functools.partial(_finger_group, supports, outline, steps, radius=radius, qs=qs, th=th)
     out = jax.lax.map(lambda g: run(*g), tuple(grouped))
     return {k: v.reshape(padded, *v.shape[2:])[:batch] for k, v in out.items()}
 
@@ -667,25 +651,13 @@ def _group_twists(one, two, args, second, matters):
 
 
 def _finger_group(
-    points,
-    valid,
-    size,
-    outline,
-    steps,
-    com,
-    mu_p,
-    start,
-    direction,
-    travel,
-    segment,
-    *,
-    radius,
-    qs,
-    th,
+    supports, outline, steps, com, mu_p, start, direction, travel, segment, *, radius, qs, th
 ):
     """`finger_rollout` for one group of trials (the same arguments, batched)."""
     step = steps["length"]
     batch = com.shape[0]
+    size = supports.size
+    points, valid = supports.points, supports.valid
     sliders, residual = jax.vmap(lambda c: _slider(points, c, size, qs, valid))(com)
     geometry_at = jax.vmap(
         functools.partial(_finger_geometry, outline, radius=radius, qs=qs, th=th),
@@ -802,10 +774,9 @@ def first_twist(scene, com, contact, normal, direction, mu_p, qs: QuasistaticCon
 
 def _twist_on(points, com, contact, normal, direction, mu_p, qs, rows=None):
     """`first_twist` on supports points (S, 2) m, padded as `_supports` pads them."""
-    padded, valid, size = _supports(points, rows)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     trials = (f32(x) for x in (com, contact, normal, direction, mu_p))
-    args = (padded, valid, size, *trials)
+    args = (*_supports(points, rows), *trials)
     xi, sticks = compiled_call(_EXECUTABLES, "quasistatic_twist", contact_twist, dict(qs=qs), args)
     return np.asarray(xi), np.asarray(sticks)
 
@@ -1040,9 +1011,7 @@ def _jaw_step(slider, outline, com, size, mu, pose, body0, body1, offsets, u_w, 
 
 
 def jaw_rollout(
-    points,
-    valid,
-    size,
+    supports,
     com,
     mu_p,
     pose0,
@@ -1058,17 +1027,18 @@ def jaw_rollout(
     qs,
     th,
 ):
-    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). points, valid, size:
-    the supports as for `finger_rollout`; com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the
+    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). supports:
+    `_Supports`; com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the
     slider's world pose; start: (B, 2) m the jaw body (finger 0) at t = 0; direction: (B, 2)
     unit, world; offsets: (B, 2, 2) m, each finger from the body, world; travel: (B,) m;
     segments: (B, 2) int32 search starts; steps: `_jaw_steps` (data, so that neither the push
     length nor the frames compile anew)."""
     TRACE_COUNTS["quasistatic_jaw"] += 1
     frames = steps["frames"]
+    size = supports.size
 
     def one(com, mu, p0, b0, u, off, total, seg0):
-        slider, residual = _slider(points, com, size, qs, valid)
+        slider, residual = _slider(supports.points, com, size, qs, supports.valid)
 
         def step(k, carry):
             pose, warm, st = carry
@@ -1165,15 +1135,24 @@ def _steps(travel: np.ndarray, qs: QuasistaticConfig) -> int:
 _SUPPORT_ROWS = 32
 
 
-def _supports(points: np.ndarray, rows: int | None = None):
-    """Supports (S, 2) m for the device: padded to a multiple of `rows` (default _SUPPORT_ROWS)
-    by repeating the last, the rows that are supports (`support_loads`' valid) and their size
-    () m (the largest distance from their mean)."""
+class _Supports(NamedTuple):
+    """A slider's supports on the device. points: (S, 2) m, padded (`_supports`); valid: (S,)
+    bool, the rows that are supports (`support_loads`); size: () m, their largest distance from
+    their mean."""
+
+    points: jax.Array
+    valid: jax.Array
+    size: jax.Array
+
+
+def _supports(points: np.ndarray, rows: int | None = None) -> _Supports:
+    """Supports (S, 2) m for the device, padded to a multiple of `rows` (default _SUPPORT_ROWS)
+    by repeating the last."""
     points = np.asarray(points, dtype=float)
     padded = geometry.repeat_last(points, rows or _SUPPORT_ROWS)
     size = np.max(np.linalg.norm(points - points.mean(0), axis=1))
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return f32(padded), jnp.asarray(np.arange(len(padded)) < len(points)), f32(size)
+    valid = jnp.asarray(np.arange(len(padded)) < len(points))
+    return _Supports(jnp.asarray(padded, jnp.float32), valid, jnp.asarray(size, jnp.float32))
 
 
 def _batch_rows(batch: int) -> int:
@@ -1193,14 +1172,14 @@ def _run(name, rollout, scene, config, trials, segments, steps, qs) -> dict:
     batch = len(trials[0])
     rows = _batch_rows(batch)
     args = (
-        *_supports(support_points(scene, qs.uniform_n)),
+        _supports(support_points(scene, qs.uniform_n)),
         *(jnp.asarray(geometry.repeat_last(x, rows), jnp.float32) for x in trials),
         jnp.asarray(geometry.repeat_last(segments, rows), jnp.int32),
         _outline(scene),
         steps,
     )
     static = dict(radius=scene.config.finger_radius, qs=qs, th=config.thresholds)
-    batched = range(3, len(trials) + 4)  # the trials and their segments
+    batched = range(1, len(trials) + 2)  # the trials and their segments
     out = _on_all_devices(name, rollout, static, args, batched=batched)
     return {k: v[:batch] for k, v in out.items()}
 
