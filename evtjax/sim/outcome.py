@@ -45,12 +45,13 @@ SMALL_GROUP = 4
 # library's objects have at most 55 pads and 91 corners; the rows cost little beside the
 # outline's distance tables).
 SUPPORT_ROWS = 128
-# The outline is padded to a multiple of OUTLINE_ROWS vertices (the library's have 3-91) by
-# repeating its last vertex: the padding adds segments of zero length before the closing one,
-# so the polygon, its arc lengths and its nearest points stay what they were. Its samples (660-
-# 1072 at 0.5 mm) are padded to a multiple of SAMPLE_ROWS by repeating the last: a repeat
-# neither starts nor ends a stretch.
-OUTLINE_ROWS = 128
+# The outline is padded to a multiple of OUTLINE_ROWS vertices (the library's have 3-91: the
+# polygons share one shape, the curved ones two more; each row costs a distance per step, so
+# not one shape for all) by repeating its last vertex: the padding adds segments of zero length
+# before the closing one, so the polygon, its arc lengths and its nearest points stay what they
+# were. Its samples (660-1072 at 0.5 mm) are padded to a multiple of SAMPLE_ROWS by repeating
+# the last: a repeat neither starts nor ends a stretch.
+OUTLINE_ROWS = 32
 SAMPLE_ROWS = 256
 
 

@@ -1027,12 +1027,12 @@ def jaw_rollout(
     qs,
     th,
 ):
-    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). supports:
-    `_Supports`; com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the
-    slider's world pose; start: (B, 2) m the jaw body (finger 0) at t = 0; direction: (B, 2)
-    unit, world; offsets: (B, 2, 2) m, each finger from the body, world; travel: (B,) m;
-    segments: (B, 2) int32 search starts; steps: `_jaw_steps` (data, so that neither the push
-    length nor the frames compile anew)."""
+    """Outcomes of B parallel-jaw pushes (the fields of types.JawOutcome). supports: `_Supports`;
+    com: (B, 2) m in O; mu_p: (B,); pose0: (B, 3) the slider's world pose; start: (B, 2) m the
+    jaw body (finger 0) at t = 0; direction: (B, 2) unit, world; offsets: (B, 2, 2) m, each
+    finger from the body, world; travel: (B,) m; segments: (B, 2) int32 search starts; steps:
+    the step count and the (K,) frames to keep (`run_jaw`; data, so that neither the push length
+    nor the frames compile anew)."""
     TRACE_COUNTS["quasistatic_jaw"] += 1
     frames = steps["frames"]
     size = supports.size
