@@ -170,8 +170,7 @@ def test_unfinished_run_is_refused(tiny_run, capsys):
 
 
 FRICTION = """\
-# Issue 18's zmtep_push test: 6 single ZMTEP pushes on the quasi-static engine (the shape of
-# test_zmtep_causes' study, so a suite run compiles their rollouts once).
+# Issue 18's zmtep_push test: 6 single ZMTEP pushes on the quasi-static engine.
 name = "friction_tiny"
 experiment = "friction_condition"
 objects = ["rectangle"]

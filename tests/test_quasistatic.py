@@ -23,7 +23,7 @@ from evtjax.sim.compiled import TRACE_COUNTS
 from evtjax.sim.config import PushConfig, QuasistaticConfig
 from evtjax.sim.push import finger_pushes, make_params, push
 from evtjax.sim.scene import SceneConfig, build_scene
-from evtjax.voting import mvt_vote
+from evtjax.voting import mvt_votes
 
 SEED = 13  # every draw below comes from np.random.default_rng([SEED, <test>, <object>])
 LIMIT_SURFACES = ("exact", "ellipsoid")
@@ -292,9 +292,6 @@ def _mvt_draw(name):
     return _coms(scene, MVT_PUSHES, rng), *_random_pushes(scene, MVT_PUSHES, rng)
 
 
-_vote = jax.jit(jax.vmap(mvt_vote))
-
-
 # Engine faults found by these draws (tests that fail because of the engine, not the reference).
 MVT_CASES = [
     pytest.param(
@@ -318,7 +315,7 @@ def test_first_twist_turns_as_the_mvt_votes(name, surface):
         scene, com, contact, normal, direction, mu, QuasistaticConfig(limit_surface=surface)
     )
     vote = np.asarray(
-        _vote(*(jnp.asarray(x) for x in (np.arctan(mu), normal, contact, direction, com)))
+        mvt_votes(*(jnp.asarray(x) for x in (np.arctan(mu), normal, contact, direction, com)))
     )
     sense, arm = _mvt_reference(contact, normal, direction, com, mu)
     decided = arm > MVT_MIN_ARM
@@ -606,7 +603,7 @@ def test_rollout_initial_sense_is_the_mvt_vote(random_rollouts):
             run["contact"], run["normal"], run["direction"], run["com"], run["mu"]
         )
         vote = np.asarray(
-            _vote(
+            mvt_votes(
                 jnp.asarray(np.arctan(run["mu"])),
                 *(jnp.asarray(run[k]) for k in ("normal", "contact", "direction", "com")),
             )

@@ -343,15 +343,13 @@ def _reduce(name, fn, static, trials, geom) -> dict:
     last trial (each trial is reduced on its own)."""
     batch = len(trials[0])
     group = outcome.SMALL_GROUP if batch <= outcome.GROUP else outcome.GROUP
-    padded = group * -(-batch // group)
-    idx = np.minimum(np.arange(padded), batch - 1)
 
     def device(x):
-        x = np.asarray(x) if padded == batch else np.asarray(x)[idx]
+        x = geometry.repeat_last(x, group)
         return jnp.asarray(x) if x.dtype == bool else jnp.asarray(x, jnp.float32)
 
     out = compiled_call(_REDUCERS, name, fn, static, (*(device(x) for x in trials), geom))
-    if padded == batch:
+    if -batch % group == 0:
         return out
     return {k: v[:batch] for k, v in out.items()}
 
