@@ -285,9 +285,11 @@ class Configurations:
         a line meets the region or the region lies outside the strip).
     width: (P,) m, the distance between the two finger centres (the jaw stroke it needs).
     delta: (P,) rad, the larger of the two normal bounds. spans: (P,) bool, both the left and the
-        right limits positively span n_d. covers: (P,) bool, margin > 0. kept: (P,) bool, both
-        sufficient conditions hold, the pair fits the stroke, and both fingers press into their
-        edges along n_d and reach them without hitting the object (zmtep.planner.plan_configurations).
+        right limits positively span n_d. covers: (P,) bool, margin > 0. stable: (P,) bool, kept
+        but for the stroke (the narrowest of them is what a wider jaw would need). kept: (P,)
+        bool, both sufficient conditions hold, the pair fits the stroke, and both fingers press
+        into their edges along n_d and reach them without hitting the object
+        (zmtep.planner.plan_configurations).
     """
 
     contacts: jax.Array
@@ -300,6 +302,7 @@ class Configurations:
     delta: jax.Array
     spans: jax.Array
     covers: jax.Array
+    stable: jax.Array
     kept: jax.Array
 
 

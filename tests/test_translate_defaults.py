@@ -9,6 +9,7 @@ whose jaw solves the contact forces of the theory the planner relies on.
 
 from __future__ import annotations
 
+import json
 import math
 
 import jax
@@ -16,10 +17,12 @@ import numpy as np
 import pytest
 from shapely.geometry import MultiPoint, Point
 
+from evtjax.cli import main
 from evtjax.objects import PAPER_OBJECTS, load_library
 from evtjax.perception import Camera, perceive
 from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
+from evtjax.types import Contacts
 from evtjax.zmtep import execute, planner
 
 MIT_OBJECTS = tuple(f"mit-{n}" for n in ("butter", "ellip1", "ellip2", "ellip3", "hex"))
@@ -137,3 +140,45 @@ def test_assumed_friction_is_sound_at_or_above_it(library):
     assert not result.broken.any()
     assert np.all(turn[:n] <= TRANSLATES_DEG)
     assert np.max(turn[n:]) >= TURNS_DEG
+
+
+def test_translate_estimates_with_c_p_under_the_assumed_friction():
+    """`evtjax translate` picks Algorithm 1's variant from the friction the plan asserts: C_p
+    (evt1) where alpha_a >= delta - theta_e at every valid candidate (DESIGN.md's soundness
+    bound for pushes along the perceived normal), which the nominal friction always meets, else
+    +C_n (evt); with no assertion (estimate) +C_n."""
+    from evtjax.commands.trial import estimation_method
+
+    delta = np.radians([4.0, 12.0, 30.0])
+    n = np.tile([0.0, 1.0], (3, 1))
+    contacts = Contacts(
+        p=np.zeros((3, 2)),
+        n=n,
+        n_l=n,
+        n_r=n,
+        delta=delta,
+        edge_id=np.zeros(3, np.int32),
+        valid=np.array([True, True, False]),  # the invalid 30 deg candidate does not count
+    )
+    theta_e = math.radians(3.0)
+    assert estimation_method(contacts, planner.nominal_mu_p(contacts), theta_e) == "evt1"
+    assert estimation_method(contacts, math.tan(math.radians(9.0)), theta_e) == "evt1"
+    assert estimation_method(contacts, math.tan(math.radians(8.9)), theta_e) == "evt"
+    assert estimation_method(contacts, None, theta_e) == "evt"
+
+
+def test_issue_15_example_translates_with_the_defaults(capsys):
+    """Issue 15's own call, the defaults otherwise (85 mm stroke, perceived normals, the
+    nominal assumed friction, native MuJoCo): the region estimated with C_p holds the true CoM,
+    its stable directions span the plane, and one or two pushes end within the study's goals
+    (2 mm, 1 deg) of the target. Before, +C_n left 1093 mm^2 and no configuration fitted."""
+    argv = ["translate", "--object", "mit-rect1", "--target-mm=80,-60", "--com-mm=5,-3"]
+    assert main([*argv, "--mu-p", "0.8", "--speed-mm-s", "30", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    print({k: out[k] for k in ("region_area_mm2", "n_configurations", "translation_error_mm")})
+    assert out["estimate_method"] == "evt1" and out["true_com_in_region"]
+    assert out["spans_plane"] and 1 <= out["n_pushes"] <= 2
+    assert out["translation_error_mm"] <= 2.0 and abs(out["rotation_error_deg"]) <= 1.0
+    # Asked for explicitly, +C_n still runs (and leaves the region too wide for 85 mm).
+    assert main([*argv, "--method", "evt", "--json"]) == 2
+    assert "no stable configuration fits the stroke of 85 mm" in capsys.readouterr().err

@@ -199,8 +199,10 @@ def non_negative_float(text: str) -> float:
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 
 
-def add_estimate_flags(p) -> None:
-    """The flags of `evtjax estimate` (also taken by `evtjax translate` for its estimation)."""
+def add_estimate_flags(p, method_help: str = "", pushes: tuple[int, str] = (8, "")) -> None:
+    """The flags of `evtjax estimate` (also taken by `evtjax translate` for its estimation;
+    method_help: where given, --method has no default and this ends its help; pushes: the
+    default of --pushes and why, where it is not the paper's 8)."""
     p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
     com = p.add_mutually_exclusive_group(required=False)
     com.add_argument("--com-mm", type=point_mm(), metavar="X,Y", help="true CoM in O, mm")
@@ -210,9 +212,10 @@ def add_estimate_flags(p) -> None:
     p.add_argument(
         "--method",
         choices=METHODS,
-        default="evt",
+        default=None if method_help else "evt",
         help="evt: Algorithm 1 with +C_n; evt1: with C_p; qp-uniform, qp-evt: the QP "
-        "baselines; pushnet: the learned estimator (shipped checkpoint) on random pushes",
+        "baselines; pushnet: the learned estimator (shipped checkpoint) on random pushes "
+        + (method_help or "(default evt)"),
     )
     p.add_argument(
         "--mu-p",
@@ -236,7 +239,10 @@ def add_estimate_flags(p) -> None:
         help="assumed direction error bound, [0, 45] deg",
     )
     p.add_argument(
-        "--pushes", type=count("pushes", 1, 64), default=8, help="most pushes (T of Alg. 1), 1-64"
+        "--pushes",
+        type=count("pushes", 1, 64),
+        default=pushes[0],
+        help=f"most pushes (T of Alg. 1), 1-64 (default {pushes[0]}{pushes[1]})",
     )
     p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
     add_engine_flags(p, ("mujoco", "mjx", "quasistatic", "mvt"))

@@ -32,7 +32,13 @@ def add(sub) -> None:
         "default simulator). --speed-mm-s and --mu-p (the true friction) apply to both "
         "stages; the plan sees only --assumed-mu-p.",
     )
-    add_estimate_flags(p)
+    add_estimate_flags(
+        p,
+        method_help="(default: evt1 where the assumed friction makes C_p sound, alpha_a >= "
+        "delta - theta_e at every candidate, as at the nominal friction; else evt)",
+        # Alg. 1 stops early once no push can shrink the region, so a larger T costs little.
+        pushes=(16, ": the paper plans from the intersection of three estimated regions"),
+    )
     p.add_argument(
         "--target-mm",
         type=point_mm(TARGET_LIMIT_MM, length=True),

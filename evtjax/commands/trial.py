@@ -11,6 +11,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from shapely.geometry import Point, Polygon
 
 from evtjax import region
 from evtjax.commands.flags import engine_push_config, true_com
@@ -37,8 +38,10 @@ from evtjax.zmtep.planner import (
     PlanningRegion,
     StableSet,
     TranslateConfig,
+    assumed_mu_p,
     plan_configurations,
     plan_translation,
+    region_area_mm2,
     region_from_json,
 )
 
@@ -174,8 +177,11 @@ def trial_params(args, spec, blocks, com):
     )
 
 
-def run_single_estimate(args) -> SingleEstimate:
-    """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial."""
+def run_single_estimate(args, assumed_friction=None) -> SingleEstimate:
+    """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial.
+    assumed_friction: translate's, a function of the contact candidates giving the pusher
+    friction the robot asserts (None: estimate assumes none); with args.method None it decides
+    the variant (`estimation_method`)."""
     from evtjax.objects import get_object
 
     spec = get_object(args.object)
@@ -186,14 +192,16 @@ def run_single_estimate(args) -> SingleEstimate:
     key_perception, key_pushes = jax.random.split(key)
     contacts = contact_candidates(args, spec, key_perception)
     batched = jax.tree.map(lambda x: jnp.asarray(x)[None], contacts)
+    mu_a = None if assumed_friction is None else assumed_friction(contacts)
+    method = args.method or estimation_method(contacts, mu_a, math.radians(args.theta_e_deg))
     config = EstimateConfig(
-        variant="evt1" if args.method == "evt1" else "band",
+        variant="evt1" if method == "evt1" else "band",
         pushes=args.pushes,
         d_e=args.d_e_mm * 1e-3,
         theta_e=math.radians(args.theta_e_deg),
     )
     uncalibrated = config
-    schedule = _calibrated_schedule(args, spec, contacts, config)
+    schedule = _calibrated_schedule(args, spec, contacts, config, mu_a)
     if schedule is not None:
         config = dataclasses.replace(config, schedule=schedule[0])
     grid = region.make_grid([spec.hull])[0]
@@ -214,14 +222,14 @@ def run_single_estimate(args) -> SingleEstimate:
 
     key_qp = jax.random.fold_in(key_pushes, 1)
     qp_config = baselines.QPConfig(pushes=args.pushes, d_e=config.d_e, theta_e=config.theta_e)
-    if args.method == "qp-uniform":
+    if method == "qp-uniform":
         qp = baselines.run_qp_uniform(spec, batched, coms, push_fn, key_qp, qp_config)
-        return SingleEstimate(spec, grid, com, None, [], contacts, args.method, qp)
-    if args.method == "pushnet":
+        return SingleEstimate(spec, grid, com, None, [], contacts, method, qp)
+    if method == "pushnet":
         net = pushnet.run_pushnet(
             spec, batched, coms, push_fn, key_qp, args.pushes, config.d_e, config.theta_e
         )
-        return SingleEstimate(spec, grid, com, None, [], contacts, args.method, net)
+        return SingleEstimate(spec, grid, com, None, [], contacts, method, net)
     regions = [jax.tree.map(lambda x: x[0], initial_regions(grid, spec, 1))]
     history = baselines.RegionHistory()
 
@@ -233,7 +241,7 @@ def run_single_estimate(args) -> SingleEstimate:
         spec, grid, batched, coms, push_fn, key_pushes, config, on_round=on_round
     )
     qp = None
-    if args.method == "qp-evt":
+    if method == "qp-evt":
         qp = baselines.qp_evt(
             record, history.stacked(config.pushes), grid, spec, coms, key_qp, qp_config
         )
@@ -241,19 +249,31 @@ def run_single_estimate(args) -> SingleEstimate:
     if schedule is not None:
         baseline = run_algorithm1(spec, grid, batched, coms, push_fn, key_pushes, uncalibrated)
         calibration = _calibration_json(args, schedule, record, baseline)
-    return SingleEstimate(spec, grid, com, record, regions, contacts, args.method, qp, calibration)
+    return SingleEstimate(spec, grid, com, record, regions, contacts, method, qp, calibration)
 
 
-def _calibrated_schedule(args, spec, contacts, config):
+def estimation_method(contacts: Contacts, mu_a: float | None, theta_e: float) -> str:
+    """Algorithm 1's variant where the command names none (translate): "evt1" (C_p) when the
+    asserted friction mu_a makes the C_p rule sound at every valid candidate, alpha_a >= delta -
+    theta_e for pushes along the perceived normal (DESIGN.md "The CoM region"), else "evt"
+    (+C_n, sound for any friction). At the nominal friction (alpha_a = 2 max delta) C_p is
+    always sound: the plan that follows relies on the same assertion (Eq. 5)."""
+    if mu_a is None:
+        return "evt"
+    delta = np.asarray(contacts.delta, dtype=float)[np.asarray(contacts.valid, bool)]
+    worst = float(delta.max()) if delta.size else math.inf
+    return "evt1" if math.atan(mu_a) >= worst - theta_e else "evt"
+
+
+def _calibrated_schedule(args, spec, contacts, config, mu_a):
     """With --target-containment: (per-push (variant, scale), per-push upper bounds) from the
-    calibration file, for the friction the algorithm may assume (translate's --assumed-mu-p;
-    none, the worst delta - alpha, for estimate). None without it."""
+    calibration file, for the friction the algorithm may assume (mu_a, translate's asserted or
+    nominal friction; none, the worst delta - alpha, for estimate). None without it."""
     if getattr(args, "target_containment", None) is None:
         return None
     from evtjax import calibrated
 
     calib = calibrated.load_calibration(args.calibration)
-    mu_a = getattr(args, "assumed_mu_p", None)
     alpha = math.atan(mu_a) if mu_a is not None else 0.0
     return calibrated.estimate_schedule(
         calib, spec, contacts, config, alpha, args.target_containment
@@ -319,7 +339,6 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
     spec = get_object(args.object)
     com, blocks = true_com(spec, args.com_mm, args.blocks)
     key_perception, key_pairs = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), 5))
-    region, source, contacts = _planning_region(args, spec, key_perception)
     config = TranslateConfig(
         limits=args.limits,
         n_pairs=args.pairs,
@@ -328,6 +347,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         max_stroke=args.max_stroke_mm * 1e-3,
         assumed_mu_p=args.assumed_mu_p,
     )
+    region, source, contacts, method = _planning_region(args, spec, key_perception, config)
     # The plan sees the assumed friction only; --mu-p is the simulated truth.
     stable = plan_configurations(spec, contacts, region, key_pairs, config=config)
     stable = _calibrated_stable(args, spec, stable)
@@ -351,6 +371,10 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "target_mm": json_mm(target),
         "true_com_mm": json_mm(com),
         "region_source": source,
+        "estimate_method": method,
+        "region_area_mm2": round(region_area_mm2(region), 3),
+        # What only a simulation knows: did the region the plan tolerates hold the true CoM?
+        "true_com_in_region": bool(Polygon(region.vertices).buffer(1e-9).contains(Point(com))),
         "region_centroid_mm": json_mm(region.centroid),
         "n_configurations": len(stable),
         "n_directions": len(stable.directions(config.direction_bin)),
@@ -398,17 +422,18 @@ def _success_json(args, stable: StableSet, plan: Plan) -> dict:
     }
 
 
-def _planning_region(args, spec: ObjectSpec, key: jax.Array):
+def _planning_region(args, spec: ObjectSpec, key: jax.Array, config: TranslateConfig):
     """The CoM region the plan starts from (read from --region-from, or estimated first with
-    `estimate`'s flags), where it came from, and the contact candidates."""
+    `estimate`'s flags and the friction the plan assumes), where it came from, the contact
+    candidates, and the estimation method (None for a region read from a file)."""
     if args.region_from is not None:
         region = region_from_json(args.region_from, spec)
-        return region, str(args.region_from), contact_candidates(args, spec, key)
-    estimate = run_single_estimate(args)
+        return region, str(args.region_from), contact_candidates(args, spec, key), None
+    estimate = run_single_estimate(args, lambda contacts: assumed_mu_p(contacts, config))
     region = PlanningRegion.from_outline(
         np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
     )
-    return region, "estimate", estimate.contacts
+    return region, "estimate", estimate.contacts, estimate.method
 
 
 def _plan_push_json(push) -> dict:

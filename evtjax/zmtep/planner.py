@@ -217,7 +217,8 @@ def _configuration(p, n, n_l, n_r, delta, centroid, region_hull, radius, max_str
     fingers = p - radius * n
     width = jnp.linalg.norm(fingers[1] - fingers[0])
     presses = (nd @ n[0] >= min_press) & (nd @ n[1] >= min_press)
-    kept = ok_x & ok_n & in_cone & spans & covers & presses & (width <= max_stroke)
+    stable = ok_x & ok_n & in_cone & spans & covers & presses
+    kept = stable & (width <= max_stroke)
     return dict(
         contacts=p,
         normals=n,
@@ -229,6 +230,7 @@ def _configuration(p, n, n_l, n_r, delta, centroid, region_hull, radius, max_str
         delta=jnp.max(delta),
         spans=spans,
         covers=covers,
+        stable=stable,
         kept=kept,
     )
 
@@ -265,6 +267,7 @@ def evaluate_pairs(
         min_press,
     )
     out["kept"] = out["kept"] & pair_ok
+    out["stable"] = out["stable"] & pair_ok
     return Configurations(**out)
 
 
@@ -454,7 +457,7 @@ def plan_configurations(
     mu_p = assumed_mu_p(contacts, config)
     ok, host = _evaluate(spec, force_limits(contacts, mu_p, config.limits), region, key, config)
     kept = host["kept"].astype(bool)
-    unstroked = ok & host["spans"].astype(bool) & host["covers"].astype(bool)
+    unstroked = host["stable"].astype(bool)  # every condition but the stroke
     if not kept.any():
         if unstroked.any():
             need = host["width"][unstroked].min()
@@ -472,7 +475,7 @@ def plan_configurations(
             f"region ({region_area_mm2(region):.0f} mm^2; a smaller region or a larger assumed "
             "friction (--assumed-mu-p) widen the ranges)"
         )
-    chosen = {k: v[kept] for k, v in host.items() if k not in ("kept", "spans", "covers")}
+    chosen = {k: v[kept] for k, v in host.items() if k not in ("kept", "stable", "spans", "covers")}
     reach = _reachable(spec, chosen, config)
     if not reach.any():
         raise EvtjaxError(f"{spec.name}: no stable configuration the fingers can reach")
