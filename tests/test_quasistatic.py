@@ -512,26 +512,12 @@ def test_support_loads_against_least_norm_reference(name, pressure):
     assert error.max() < LOADS_TOL
 
 
-RIM_LOADS_FAULT = (
-    "engine: support_loads' semismooth Newton (100 iterations; 40 left the c-ring's pads at "
-    "load errors up to 0.28) still does not converge for CoMs within about 0.2 mm of the "
-    "crescent's uniform-grid hull (load errors up to 0.19, centres of pressure 0.2-0.27 mm off "
-    "the CoM with 40; a rollout then reads broken: load_residual > 1e-3 x size)"
-)
-RIM_LOADS_CASES = [
-    pytest.param(
-        *case,
-        marks=[pytest.mark.xfail(strict=True, reason=RIM_LOADS_FAULT)]
-        if case[0] == "crescent"
-        else [],
-    )
-    for case in LOADS_CASES
-]
-
-
-@pytest.mark.parametrize("name, pressure", RIM_LOADS_CASES)
+@pytest.mark.parametrize("name, pressure", LOADS_CASES)
 def test_support_loads_near_the_rim(name, pressure):
-    """The same within RIM_DISTANCE of the supports' hull (the loads concentrate on the rim)."""
+    """The same within RIM_DISTANCE of the supports' hull (the loads concentrate on the rim).
+    Before the solver took moments about the CoM and searched three dampings and 25 halvings,
+    float32 left loads 2e-3 off on the c-ring on one CPU and passed on another, and the crescent
+    was a known failure."""
     points = _support_points(name, pressure)
     rng = np.random.default_rng([SEED, 4, LOADS_CASES.index((name, pressure))])
     com, depth = _near_hull(points, LOADS_COMS, rng)
@@ -545,15 +531,12 @@ def test_support_loads_near_the_rim(name, pressure):
 
 
 HULL_CORNER_COM = (-0.058131401, 0.038368168)  # m, rectangle, 1.04 mm inside the pads' hull
-HULL_CORNER_FAULT = (
-    "engine: support_loads leaves the centre of pressure 0.34 mm off this CoM (load error 0.031, "
-    "sum of loads 1.0013): rollouts with it read broken (drawn by the oblique translation test)"
-)
 
 
-@pytest.mark.xfail(strict=True, reason=HULL_CORNER_FAULT)
 def test_support_loads_at_a_hull_corner():
-    """A CoM just over COM_INSET inside the rectangle pads' hull, near its corner."""
+    """A CoM just over COM_INSET inside the rectangle pads' hull, near its corner (the oblique
+    translation test drew it: the loads left the centre of pressure 0.34 mm off, load error
+    0.031, until the step search broke the dual's float32 ties by the balance)."""
     points = _support_points("rectangle", "pads")
     com = np.tile(HULL_CORNER_COM, (LOADS_COMS, 1))  # the batch size compiled above
     _, error = _check_loads(points, com)
@@ -667,23 +650,14 @@ def _through_com(scene, n, rng, oblique):
     return [np.array(x) for x in zip(*rows[:n], strict=True)]
 
 
-CREEP_FAULT = (
-    "engine: a sticking contact creeps along the edge (the contact point is re-found as the "
-    "nearest outline point under the half-step overlap, which an oblique finger offsets along "
-    "the edge), so an oblique push through the CoM turns, by an error of second order in the "
-    "step: ellipse #93 (CoM (-66.5, -5.7) mm, contact (-68.7, -7.9) mm, mu 1.48) 0.977 / 0.226 / "
-    "0.055 deg at steps 1 / 0.5 / 0.25 mm, L #87 -0.944 / -0.220 / -0.055 deg (0 in the limit; "
-    "12, 9, 9 of 200 over 0.05 deg). Rectangle #103 turns 3.0 deg and reads broken: its CoM "
-    "(-58.13, 38.37) mm, 1.04 mm inside the pads' hull at a corner, gets loads whose centre of "
-    "pressure is 0.34 mm off (test_support_loads_at_a_hull_corner)"
-)
+# The oblique pushes were a strict xfail, for a sticking contact that crept along the edge in
+# an earlier version of the contact search, and for rectangle #103 (CoM 1.04 mm inside the
+# pads' hull at a corner), which read broken because its loads left the centre of pressure
+# 0.34 mm off. With support_loads' wider step search (test_support_loads_at_a_hull_corner) they
+# turn at most 1.2e-4 deg.
 
 
-@pytest.mark.parametrize(
-    "oblique",
-    [False, pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=CREEP_FAULT))],
-    ids=["along-normal", "oblique"],
-)
+@pytest.mark.parametrize("oblique", [False, True], ids=["along-normal", "oblique"])
 def test_push_through_the_com_translates(random_rollouts, oblique):
     """A push through the CoM inside the cone translates: |dtheta| under TRANSLATE_TOL_DEG and
     the displacement is the distance along the push within TRANSLATE_DISP_TOL."""
@@ -737,7 +711,15 @@ def test_extreme_frictions_no_nan_no_broken(random_rollouts):
     assert not any(broken.values()), broken
 
 
-@pytest.mark.xfail(strict=True, reason=f"{RIM_LOADS_FAULT}; and {SPIN_FAULT}")
+RIM_SPIN_FAULT = (
+    f"{SPIN_FAULT}; and with balanced loads (load residual at most 3.4e-8 m since "
+    "support_loads took moments about the CoM) 12 of the 600 rim pushes still read broken by "
+    "penetration, 5 of them at mu_p 0.07-1.08, CoMs 11-54 um inside the pads' hull: not the "
+    "extreme frictions alone"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=RIM_SPIN_FAULT)
 def test_rim_coms_no_nan_no_broken(random_rollouts):
     """CoMs RIM_DISTANCE inside the pads' hull, mu_p in EXTREME_MU for half the pushes and drawn
     for the rest: finite outcomes, nothing broken."""

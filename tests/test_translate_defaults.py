@@ -177,8 +177,29 @@ def test_issue_15_example_translates_with_the_defaults(capsys):
     out = json.loads(capsys.readouterr().out)
     print({k: out[k] for k in ("region_area_mm2", "n_configurations", "translation_error_mm")})
     assert out["estimate_method"] == "evt1" and out["true_com_in_region"]
+    assert len(out["estimates"]) == 3  # the paper's three regions, intersected
+    assert out["region_area_mm2"] <= min(e["area_mm2"] for e in out["estimates"]) + 1e-6
     assert out["spans_plane"] and 1 <= out["n_pushes"] <= 2
     assert out["translation_error_mm"] <= 2.0 and abs(out["rotation_error_deg"]) <= 1.0
     # Asked for explicitly, +C_n still runs (and leaves the region too wide for 85 mm).
     assert main([*argv, "--method", "evt", "--json"]) == 2
     assert "no stable configuration fits the stroke of 85 mm" in capsys.readouterr().err
+
+
+def test_estimated_regions_intersect_or_contradict():
+    """translate plans from where all its estimated regions agree: the common area of
+    overlapping squares (shapely's own intersection as the reference); squares that only share
+    an edge, or none, contradict the assumptions and are refused."""
+    from shapely.geometry import box
+
+    from evtjax.commands.trial import intersect_regions
+    from evtjax.errors import EvtjaxError
+
+    squares = [box(0.0, 0.0, 0.02, 0.02), box(0.01, 0.005, 0.03, 0.025), box(0.0, 0.01, 0.02, 0.03)]
+    region = intersect_regions(squares, "square")
+    want = squares[0].intersection(squares[1]).intersection(squares[2])
+    assert planner.region_area_mm2(region) == pytest.approx(want.area * 1e6)
+    assert want.area * 1e6 == pytest.approx(100.0)  # x and y both in [10, 20] mm
+    for apart in ([squares[0], box(0.02, 0.0, 0.04, 0.02)], [squares[0], box(0.05, 0, 0.06, 0.01)]):
+        with pytest.raises(EvtjaxError, match="do not overlap"):
+            intersect_regions(apart, "square")

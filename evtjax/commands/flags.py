@@ -199,10 +199,9 @@ def non_negative_float(text: str) -> float:
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 
 
-def add_estimate_flags(p, method_help: str = "", pushes: tuple[int, str] = (8, "")) -> None:
+def add_estimate_flags(p, method_help: str = "") -> None:
     """The flags of `evtjax estimate` (also taken by `evtjax translate` for its estimation;
-    method_help: where given, --method has no default and this ends its help; pushes: the
-    default of --pushes and why, where it is not the paper's 8)."""
+    method_help: where given, --method has no default and this ends its help)."""
     p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
     com = p.add_mutually_exclusive_group(required=False)
     com.add_argument("--com-mm", type=point_mm(), metavar="X,Y", help="true CoM in O, mm")
@@ -239,10 +238,7 @@ def add_estimate_flags(p, method_help: str = "", pushes: tuple[int, str] = (8, "
         help="assumed direction error bound, [0, 45] deg",
     )
     p.add_argument(
-        "--pushes",
-        type=count("pushes", 1, 64),
-        default=pushes[0],
-        help=f"most pushes (T of Alg. 1), 1-64 (default {pushes[0]}{pushes[1]})",
+        "--pushes", type=count("pushes", 1, 64), default=8, help="most pushes (T of Alg. 1), 1-64"
     )
     p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
     add_engine_flags(p, ("mujoco", "mjx", "quasistatic", "mvt"))

@@ -36,8 +36,6 @@ def add(sub) -> None:
         p,
         method_help="(default: evt1 where the assumed friction makes C_p sound, alpha_a >= "
         "delta - theta_e at every candidate, as at the nominal friction; else evt)",
-        # Alg. 1 stops early once no push can shrink the region, so a larger T costs little.
-        pushes=(16, ": the paper plans from the intersection of three estimated regions"),
     )
     p.add_argument(
         "--target-mm",
@@ -52,6 +50,14 @@ def add(sub) -> None:
         metavar="FILE",
         help="take the CoM region from this JSON's region_mm (e.g. `evtjax estimate --json`) "
         "instead of estimating it",
+    )
+    p.add_argument(
+        "--estimates",
+        type=count("estimates", 1, 16),
+        default=3,
+        help="plan from the intersection of this many CoM regions, each estimated anew "
+        "(perception and pushes; the first with --seed as `evtjax estimate` would), as the paper "
+        "intersects three, 1-16 (default 3)",
     )
     add_asynchrony_flag(p)
     p.add_argument(

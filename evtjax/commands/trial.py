@@ -11,6 +11,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import shapely
 from shapely.geometry import Point, Polygon
 
 from evtjax import region
@@ -177,18 +178,18 @@ def trial_params(args, spec, blocks, com):
     )
 
 
-def run_single_estimate(args, assumed_friction=None) -> SingleEstimate:
+def run_single_estimate(args, assumed_friction=None, key=None) -> SingleEstimate:
     """`evtjax estimate`: perceive (or take exact normals), then Algorithm 1 on one trial.
     assumed_friction: translate's, a function of the contact candidates giving the pusher
     friction the robot asserts (None: estimate assumes none); with args.method None it decides
-    the variant (`estimation_method`)."""
+    the variant (`estimation_method`). key: default jax.random.key(args.seed)."""
     from evtjax.objects import get_object
 
     spec = get_object(args.object)
     com, config_name = true_com(spec, args.com_mm, args.blocks)
     if args.pushes < 1:
         raise EvtjaxError(f"--pushes: expected at least 1, got {args.pushes}")
-    key = jax.random.key(args.seed)
+    key = jax.random.key(args.seed) if key is None else key
     key_perception, key_pushes = jax.random.split(key)
     contacts = contact_candidates(args, spec, key_perception)
     batched = jax.tree.map(lambda x: jnp.asarray(x)[None], contacts)
@@ -347,7 +348,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         max_stroke=args.max_stroke_mm * 1e-3,
         assumed_mu_p=args.assumed_mu_p,
     )
-    region, source, contacts, method = _planning_region(args, spec, key_perception, config)
+    region, source, contacts, estimates = _planning_region(args, spec, key_perception, config)
     # The plan sees the assumed friction only; --mu-p is the simulated truth.
     stable = plan_configurations(spec, contacts, region, key_pairs, config=config)
     stable = _calibrated_stable(args, spec, stable)
@@ -371,7 +372,8 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "target_mm": json_mm(target),
         "true_com_mm": json_mm(com),
         "region_source": source,
-        "estimate_method": method,
+        "estimate_method": estimates[0]["method"] if estimates else None,
+        "estimates": estimates,
         "region_area_mm2": round(region_area_mm2(region), 3),
         # What only a simulation knows: did the region the plan tolerates hold the true CoM?
         "true_com_in_region": bool(Polygon(region.vertices).buffer(1e-9).contains(Point(com))),
@@ -423,17 +425,40 @@ def _success_json(args, stable: StableSet, plan: Plan) -> dict:
 
 
 def _planning_region(args, spec: ObjectSpec, key: jax.Array, config: TranslateConfig):
-    """The CoM region the plan starts from (read from --region-from, or estimated first with
-    `estimate`'s flags and the friction the plan assumes), where it came from, the contact
-    candidates, and the estimation method (None for a region read from a file)."""
+    """The CoM region the plan starts from: read from --region-from, or the intersection of
+    --estimates regions, each estimated with `estimate`'s flags and the friction the plan
+    assumes (run 0 with --seed's own key, so `evtjax estimate` reproduces it). Returns the
+    region, where it came from, the contact candidates (run 0's), and the estimates' methods
+    and areas (empty for a region read from a file)."""
     if args.region_from is not None:
         region = region_from_json(args.region_from, spec)
-        return region, str(args.region_from), contact_candidates(args, spec, key), None
-    estimate = run_single_estimate(args, lambda contacts: assumed_mu_p(contacts, config))
-    region = PlanningRegion.from_outline(
-        np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3, "estimate"
-    )
-    return region, "estimate", estimate.contacts, estimate.method
+        return region, str(args.region_from), contact_candidates(args, spec, key), []
+    seed = jax.random.key(args.seed)
+    runs = []
+    for r in range(args.estimates):
+        key_r = seed if r == 0 else jax.random.fold_in(seed, 1000 + r)
+        estimate = run_single_estimate(args, lambda c: assumed_mu_p(c, config), key=key_r)
+        polygon = Polygon(np.asarray(estimate.summary()["region_mm"], dtype=float) * 1e-3)
+        runs.append((estimate, polygon))
+    region = intersect_regions([polygon for _, polygon in runs], spec.name)
+    estimates = [{"method": e.method, "area_mm2": round(p.area * 1e6, 3)} for e, p in runs]
+    return region, "estimate", runs[0][0].contacts, estimates
+
+
+def intersect_regions(polygons: list, name: str) -> PlanningRegion:
+    """The planning region where every estimated region (shapely polygons, m) holds the CoM;
+    EvtjaxError where they share no area (the observations contradict the assumptions)."""
+    kept = shapely.intersection_all(polygons)
+    # Convex regions meet in one convex polygon; shared edges can add lines or points to it.
+    pieces = [g for g in getattr(kept, "geoms", [kept]) if g.geom_type == "Polygon"]
+    kept = max(pieces, key=lambda g: g.area, default=None)
+    if kept is None or kept.area <= 0:
+        raise EvtjaxError(
+            f"translate: the {len(polygons)} estimated CoM regions of {name} do not overlap in "
+            "an area: the observations contradict the assumptions (d_e, theta_e, the assumed "
+            "friction)"
+        )
+    return PlanningRegion.from_outline(np.asarray(kept.exterior.coords)[:-1], "estimate")
 
 
 def _plan_push_json(push) -> dict:

@@ -67,6 +67,9 @@ def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
     return grid[[polygon.contains(Point(p)) for p in grid]]
 
 
+# The step search's sizes: halvings down to 2^-24 and none (a rectangle CoM 0.14 mm inside the
+# pads' hull stalled at a fixed point with 1, 1/2, 1/4, 1/16 and one damping: loads 0.13 off).
+_STEP_SIZES = jnp.array([*(2.0 ** -np.arange(25)), 0.0], dtype=jnp.float32)
 _LOAD_TOL = 1e-6  # |A w - b| (the CoM / the points' size, and the load sum) to stop at
 
 
@@ -86,10 +89,13 @@ def support_loads(
     else:
         mean = jnp.sum(jnp.where(valid[:, None], points, 0.0), axis=0) / jnp.sum(valid)
         scale = jnp.max(jnp.where(valid, jnp.linalg.norm(points - mean, axis=1), 0.0))
-    a = jnp.concatenate([jnp.ones((1, points.shape[0])), ((points - mean) / scale).T])
+    # Moments about the CoM, not the points' mean: near the hull's rim the dual then balances
+    # O(1) terms instead of cancelling ones of order size / depth (float32 left loads 2e-3 off
+    # for a CoM 0.03 mm inside the c-ring's pads, and up to 0.2 at 10 um).
+    a = jnp.concatenate([jnp.ones((1, points.shape[0])), ((points - com) / scale).T])
     if valid is not None:
         a = jnp.where(valid[None], a, 0.0)
-    b = jnp.concatenate([jnp.ones(1), (com - mean) / scale])
+    b = jnp.concatenate([jnp.ones(1), jnp.zeros(2, points.dtype)])
     # Levenberg damping that vanishes with the residual: with fewer than three supports
     # active the Jacobian is singular, and near the solution the step must be Newton's.
     eye = jnp.eye(3)
@@ -98,14 +104,30 @@ def support_loads(
         w = jnp.maximum(0.0, a.T @ y)
         return jnp.nan_to_num(0.5 * w @ w - b @ y, nan=jnp.inf)
 
+    def balance(y):
+        return jnp.linalg.norm(a @ jnp.maximum(0.0, a.T @ y) - b)
+
     def newton(y):
         z = a.T @ y
         active = (z > 0).astype(z.dtype)
         residual = a @ jnp.maximum(0.0, z) - b
-        damping = (1e-7 + jnp.linalg.norm(residual)) * eye
-        step = jnp.linalg.solve((a * active) @ a.T + damping, residual)
-        candidates = y - jnp.array([1.0, 0.5, 0.25, 0.0625, 0.0])[:, None] * step
-        return candidates[jnp.argmin(jax.vmap(dual)(candidates))], jnp.linalg.norm(residual)
+        jacobian = (a * active) @ a.T
+        norm = jnp.linalg.norm(residual)
+        # Three dampings: near-Newton, Levenberg's, and nearly the dual's gradient (the
+        # residual). With two supports loaded the Jacobian is singular but for the damping, and
+        # no one step length serves both its range and its null space.
+        steps = jax.vmap(lambda mu: jnp.linalg.solve(jacobian + mu * eye, residual))(
+            1e-7 + jnp.stack([norm**1.5, norm, jnp.ones_like(norm)])
+        )
+        candidates = (y - _STEP_SIZES[:, None, None] * steps[None]).reshape(-1, 3)
+        # The lowest dual; among candidates the dual's float32 resolution cannot tell apart,
+        # the best balance. Near the hull's rim the dual is flat in float32 long before the
+        # loads are the least-norm ones (a c-ring CoM 0.03 mm inside: loads 0.002 off).
+        duals = jax.vmap(dual)(candidates)
+        best = jnp.min(duals)
+        tied = duals <= best + 8 * jnp.finfo(duals.dtype).eps * (1 + jnp.abs(best))
+        pick = jnp.argmin(jnp.where(tied, jax.vmap(balance)(candidates), jnp.inf))
+        return candidates[pick], jnp.linalg.norm(residual)
 
     # Stop at a fixed point (the step search sees no lower dual: with few supports loaded the
     # dual's float32 resolution ends the descent at residuals up to about 2e-5), or one
