@@ -342,6 +342,16 @@ CASES = [
     _translate_flag("translate-assumed-mu-p-10", "--assumed-mu-p", "10"),
     ("translate-pairs-0", lambda c: [*TRA, "--target-mm", "40,0", "--pairs", "0"], "--pairs"),
     ("translate-pairs-1e9", lambda c: [*TRA, "--target-mm", "40,0", "--pairs", "1e9"], "--pairs"),
+    (
+        "translate-estimates-0",
+        lambda c: [*TRA, "--target-mm", "40,0", "--estimates", "0"],
+        "--estimates",
+    ),
+    (
+        "translate-estimates-2.5",
+        lambda c: [*TRA, "--target-mm", "40,0", "--estimates", "2.5"],
+        "--estimates",
+    ),
     ("translate-mu-p-10", lambda c: [*TRA, "--target-mm", "40,0", "--mu-p", "10"], "--mu-p"),
     _translate_flag("translate-speed-huge", "--speed-mm-s", "1e9"),
     ("translate-seed-huge", lambda c: [*TRA, "--target-mm", "40,0", "--seed", "1e30"], "--seed"),

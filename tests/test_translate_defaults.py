@@ -181,8 +181,8 @@ def test_issue_15_example_translates_with_the_defaults(capsys):
     assert out["region_area_mm2"] <= min(e["area_mm2"] for e in out["estimates"]) + 1e-6
     assert out["spans_plane"] and 1 <= out["n_pushes"] <= 2
     assert out["translation_error_mm"] <= 2.0 and abs(out["rotation_error_deg"]) <= 1.0
-    # Asked for explicitly, +C_n still runs (and leaves the region too wide for 85 mm).
-    assert main([*argv, "--method", "evt", "--json"]) == 2
+    # Asked for explicitly, +C_n still runs: one estimate leaves the region too wide for 85 mm.
+    assert main([*argv, "--method", "evt", "--estimates", "1", "--json"]) == 2
     assert "no stable configuration fits the stroke of 85 mm" in capsys.readouterr().err
 
 

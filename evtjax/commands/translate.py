@@ -44,21 +44,7 @@ def add(sub) -> None:
         metavar="DX,DY",
         help="target displacement of the object, in O at its canonical pose",
     )
-    p.add_argument(
-        "--region-from",
-        type=Path,
-        metavar="FILE",
-        help="take the CoM region from this JSON's region_mm (e.g. `evtjax estimate --json`) "
-        "instead of estimating it",
-    )
-    p.add_argument(
-        "--estimates",
-        type=count("estimates", 1, 16),
-        default=3,
-        help="plan from the intersection of this many CoM regions, each estimated anew "
-        "(perception and pushes; the first with --seed as `evtjax estimate` would), as the paper "
-        "intersects three, 1-16 (default 3)",
-    )
+    _add_region_flags(p)
     add_asynchrony_flag(p)
     p.add_argument(
         "--max-stroke-mm",
@@ -104,6 +90,25 @@ def add(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", type=Path, metavar="FILE", help="draw the directions and plan (PNG)")
     p.set_defaults(run=run)
+
+
+def _add_region_flags(p) -> None:
+    """Where the plan's CoM region comes from: a file, or the intersection of estimates."""
+    p.add_argument(
+        "--region-from",
+        type=Path,
+        metavar="FILE",
+        help="take the CoM region from this JSON's region_mm (e.g. `evtjax estimate --json`) "
+        "instead of estimating it",
+    )
+    p.add_argument(
+        "--estimates",
+        type=count("estimates", 1, 16),
+        default=3,
+        help="plan from the intersection of this many CoM regions, each estimated anew "
+        "(perception and pushes; the first with --seed as `evtjax estimate` would), as the paper "
+        "intersects three, 1-16 (default 3)",
+    )
 
 
 def run(args) -> None:
