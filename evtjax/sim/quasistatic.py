@@ -67,8 +67,7 @@ def support_points(scene: Scene, uniform_n: int) -> np.ndarray:
     return grid[[polygon.contains(Point(p)) for p in grid]]
 
 
-# The step search's sizes: halvings down to 2^-24 and none (a rectangle CoM 0.14 mm inside the
-# pads' hull stalled at a fixed point with 1, 1/2, 1/4, 1/16 and one damping: loads 0.13 off).
+# The step search's lengths: halvings down to 2^-24, and none.
 _STEP_SIZES = jnp.array([*(2.0 ** -np.arange(25)), 0.0], dtype=jnp.float32)
 _LOAD_TOL = 1e-6  # |A w - b| (the CoM / the points' size, and the load sum) to stop at
 
@@ -77,12 +76,12 @@ def support_loads(
     points: jax.Array, com: jax.Array, iterations: int = 100, valid: jax.Array | None = None
 ) -> jax.Array:
     """(S,) load fractions w >= 0 with sum w = 1 and sum w p = com, of least norm: the dual
-    (w = max(0, A^T y) for the three balance equations A w = b) solved by semismooth Newton with
-    a four-candidate step search. points: (S, 2) m; com: (2,) m. Equal loads when the CoM is
-    the points' mean. When the CoM is outside the points' hull no loads exist; `load_residual`
-    then stays large. valid: (S,) bool, the rows of points that are supports (None: all); the
-    others get no load and no part in the balance (padding, so that support sets of several
-    sizes share one shape)."""
+    (w = max(0, A^T y) for the three balance equations A w = b, moments taken about the CoM)
+    solved by semismooth Newton, its step searched over three dampings and 26 lengths.
+    points: (S, 2) m; com: (2,) m. Equal loads when the CoM is the points' mean. When the CoM
+    is outside the points' hull no loads exist; `load_residual` then stays large. valid: (S,)
+    bool, the rows of points that are supports (None: all); the others get no load and no part
+    in the balance (padding, so that support sets of several sizes share one shape)."""
     if valid is None:
         mean = jnp.mean(points, axis=0)
         scale = jnp.max(jnp.linalg.norm(points - mean, axis=1))
@@ -90,14 +89,12 @@ def support_loads(
         mean = jnp.sum(jnp.where(valid[:, None], points, 0.0), axis=0) / jnp.sum(valid)
         scale = jnp.max(jnp.where(valid, jnp.linalg.norm(points - mean, axis=1), 0.0))
     # Moments about the CoM, not the points' mean: near the hull's rim the dual then balances
-    # O(1) terms instead of cancelling ones of order size / depth (float32 left loads 2e-3 off
-    # for a CoM 0.03 mm inside the c-ring's pads, and up to 0.2 at 10 um).
+    # O(1) terms instead of cancelling ones of order size / depth. Over 800 CoMs 10 um-1 mm
+    # inside the c-ring's pads' hull the loads were up to 7e-4 off about the mean, 1.6e-5 here.
     a = jnp.concatenate([jnp.ones((1, points.shape[0])), ((points - com) / scale).T])
     if valid is not None:
         a = jnp.where(valid[None], a, 0.0)
     b = jnp.concatenate([jnp.ones(1), jnp.zeros(2, points.dtype)])
-    # Levenberg damping that vanishes with the residual: with fewer than three supports
-    # active the Jacobian is singular, and near the solution the step must be Newton's.
     eye = jnp.eye(3)
 
     def dual(y):
@@ -113,9 +110,11 @@ def support_loads(
         residual = a @ jnp.maximum(0.0, z) - b
         jacobian = (a * active) @ a.T
         norm = jnp.linalg.norm(residual)
-        # Three dampings: near-Newton, Levenberg's, and nearly the dual's gradient (the
-        # residual). With two supports loaded the Jacobian is singular but for the damping, and
-        # no one step length serves both its range and its null space.
+        # Three Levenberg dampings, vanishing with the residual (near the solution the step
+        # must be Newton's) or not (nearly the dual's gradient): with two supports loaded the
+        # Jacobian is singular but for the damping, and no one step serves both its range and
+        # its null space (one damping and four lengths left a rectangle CoM 0.14 mm inside the
+        # pads' hull at a fixed point, its loads 0.13 off).
         steps = jax.vmap(lambda mu: jnp.linalg.solve(jacobian + mu * eye, residual))(
             1e-7 + jnp.stack([norm**1.5, norm, jnp.ones_like(norm)])
         )
@@ -127,7 +126,7 @@ def support_loads(
         best = jnp.min(duals)
         tied = duals <= best + 8 * jnp.finfo(duals.dtype).eps * (1 + jnp.abs(best))
         pick = jnp.argmin(jnp.where(tied, jax.vmap(balance)(candidates), jnp.inf))
-        return candidates[pick], jnp.linalg.norm(residual)
+        return candidates[pick], norm
 
     # Stop at a fixed point (the step search sees no lower dual: with few supports loaded the
     # dual's float32 resolution ends the descent at residuals up to about 2e-5), or one
