@@ -515,7 +515,7 @@ def test_support_loads_against_least_norm_reference(name, pressure):
 @pytest.mark.parametrize("name, pressure", LOADS_CASES)
 def test_support_loads_near_the_rim(name, pressure):
     """The same within RIM_DISTANCE of the supports' hull (the loads concentrate on the rim).
-    Before the solver took moments about the CoM and searched three dampings and 25 halvings,
+    Before the solver took moments about the CoM and searched three dampings and 26 lengths,
     float32 left loads 2e-3 off on the c-ring on one CPU and passed on another, and the crescent
     was a known failure."""
     points = _support_points(name, pressure)
@@ -536,7 +536,7 @@ HULL_CORNER_COM = (-0.058131401, 0.038368168)  # m, rectangle, 1.04 mm inside th
 def test_support_loads_at_a_hull_corner():
     """A CoM just over COM_INSET inside the rectangle pads' hull, near its corner (the oblique
     translation test drew it: the loads left the centre of pressure 0.34 mm off, load error
-    0.031, until the step search broke the dual's float32 ties by the balance)."""
+    0.031, until support_loads' wider step search)."""
     points = _support_points("rectangle", "pads")
     com = np.tile(HULL_CORNER_COM, (LOADS_COMS, 1))  # the batch size compiled above
     _, error = _check_loads(points, com)
