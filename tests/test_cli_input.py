@@ -343,6 +343,11 @@ CASES = [
     ("translate-pairs-0", lambda c: [*TRA, "--target-mm", "40,0", "--pairs", "0"], "--pairs"),
     ("translate-pairs-1e9", lambda c: [*TRA, "--target-mm", "40,0", "--pairs", "1e9"], "--pairs"),
     (
+        "translate-method-keeps-no-region",
+        lambda c: [*TRA, "--target-mm", "40,0", "--method", "pushnet"],
+        "--method",
+    ),
+    (
         "translate-estimates-0",
         lambda c: [*TRA, "--target-mm", "40,0", "--estimates", "0"],
         "--estimates",

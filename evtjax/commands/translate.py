@@ -19,6 +19,7 @@ from evtjax.commands.flags import (
     print_json,
     readable_file,
 )
+from evtjax.errors import EvtjaxError
 
 
 def add(sub) -> None:
@@ -118,6 +119,11 @@ def run(args) -> None:
     calibration_flags(args, need_target=False)
     if args.region_from is not None:
         readable_file(args.region_from, "region file (--region-from)")
+    elif args.method in ("qp-uniform", "pushnet"):
+        raise EvtjaxError(
+            f"--method: {args.method} keeps no CoM region to plan from; expected evt, evt1 or "
+            "qp-evt (or a region with --region-from)"
+        )
     plot = None if args.plot is None else png_path(args.plot, "--plot")
     from evtjax.commands import trial
     from evtjax.report import plot_translation
