@@ -197,6 +197,7 @@ def non_negative_float(text: str) -> float:
 
 
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
+REGIONLESS_METHODS = ("qp-uniform", "pushnet")  # they estimate a point, keep no CoM region
 
 
 def add_estimate_flags(p, method_help: str = "") -> None:
@@ -294,7 +295,7 @@ def calibration_flags(args, need_target: bool) -> None:
     from evtjax.calibrated import load_calibration
 
     load_calibration(args.calibration)  # another format or version: refused before any work
-    if args.target_containment is not None and args.method in ("qp-uniform", "pushnet"):
+    if args.target_containment is not None and args.method in REGIONLESS_METHODS:
         raise EvtjaxError(f"--target-containment: {args.method} keeps no region (use evt or evt1)")
 
 

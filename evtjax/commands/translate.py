@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from evtjax.commands.flags import (
+    REGIONLESS_METHODS,
     TARGET_LIMIT_MM,
     add_asynchrony_flag,
     add_estimate_flags,
@@ -119,7 +120,7 @@ def run(args) -> None:
     calibration_flags(args, need_target=False)
     if args.region_from is not None:
         readable_file(args.region_from, "region file (--region-from)")
-    elif args.method in ("qp-uniform", "pushnet"):
+    elif args.method in REGIONLESS_METHODS:
         raise EvtjaxError(
             f"--method: {args.method} keeps no CoM region to plan from; expected evt, evt1 or "
             "qp-evt (or a region with --region-from)"

@@ -40,6 +40,7 @@ from evtjax.zmtep.planner import (
     StableSet,
     TranslateConfig,
     assumed_mu_p,
+    largest_delta,
     plan_configurations,
     plan_translation,
     region_area_mm2,
@@ -259,10 +260,9 @@ def estimation_method(contacts: Contacts, mu_a: float | None, theta_e: float) ->
     theta_e for pushes along the perceived normal (DESIGN.md "The CoM region"), else "evt"
     (+C_n, sound for any friction). At the nominal friction (alpha_a = 2 max delta) C_p is
     always sound: the plan that follows relies on the same assertion (Eq. 5)."""
-    if mu_a is None:
+    worst = largest_delta(contacts)
+    if mu_a is None or worst is None:
         return "evt"
-    delta = np.asarray(contacts.delta, dtype=float)[np.asarray(contacts.valid, bool)]
-    worst = float(delta.max()) if delta.size else math.inf
     return "evt1" if math.atan(mu_a) >= worst - theta_e else "evt"
 
 

@@ -97,12 +97,10 @@ def support_loads(
     b = jnp.concatenate([jnp.ones(1), jnp.zeros(2, points.dtype)])
     eye = jnp.eye(3)
 
-    def dual(y):
+    def dual_and_balance(y):
+        """The dual's value and the balance residual |A w - b|, from one w = max(0, A^T y)."""
         w = jnp.maximum(0.0, a.T @ y)
-        return jnp.nan_to_num(0.5 * w @ w - b @ y, nan=jnp.inf)
-
-    def balance(y):
-        return jnp.linalg.norm(a @ jnp.maximum(0.0, a.T @ y) - b)
+        return jnp.nan_to_num(0.5 * w @ w - b @ y, nan=jnp.inf), jnp.linalg.norm(a @ w - b)
 
     def newton(y):
         z = a.T @ y
@@ -122,10 +120,10 @@ def support_loads(
         # The lowest dual; among candidates the dual's float32 resolution cannot tell apart,
         # the best balance. Near the hull's rim the dual is flat in float32 long before the
         # loads are the least-norm ones (a c-ring CoM 0.03 mm inside: loads 0.002 off).
-        duals = jax.vmap(dual)(candidates)
+        duals, balances = jax.vmap(dual_and_balance)(candidates)
         best = jnp.min(duals)
         tied = duals <= best + 8 * jnp.finfo(duals.dtype).eps * (1 + jnp.abs(best))
-        pick = jnp.argmin(jnp.where(tied, jax.vmap(balance)(candidates), jnp.inf))
+        pick = jnp.argmin(jnp.where(tied, balances, jnp.inf))
         return candidates[pick], norm
 
     # Stop at a fixed point (the step search sees no lower dual: with few supports loaded the

@@ -390,13 +390,19 @@ def largest_gap(angles) -> float:
     return float(np.diff(np.concatenate([a, a[:1] + 2 * math.pi])).max())
 
 
+def largest_delta(contacts: Contacts) -> float | None:
+    """rad, the largest normal bound over the valid candidates (None: no valid candidate)."""
+    delta = np.asarray(contacts.delta, dtype=float)[np.asarray(contacts.valid, bool)]
+    return float(delta.max()) if delta.size else None
+
+
 def nominal_mu_p(contacts: Contacts) -> float:
     """The paper's nominal pusher friction: the least mu_p with Eq. 5 (alpha >= 2 delta) at
     every valid perceived contact, tan(2 max delta)."""
-    delta = np.asarray(contacts.delta, dtype=float)[np.asarray(contacts.valid, bool)]
-    if delta.size == 0:
+    delta = largest_delta(contacts)
+    if delta is None:
         raise EvtjaxError("translate: no valid contact candidates to take a nominal friction from")
-    return math.tan(min(2 * float(delta.max()), math.radians(89.0)))
+    return math.tan(min(2 * delta, math.radians(89.0)))
 
 
 def assumed_mu_p(contacts: Contacts, config: TranslateConfig) -> float:
