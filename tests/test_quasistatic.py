@@ -684,16 +684,14 @@ def _broken(name, com, mu, contact, direction):
     return np.flatnonzero(np.asarray(out.broken) | ~finite), bool(np.all(np.asarray(out.touched)))
 
 
-SPIN_FAULT = (
-    "engine: where the twist per unit travel is huge (a frictionless finger on a slider that "
-    "pivots about a pad near its line: omega ~600 rad/m) the midpoint rule's Euler half step "
-    "turns the slider by ~1 rad, the midpoint state loses the contact, the step moves nothing "
-    "and the finger tunnels through (penetration 4.2 mm: broken). Rectangle, CoM (56.3, 34.8) "
-    "mm, contact (-60, 26.7) mm, direction (0.607, 0.794), mu 0.001"
-)
+# Both tests below were strict xfails. A frictionless finger on a slider pivoting about a pad near
+# its line (omega ~600 rad/m) let the midpoint state turn out of the finger's way, so the step
+# moved nothing and the finger tunnelled in (rectangle, CoM (56.3, 34.8) mm, mu 0.001); such a
+# step now falls back to Euler. And CoMs 11-306 um inside the pads' hull (12 of the 600 rim
+# pushes, mu_p 0-5) turned 3-10 deg per step about the pad next to the CoM, faster than the
+# midpoint rule closed the overlap (penetration 2.0-5.2 mm); such steps are now split.
 
 
-@pytest.mark.xfail(strict=True, reason=SPIN_FAULT)
 def test_extreme_frictions_no_nan_no_broken(random_rollouts):
     """mu_p in EXTREME_MU (frictionless, nearly, and a wide cone) on random pushes: finite
     outcomes, nothing broken."""
@@ -711,15 +709,6 @@ def test_extreme_frictions_no_nan_no_broken(random_rollouts):
     assert not any(broken.values()), broken
 
 
-RIM_SPIN_FAULT = (
-    f"{SPIN_FAULT}; and with balanced loads (load residual at most 3.4e-8 m since "
-    "support_loads took moments about the CoM) 12 of the 600 rim pushes still read broken by "
-    "penetration, 5 of them at mu_p 0.07-1.08, CoMs 11-54 um inside the pads' hull: not the "
-    "extreme frictions alone"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=RIM_SPIN_FAULT)
 def test_rim_coms_no_nan_no_broken(random_rollouts):
     """CoMs RIM_DISTANCE inside the pads' hull, mu_p in EXTREME_MU for half the pushes and drawn
     for the rest: finite outcomes, nothing broken."""

@@ -457,6 +457,8 @@ def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: fl
 
 
 _MAX_TURN = 0.05  # rad per move
+_STEP_TURN = 0.02  # rad, the turn per step above which a finger step is split (`_finger_group`)
+_MAX_SUBSTEPS = 16
 
 
 def _move(pose: jax.Array, xi_o: jax.Array, tau: jax.Array) -> jax.Array:
@@ -684,7 +686,7 @@ def _finger_group(
     )
     move = jax.vmap(_move)
     body = jax.vmap(_to_body, in_axes=(0, 0, None))
-    close = jax.vmap(_close, in_axes=(0, 0, None))
+    close = jax.vmap(_close)
     iterations = dict(iterations=qs.newton_iterations, cold_iterations=qs.cold_iterations)
     one = functools.partial(_one_wall, **iterations)
     two = jax.vmap(functools.partial(_two_walls, iterations=qs.cold_iterations))
@@ -704,30 +706,65 @@ def _finger_group(
         )
         return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
 
-    def advance(carry, k):
-        pose, warm, st = carry
-        s0 = jnp.minimum(k * step, travel)
-        s = jnp.minimum((k + 1) * step, travel)
-        moving = (k + 1) * step <= travel + 0.5 * step
-        half = 0.5 * (s - s0)
-        fingers = (start + s0[:, None] * direction, start + (s0 + half)[:, None] * direction)
-        limits = (steps["limit"], 2 * step)
-        pose_new, warm2, first = _midpoint(stage, move, close, pose, warm, fingers, half, limits)
-        keep = first["overlap"] > 0  # solutions carry over only while in contact
-        warm = dict(
-            t=jnp.where(keep, warm2["t"], jnp.nan),
-            slide=jnp.where(keep[:, None], warm2["slide"], jnp.nan),
-            k=warm2["k"],
-        )
-        track = jax.vmap(functools.partial(_track, th=th))
-        return (pose_new, warm, track(st, first["record"], s, moving, pose, pose_new)), None
+    track = jax.vmap(functools.partial(_track, th=th))
+
+    substep = functools.partial(
+        _substep, stage, move, close, track, steps, (start, direction, travel)
+    )
 
     warm0 = jax.vmap(_cold)(segment)
     st0 = jax.vmap(lambda _: _untouched())(jnp.arange(batch))
-    carry0 = (jnp.zeros((batch, 3)), warm0, st0)
-    pose, _, st = jax.lax.fori_loop(0, steps["count"], lambda k, c: advance(c, k)[0], carry0)
+    carry0 = (jnp.zeros((batch, 3)), warm0, st0, jnp.zeros(batch))
+    advance = functools.partial(_split_step, substep)
+    pose, _, st, _ = jax.lax.fori_loop(0, steps["count"], advance, carry0)
     outcome = functools.partial(_finger_outcome, size=size, perimeter=outline.perimeter, th=th)
     return jax.vmap(outcome)(pose, st, residual)
+
+
+def _split_step(substep, k, carry):
+    """Step k of a group (carry: poses, warm state, contact history and each trial's turn over
+    its last step), in n sub-steps for a trial whose slider turned fast in its last step, so
+    that no move turns it by much more than _STEP_TURN: a slider pivoting about a pad near its
+    CoM turns several degrees per step, and its outline then sweeps under the finger faster than
+    the midpoint rule closes the overlap (penetration over 2 mm: broken)."""
+    n = jnp.clip(jnp.ceil(carry[3] / _STEP_TURN), 1, _MAX_SUBSTEPS)
+    return jax.lax.fori_loop(
+        0,
+        jnp.max(n).astype(jnp.int32),
+        lambda j, c: substep(j, n, k, c),
+        (*carry[:3], jnp.zeros_like(n)),
+    )
+
+
+def _substep(stage, move, close, track, steps, path, j, n, k, carry):
+    """Sub-step j of step k for the trials that split it into n (G,) > j (path: their finger
+    starts, directions and travels); the others keep their state, so that a trial's outcome
+    does not depend on its group."""
+    start, direction, travel = path
+    step = steps["length"]
+    pose, warm, st, turn = carry
+    s0 = jnp.minimum((k + j / n) * step, travel)
+    s = jnp.minimum((k + (j + 1) / n) * step, travel)
+    moving = (k + 1) * step <= travel + 0.5 * step
+    half = 0.5 * (s - s0)
+    fingers = (start + s0[:, None] * direction, start + (s0 + half)[:, None] * direction)
+    limits = (steps["limit"] / n, 2 * step / n)
+    pose_new, warm2, first = _midpoint(stage, move, close, pose, warm, fingers, half, limits)
+    keep = first["overlap"] > 0  # solutions carry over only while in contact
+    warm_new = dict(
+        t=jnp.where(keep, warm2["t"], jnp.nan),
+        slide=jnp.where(keep[:, None], warm2["slide"], jnp.nan),
+        k=warm2["k"],
+    )
+    new = (
+        pose_new,
+        warm_new,
+        track(st, first["record"], s, moving, pose, pose_new),
+        jnp.maximum(turn, jnp.abs(pose_new[:, 2] - pose[:, 2]) * n),  # per whole step
+    )
+    active = j < n
+    pick = lambda a, b: jnp.where(active.reshape(-1, *[1] * (a.ndim - 1)), a, b)  # noqa: E731
+    return jax.tree_util.tree_map(pick, new, carry)
 
 
 def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
@@ -751,8 +788,16 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
         # The whole step is closed by the first stage's overlap carried half a step on.
         reach = overlap + half[:, None] * jnp.maximum(approach, 0.0)
         first = jax.tree_util.tree_map(
-            pick, first, dict(reach=reach, overlap=overlap[:, 0], record=record)
+            pick,
+            first,
+            dict(reach=reach, overlap=overlap[:, 0], record=record, xi=xi, closing=closing),
         )
+        # A slider that spins fast about a pivot can turn out of the finger's way by the
+        # half-way state; its twist there closes nothing, and the finger would tunnel in. Such
+        # a step falls back to Euler: the first stage's twist.
+        stalled = second & (first["overlap"] > 0) & (jnp.max(closing, axis=1) <= 1e-6)
+        xi = jnp.where(stalled[:, None], first["xi"], xi)
+        closing = jnp.where(stalled[:, None], first["closing"], closing)
         target = pick(first["reach"], overlap)
         moved = move(pose, xi, close(target, closing, pick(*limits)))
         return (moved, warm_new, first), None
@@ -762,6 +807,8 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
         reach=jnp.zeros_like(finger),
         overlap=zero,
         record=dict(gap=zero, arc=zero, stretches=jnp.zeros(half.shape, jnp.int32)),
+        xi=jnp.zeros((*half.shape, 3)),
+        closing=jnp.zeros_like(finger),
     )
     (pose_new, warm_new, first), _ = jax.lax.scan(
         half_step, (pose, warm, first0), jnp.array([False, True])
