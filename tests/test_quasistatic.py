@@ -726,6 +726,53 @@ def test_rim_coms_no_nan_no_broken(random_rollouts):
     assert not any(broken.values()), broken
 
 
+# Ordinary pushes that slide a finger into a concave corner (2026-12-21: 3, 4 and 6 of 512 pushes
+# within 60 deg of the normal on the L, T and U read broken; native MuJoCo keeps all six below
+# 0.45 mm): CoM (mm), contact (mm), direction, mu_p.
+CORNER_PUSHES = {
+    "l-shape": [
+        ((-26.69, -10.37), (-6.67, 9.88), (-0.9967, 0.0807), 0.377),
+        ((-26.62, -23.94), (24.88, 3.33), (-0.3958, -0.9183), 0.228),
+    ],
+    "u-shape": [
+        ((55.03, 23.89), (3.25, -6.12), (-0.8543, -0.5197), 0.232),
+        ((45.42, -20.44), (17.35, -6.12), (0.5376, -0.8432), 0.373),
+    ],
+    "t-shape": [
+        ((47.9, 33.84), (-38.05, 6.24), (0.7916, 0.611), 0.455),
+        ((-40.07, 37.2), (20.0, -0.91), (-0.8515, 0.5244), 0.447),
+    ],
+}
+CORNER_FAULT = (
+    "engine: a finger sliding into a concave corner penetrates 2.2-5.1 mm (broken; these six 3.6-5.1). Three "
+    "causes, found by printing each stage: the nearest wall is taken as the pushing one even "
+    "where the finger leaves it and pushes into the other; the second wall takes part only if "
+    "the finger itself approaches it (the slider turning it into the finger does not count) "
+    "and if it overlaps within r/16 of the first; and a two-wall twist is moved until the "
+    "deeper overlap closes, which lifts the other wall off by up to 0.7 mm, so the midpoint "
+    "stage solves on one wall and turns the slider back in. Fixing the first two cleared the L "
+    "but not the T or U; the third needs a position correction on both walls"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=CORNER_FAULT)
+@pytest.mark.parametrize("name", sorted(CORNER_PUSHES))
+def test_pushes_into_a_concave_corner_do_not_penetrate(name):
+    """50 mm pushes that slide the finger into an inner corner of a concave object: none reads
+    broken (penetration over 2 mm)."""
+    spec, scene = _scene(name)
+    com, contact, direction, mu = (
+        np.array(x, dtype=float) for x in zip(*CORNER_PUSHES[name], strict=True)
+    )
+    params = make_params(spec, len(com), com=com * 1e-3, mu_p=mu)
+    out = push(
+        scene, params, finger_pushes(contact * 1e-3, direction, distance=0.05), engine="quasistatic"
+    )
+    penetration = np.asarray(out.max_penetration) * 1e3
+    print(name, penetration)
+    assert not np.any(np.asarray(out.broken)), penetration
+
+
 def test_same_shape_batches_trace_once(random_rollouts):
     """The first batch of each support shape traced the rollout once: the rectangle's 29 and the
     L's 21 pads share 32 rows and the outlines one padded shape, so the L traced nothing; the
