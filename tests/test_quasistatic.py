@@ -726,8 +726,8 @@ def test_rim_coms_no_nan_no_broken(random_rollouts):
     assert not any(broken.values()), broken
 
 
-# Ordinary pushes that slide a finger into a concave corner (2026-12-21: 3, 4 and 6 of 512 pushes
-# within 60 deg of the normal on the L, T and U read broken; native MuJoCo keeps all six below
+# Ordinary pushes that slide a finger into a concave corner (2026-12-21: 3, 5 and 6 of 512 pushes
+# within 60 deg of the normal on the L, T and U read broken; native MuJoCo keeps these six below
 # 0.45 mm): CoM (mm), contact (mm), direction, mu_p.
 CORNER_PUSHES = {
     "l-shape": [
@@ -743,19 +743,13 @@ CORNER_PUSHES = {
         ((-40.07, 37.2), (20.0, -0.91), (-0.8515, 0.5244), 0.447),
     ],
 }
-CORNER_FAULT = (
-    "engine: a finger sliding into a concave corner penetrates 2.2-5.1 mm (broken; these six 3.6-5.1). Three "
-    "causes, found by printing each stage: the nearest wall is taken as the pushing one even "
-    "where the finger leaves it and pushes into the other; the second wall takes part only if "
-    "the finger itself approaches it (the slider turning it into the finger does not count) "
-    "and if it overlaps within r/16 of the first; and a two-wall twist is moved until the "
-    "deeper overlap closes, which lifts the other wall off by up to 0.7 mm, so the midpoint "
-    "stage solves on one wall and turns the slider back in. Fixing the first two cleared the L "
-    "but not the T or U; the third needs a position correction on both walls"
-)
+# These were a strict xfail (penetration 3.6-5.1 mm). The nearest wall was taken as the pushing
+# one where the finger left it for the other; the second wall took part only where the finger
+# itself approached it (not where the slider turned it in) and within r/16 of the first's depth;
+# a two-wall move that closed the deeper overlap lifted the other off, so the midpoint stage
+# solved on one wall; and both-sliding tried only the sides the translation's force leans to.
 
 
-@pytest.mark.xfail(strict=True, reason=CORNER_FAULT)
 @pytest.mark.parametrize("name", sorted(CORNER_PUSHES))
 def test_pushes_into_a_concave_corner_do_not_penetrate(name):
     """50 mm pushes that slide the finger into an inner corner of a concave object: none reads

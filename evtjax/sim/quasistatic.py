@@ -457,6 +457,7 @@ def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: fl
 
 
 _MAX_TURN = 0.05  # rad per move
+_CORNER_TOL = 5e-5  # m, a second wall this close counts as touching (`_finger_geometry`)
 _STEP_TURN = 0.02  # rad, the turn per step above which a finger step is split (`_finger_group`)
 _MAX_SUBSTEPS = 16
 
@@ -495,11 +496,16 @@ def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, ahead, *, 
     v_p = geometry.rotate(u_w, -pose[2])
     approach = n @ v_p
     overlap = overlap + ahead * approach
-    # A second wall takes part when it overlaps about as deeply as the first. On a convex
-    # stretch the next-nearest point (half a radius or more along the outline) sits at least
-    # r/8 less deep, so it never does; in a concave corner both walls close in together.
-    second = (overlap[1] > 0) & (overlap[1] > overlap[0] - radius / 16) & (approach[1] > 1e-6)
-    record = dict(gap=-overlap[0], arc=arc, stretches=stretches)
+    record = dict(gap=-jnp.max(overlap), arc=arc, stretches=stretches)
+    # In a concave corner the nearest wall may be the one the finger leaves while it pushes
+    # into the other: then the other is the pushing wall.
+    swap = (approach[0] <= 1e-6) & (overlap[1] > 0) & (approach[1] > 1e-6)
+    order = jnp.where(swap, jnp.array([1, 0]), jnp.array([0, 1]))
+    point, n, overlap, approach = point[order], n[order], overlap[order], approach[order]
+    # A second wall may take part where it touches. On a convex stretch the next-nearest point
+    # (half a radius or more along the outline) sits at least 0.13 r less deep than the first,
+    # so it never does at the engine's penetrations (under 0.3 mm).
+    second = overlap[1] > -_CORNER_TOL
     return (point - com) / size, n, overlap, approach, second, v_p, k, record
 
 
@@ -645,28 +651,36 @@ def _where_needed(solve, needed, args, current):
     return jax.lax.fori_loop(0, -(-jnp.sum(needed) // few), chunk, current)
 
 
-def _group_twists(one, two, args, second, matters):
+def _group_twists(one, two, args, near, approach, matters):
     """The twists (G, 3), closing speeds (G, 2) and warm state of a group's fingers (args: the
-    sliders, contacts, normals, finger velocities, frictions and warm state): the one-wall
-    answer, the two-wall one where a finger has a `second` wall, and zero twists with the warm
-    state kept where its twist does not matter; no solve at all when none matters."""
+    sliders, contacts, normals, finger velocities, frictions and warm state), and which used
+    both walls: the one-wall answer, the two-wall one where a finger's second wall is `near`
+    (G,) and the one-wall twist would drive it in (approach (G, 2): the finger's normal speeds),
+    and zero twists with the warm state kept where its twist does not matter; no solve at all
+    when none matters."""
     solved = args[-1]
 
     def solve():
         xi, closing, new = one(*args, matters)
-        # The two-wall answer only where a finger has a second wall: the others keep the
-        # one-wall answer, so that their outcomes do not depend on their group.
+        # The finger approaches the second wall or the slider turns it into the finger. The
+        # others keep the one-wall answer, so that their outcomes do not depend on their group.
+        walls = near & (approach[:, 1] - closing[:, 1] > 1e-6) & matters
         xi, closing, new = jax.lax.cond(
-            jnp.any(second),
-            lambda: _where_needed(two, second, (*args, second), (xi, closing, new)),
+            jnp.any(walls),
+            lambda: _where_needed(two, walls, (*args, walls), (xi, closing, new)),
             lambda: (xi, closing, new),
         )
         keep = lambda x, y: jnp.where(matters.reshape(-1, *[1] * (x.ndim - 1)), x, y)  # noqa: E731
-        return keep(xi, 0.0), keep(closing, 0.0), jax.tree_util.tree_map(keep, new, solved)
+        return (
+            keep(xi, 0.0),
+            keep(closing, 0.0),
+            jax.tree_util.tree_map(keep, new, solved),
+            walls,
+        )
 
     def idle():
         batch = matters.shape[0]
-        return jnp.zeros((batch, 3)), jnp.zeros((batch, 2)), solved
+        return jnp.zeros((batch, 3)), jnp.zeros((batch, 2)), solved, jnp.zeros(batch, bool)
 
     return jax.lax.cond(jnp.any(matters), solve, idle)
 
@@ -701,15 +715,30 @@ def _finger_group(
         # approach, after contact loss) skips the solves.
         matters = overlap[:, 0] > -step
 
-        xi, closing, solved = _group_twists(
-            one, two, (sliders, c, n, v_p, mu_p, solved), second, matters
+        xi, closing, solved, walls = _group_twists(
+            one, two, (sliders, c, n, v_p, mu_p, solved), second, approach, matters
         )
-        return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record
+        rows = jnp.einsum("gwi,gwij->gwj", n, jax.vmap(_jacobians)(c))
+        corner = dict(rows=rows, walls=walls)
+        return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record, corner
+
+    def close_both(pose, corner, target, closing, tau):
+        # A finger on two walls: one move along the twist cannot close both overlaps, and
+        # closing the deeper lifts the other off (the midpoint stage would then solve on one
+        # wall and turn the slider back in). The least correction that closes both, to first
+        # order, puts it back.
+        both = corner["walls"] & jnp.all(target > 0, 1) & jnp.all(closing > 1e-6, 1)
+        residual = target - closing * tau[:, None]
+        rows = corner["rows"]
+        gram = jnp.einsum("gwj,gvj->gwv", rows, rows) + 1e-12 * jnp.eye(2)
+        lam = jnp.linalg.solve(gram, residual[..., None])[..., 0]
+        delta = jnp.where(both[:, None], jnp.einsum("gw,gwj->gj", lam, rows), 0.0)
+        return move(pose, body(delta, com, size), jnp.ones_like(tau))
 
     track = jax.vmap(functools.partial(_track, th=th))
 
     substep = functools.partial(
-        _substep, stage, move, close, track, steps, (start, direction, travel)
+        _substep, stage, move, close, close_both, track, steps, (start, direction, travel)
     )
 
     warm0 = jax.vmap(_cold)(segment)
@@ -736,7 +765,7 @@ def _split_step(substep, k, carry):
     )
 
 
-def _substep(stage, move, close, track, steps, path, j, n, k, carry):
+def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry):
     """Sub-step j of step k for the trials that split it into n (G,) > j (path: their finger
     starts, directions and travels); the others keep their state, so that a trial's outcome
     does not depend on its group."""
@@ -749,7 +778,9 @@ def _substep(stage, move, close, track, steps, path, j, n, k, carry):
     half = 0.5 * (s - s0)
     fingers = (start + s0[:, None] * direction, start + (s0 + half)[:, None] * direction)
     limits = (steps["limit"] / n, 2 * step / n)
-    pose_new, warm2, first = _midpoint(stage, move, close, pose, warm, fingers, half, limits)
+    pose_new, warm2, first = _midpoint(
+        stage, move, close, close_both, pose, warm, fingers, half, limits
+    )
     keep = first["overlap"] > 0  # solutions carry over only while in contact
     warm_new = dict(
         t=jnp.where(keep, warm2["t"], jnp.nan),
@@ -767,7 +798,7 @@ def _substep(stage, move, close, track, steps, path, j, n, k, carry):
     return jax.tree_util.tree_map(pick, new, carry)
 
 
-def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
+def _midpoint(stage, move, close, close_both, pose, warm, fingers, half, limits):
     """One step of the midpoint rule for a group: the slider's pose (G, 3) after the finger
     moves over 2 `half` (G,) from fingers[0] (G, 2) through fingers[1], the warm state and the first
     stage's overlap and contact record. First an Euler half step: the contact where the finger
@@ -776,13 +807,14 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
     at that half-way state moves the slider from `pose` over the whole step. A residual overlap
     is closed by the next step's first stage, so penetration never accumulates. The two stages
     run as one scan body, so their solves are compiled once. limits: how far the second and the
-    first stage may move the slider (3 and 2 steps)."""
+    first stage may move the slider (3 and 2 steps). close_both: after either stage's move, the
+    correction that closes both walls of a finger in a concave corner."""
     finger, mid = fingers
 
     def half_step(carry, second):
         pose_at, warm_at, first = carry
         pick = lambda a, b: jnp.where(second, a, b)  # noqa: E731
-        xi, overlap, approach, closing, warm_new, record = stage(
+        xi, overlap, approach, closing, warm_new, record, corner = stage(
             pose_at, pick(mid, finger), warm_at, pick(0.0, half)
         )
         # The whole step is closed by the first stage's overlap carried half a step on.
@@ -799,7 +831,8 @@ def _midpoint(stage, move, close, pose, warm, fingers, half, limits):
         xi = jnp.where(stalled[:, None], first["xi"], xi)
         closing = jnp.where(stalled[:, None], first["closing"], closing)
         target = pick(first["reach"], overlap)
-        moved = move(pose, xi, close(target, closing, pick(*limits)))
+        tau = close(target, closing, pick(*limits))
+        moved = close_both(move(pose, xi, tau), corner, target, closing, tau)
         return (moved, warm_new, first), None
 
     zero = jnp.zeros_like(half)
@@ -1019,9 +1052,19 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
     g, _ = resistance(slider, translation)
     edges = jnp.stack([_edge(n[k], t_dir[k], mu, side) for k in range(2) for side in (1.0, -1.0)])
     generators = jnp.stack([_force_wrench(c[k // 2], edges[k]) for k in range(4)])
-    sides = jnp.where(jnp.sum(t_dir * g[:2], -1) >= 0, 1.0, -1.0)
-    e = jnp.stack([_edge(n[k], t_dir[k], mu, sides[k]) for k in range(2)])
-    xi_both, both_slide = both_slide_twist(slider, c, n, e, v_p, iterations)
+    # Both sliding: first on the sides the translation's force leans to, else on any sides
+    # whose slips the friction forces oppose (a finger in a concave corner, where the lean
+    # can be wrong on one wall).
+    lean = jnp.where(jnp.sum(t_dir * g[:2], -1) >= 0, 1.0, -1.0)
+    xi_both, both_slide = jnp.zeros(3), jnp.zeros((), bool)
+    for flip in ((-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)):
+        sides = lean * jnp.array(flip)
+        e = jnp.stack([_edge(n[k], t_dir[k], mu, sides[k]) for k in range(2)])
+        xi_k, ok = both_slide_twist(slider, c, n, e, v_p, iterations)
+        slip = jnp.stack([t_dir[k] @ (v_p - _point_jacobian(c[k]) @ xi_k) for k in range(2)])
+        ok = ok & jnp.all(sides * slip > 0)
+        xi_both = jnp.where(ok, xi_k, xi_both)
+        both_slide = both_slide | ok
     deeper = jnp.where(approach[0] >= approach[1], singles[0], singles[1])
     xi_two = jnp.where(
         _in_cone(g, generators),
