@@ -458,6 +458,10 @@ def _contact(outline: _Outline, finger: jax.Array, k_prev: jax.Array, radius: fl
 
 _MAX_TURN = 0.05  # rad per move
 _CORNER_TOL = 5e-5  # m, a second wall this close counts as touching (`_finger_geometry`)
+# A one-wall twist this large (per unit travel, scaled) has no scale: `slide_twist` divided by a
+# normal speed of about zero. Real ones stay under about 60 (a slider pivoting next to a
+# frictionless finger).
+_NO_SCALE = 1e3
 _STEP_TURN = 0.02  # rad, the turn per step above which a finger step is split (`_finger_group`)
 _MAX_SUBSTEPS = 16
 
@@ -662,9 +666,12 @@ def _group_twists(one, two, args, near, approach, matters):
 
     def solve():
         xi, closing, new = one(*args, matters)
-        # The finger approaches the second wall or the slider turns it into the finger. The
-        # others keep the one-wall answer, so that their outcomes do not depend on their group.
-        walls = near & (approach[:, 1] - closing[:, 1] > 1e-6) & matters
+        # The finger approaches the second wall or the slider turns it into the finger, or the
+        # one-wall answer has no scale (sliding on the first wall alone would not move its
+        # contact along the normal: then the second wall must push). The others keep the
+        # one-wall answer, so that their outcomes do not depend on their group.
+        stalled = ~jnp.all(jnp.abs(xi) < _NO_SCALE, axis=1)
+        walls = near & ((approach[:, 1] - closing[:, 1] > 1e-6) | stalled) & matters
         xi, closing, new = jax.lax.cond(
             jnp.any(walls),
             lambda: _where_needed(two, walls, (*args, walls), (xi, closing, new)),
@@ -1047,14 +1054,20 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
         warms.append(solved)
     rows = jnp.stack([n[k] @ _point_jacobian(c[k]) for k in range(2)])
     approach = n @ v_p
-    behind = [rows[1 - k] @ singles[k] >= approach[1 - k] - 1e-4 for k in range(2)]
+    # One finger pushing, the other falling behind; a single twist without scale (its contact
+    # barely moves along the normal) would leave any other wall behind and holds nothing.
+    behind = [
+        (rows[1 - k] @ singles[k] >= approach[1 - k] - 1e-4)
+        & jnp.all(jnp.abs(singles[k]) < _NO_SCALE)
+        for k in range(2)
+    ]
     translation = jnp.array([v_p[0], v_p[1], 0.0])
     g, _ = resistance(slider, translation)
     edges = jnp.stack([_edge(n[k], t_dir[k], mu, side) for k in range(2) for side in (1.0, -1.0)])
     generators = jnp.stack([_force_wrench(c[k // 2], edges[k]) for k in range(4)])
     # Both sliding: first on the sides the translation's force leans to, else on any sides
     # whose slips the friction forces oppose (a finger in a concave corner, where the lean
-    # can be wrong on one wall).
+    # can be wrong on one wall), and never with a twist that has no scale.
     lean = jnp.where(jnp.sum(t_dir * g[:2], -1) >= 0, 1.0, -1.0)
     xi_both, both_slide = jnp.zeros(3), jnp.zeros((), bool)
     for flip in ((-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)):
@@ -1062,7 +1075,7 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
         e = jnp.stack([_edge(n[k], t_dir[k], mu, sides[k]) for k in range(2)])
         xi_k, ok = both_slide_twist(slider, c, n, e, v_p, iterations)
         slip = jnp.stack([t_dir[k] @ (v_p - _point_jacobian(c[k]) @ xi_k) for k in range(2)])
-        ok = ok & jnp.all(sides * slip > 0)
+        ok = ok & jnp.all(sides * slip > 0) & jnp.all(jnp.abs(xi_k) < _NO_SCALE)
         xi_both = jnp.where(ok, xi_k, xi_both)
         both_slide = both_slide | ok
     deeper = jnp.where(approach[0] >= approach[1], singles[0], singles[1])
