@@ -504,8 +504,9 @@ def _finger_geometry(outline, com, size, pose, finger_w, u_w, k_prev, ahead, *, 
     # In a concave corner the nearest wall may be the one the finger leaves while it pushes
     # into the other: then the other is the pushing wall.
     swap = (approach[0] <= 1e-6) & (overlap[1] > 0) & (approach[1] > 1e-6)
-    order = jnp.where(swap, jnp.array([1, 0]), jnp.array([0, 1]))
-    point, n, overlap, approach = point[order], n[order], overlap[order], approach[order]
+    point, n, overlap, approach = (
+        jnp.where(swap, x[::-1], x) for x in (point, n, overlap, approach)
+    )
     # A second wall may take part where it touches. On a convex stretch the next-nearest point
     # (half a radius or more along the outline) sits at least 0.13 r less deep than the first,
     # so it never does at the engine's penetrations (under 0.3 mm).
@@ -725,22 +726,10 @@ def _finger_group(
         xi, closing, solved, walls = _group_twists(
             one, two, (sliders, c, n, v_p, mu_p, solved), second, approach, matters
         )
-        rows = jnp.einsum("gwi,gwij->gwj", n, jax.vmap(_jacobians)(c))
-        corner = dict(rows=rows, walls=walls)
+        corner = dict(c=c, n=n, walls=walls)
         return body(xi, com, size), overlap, approach, closing, dict(solved, k=k), record, corner
 
-    def close_both(pose, corner, target, closing, tau):
-        # A finger on two walls: one move along the twist cannot close both overlaps, and
-        # closing the deeper lifts the other off (the midpoint stage would then solve on one
-        # wall and turn the slider back in). The least correction that closes both, to first
-        # order, puts it back.
-        both = corner["walls"] & jnp.all(target > 0, 1) & jnp.all(closing > 1e-6, 1)
-        residual = target - closing * tau[:, None]
-        rows = corner["rows"]
-        gram = jnp.einsum("gwj,gvj->gwv", rows, rows) + 1e-12 * jnp.eye(2)
-        lam = jnp.linalg.solve(gram, residual[..., None])[..., 0]
-        delta = jnp.where(both[:, None], jnp.einsum("gw,gwj->gj", lam, rows), 0.0)
-        return move(pose, body(delta, com, size), jnp.ones_like(tau))
+    close_both = functools.partial(_close_both, move, lambda d: body(d, com, size))
 
     track = jax.vmap(functools.partial(_track, th=th))
 
@@ -757,6 +746,34 @@ def _finger_group(
     return jax.vmap(outcome)(pose, st, residual)
 
 
+def _close_both(move, body, pose, corner, target, closing, tau):
+    """The poses (G, 3) after a move along the twist by tau (G,) that left `target` - closing tau
+    of the overlaps (G, 2) open: where a finger pushes on two walls (corner: the stage's contacts,
+    normals and which used both), corrected by the least twist that closes both to first order.
+    One move along the twist cannot close both overlaps, and closing the deeper lifts the other
+    off (the midpoint stage would then solve on one wall and turn the slider back in).
+    body: a scaled CoM-frame twist (G, 3) to the body twist of O."""
+    both = corner["walls"] & jnp.all(target > 0, 1) & jnp.all(closing > 1e-6, 1)
+
+    def correct():
+        rows = jnp.einsum("gwi,gwij->gwj", corner["n"], jax.vmap(_jacobians)(corner["c"]))
+        residual = target - closing * tau[:, None]
+        gram = jnp.einsum("gwj,gvj->gwv", rows, rows)
+        det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2  # 2 x 2 by hand: a batched
+        det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)  # LU costs more than the step's solves
+        lam = jnp.stack(
+            [
+                gram[:, 1, 1] * residual[:, 0] - gram[:, 0, 1] * residual[:, 1],
+                gram[:, 0, 0] * residual[:, 1] - gram[:, 0, 1] * residual[:, 0],
+            ],
+            1,
+        )
+        delta = jnp.where(both[:, None], jnp.einsum("gw,gwj->gj", lam / det[:, None], rows), 0.0)
+        return move(pose, body(delta), jnp.ones_like(tau))
+
+    return jax.lax.cond(jnp.any(both), correct, lambda: pose)
+
+
 def _split_step(substep, k, carry):
     """Step k of a group (carry: poses, warm state, contact history and each trial's turn over
     its last step), in n sub-steps for a trial whose slider turned fast in its last step, so
@@ -764,18 +781,22 @@ def _split_step(substep, k, carry):
     CoM turns several degrees per step, and its outline then sweeps under the finger faster than
     the midpoint rule closes the overlap (penetration over 2 mm: broken)."""
     n = jnp.clip(jnp.ceil(carry[3] / _STEP_TURN), 1, _MAX_SUBSTEPS)
-    return jax.lax.fori_loop(
-        0,
-        jnp.max(n).astype(jnp.int32),
-        lambda j, c: substep(j, n, k, c),
-        (*carry[:3], jnp.zeros_like(n)),
-    )
+    start = (*carry[:3], jnp.zeros_like(n))
+
+    def split():
+        return jax.lax.fori_loop(
+            0, jnp.max(n).astype(jnp.int32), lambda j, c: substep(j, n, k, c), start
+        )
+
+    # Most steps of most groups need no split: one whole step, without the loop and its masks.
+    whole = lambda: substep(0, jnp.ones_like(n), k, start, masked=False)  # noqa: E731
+    return jax.lax.cond(jnp.any(n > 1), split, whole)
 
 
-def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry):
+def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry, masked=True):
     """Sub-step j of step k for the trials that split it into n (G,) > j (path: their finger
     starts, directions and travels); the others keep their state, so that a trial's outcome
-    does not depend on its group."""
+    does not depend on its group (masked=False: every trial takes it)."""
     start, direction, travel = path
     step = steps["length"]
     pose, warm, st, turn = carry
@@ -800,6 +821,8 @@ def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry)
         track(st, first["record"], s, moving, pose, pose_new),
         jnp.maximum(turn, jnp.abs(pose_new[:, 2] - pose[:, 2]) * n),  # per whole step
     )
+    if not masked:
+        return new
     active = j < n
     pick = lambda a, b: jnp.where(active.reshape(-1, *[1] * (a.ndim - 1)), a, b)  # noqa: E731
     return jax.tree_util.tree_map(pick, new, carry)
