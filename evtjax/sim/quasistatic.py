@@ -759,14 +759,11 @@ def _close_both(move, body, pose, corner, target, closing, tau):
         rows = jnp.einsum("gwi,gwij->gwj", corner["n"], jax.vmap(_jacobians)(corner["c"]))
         residual = target - closing * tau[:, None]
         gram = jnp.einsum("gwj,gvj->gwv", rows, rows)
-        det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2  # 2 x 2 by hand: a batched
-        det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)  # LU costs more than the step's solves
+        # Cramer's rule on the symmetric 2 x 2: a batched LU costs more than the step's solves.
+        det = geometry.cross(gram[:, 0], gram[:, 1])
+        det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
         lam = jnp.stack(
-            [
-                gram[:, 1, 1] * residual[:, 0] - gram[:, 0, 1] * residual[:, 1],
-                gram[:, 0, 0] * residual[:, 1] - gram[:, 0, 1] * residual[:, 0],
-            ],
-            1,
+            [geometry.cross(residual, gram[:, 1]), geometry.cross(gram[:, 0], residual)], 1
         )
         delta = jnp.where(both[:, None], jnp.einsum("gw,gwj->gj", lam / det[:, None], rows), 0.0)
         return move(pose, body(delta), jnp.ones_like(tau))
