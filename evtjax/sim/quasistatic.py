@@ -777,23 +777,21 @@ def _split_step(substep, k, carry):
     that no move turns it by much more than _STEP_TURN: a slider pivoting about a pad near its
     CoM turns several degrees per step, and its outline then sweeps under the finger faster than
     the midpoint rule closes the overlap (penetration over 2 mm: broken)."""
+    # One loop, not a cond with a separate whole-step branch: that branch cost 5.5 s more of
+    # compile (26.4 s against 20.9 s for this rollout) for a speed-up the bench could not resolve.
     n = jnp.clip(jnp.ceil(carry[3] / _STEP_TURN), 1, _MAX_SUBSTEPS)
-    start = (*carry[:3], jnp.zeros_like(n))
-
-    def split():
-        return jax.lax.fori_loop(
-            0, jnp.max(n).astype(jnp.int32), lambda j, c: substep(j, n, k, c), start
-        )
-
-    # Most steps of most groups need no split: one whole step, without the loop and its masks.
-    whole = lambda: substep(0, jnp.ones_like(n), k, start, masked=False)  # noqa: E731
-    return jax.lax.cond(jnp.any(n > 1), split, whole)
+    return jax.lax.fori_loop(
+        0,
+        jnp.max(n).astype(jnp.int32),
+        lambda j, c: substep(j, n, k, c),
+        (*carry[:3], jnp.zeros_like(n)),
+    )
 
 
-def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry, masked=True):
+def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry):
     """Sub-step j of step k for the trials that split it into n (G,) > j (path: their finger
     starts, directions and travels); the others keep their state, so that a trial's outcome
-    does not depend on its group (masked=False: every trial takes it)."""
+    does not depend on its group."""
     start, direction, travel = path
     step = steps["length"]
     pose, warm, st, turn = carry
@@ -818,8 +816,6 @@ def _substep(stage, move, close, close_both, track, steps, path, j, n, k, carry,
         track(st, first["record"], s, moving, pose, pose_new),
         jnp.maximum(turn, jnp.abs(pose_new[:, 2] - pose[:, 2]) * n),  # per whole step
     )
-    if not masked:
-        return new
     active = j < n
     pick = lambda a, b: jnp.where(active.reshape(-1, *[1] * (a.ndim - 1)), a, b)  # noqa: E731
     return jax.tree_util.tree_map(pick, new, carry)
