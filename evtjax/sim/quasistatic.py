@@ -759,7 +759,7 @@ def _close_both(move, body, pose, corner, target, closing, tau):
         rows = jnp.einsum("gwi,gwij->gwj", corner["n"], jax.vmap(_jacobians)(corner["c"]))
         residual = target - closing * tau[:, None]
         gram = jnp.einsum("gwj,gvj->gwv", rows, rows)
-        # Cramer's rule on the symmetric 2 x 2: a batched LU costs more than the step's solves.
+        # Cramer's rule on the symmetric 2 x 2 (cheaper than a batched LU).
         det = geometry.cross(gram[:, 0], gram[:, 1])
         det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
         lam = jnp.stack(
