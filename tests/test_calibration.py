@@ -300,11 +300,12 @@ def test_without_calibration_nothing_changes(capsys):
     assert main([*argv, "--exact-normals", "--pushes", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert "predicted_containment" not in out and "calibration" not in out
+    # Four trials on a 64 grid, 64 candidates: the batch of COM_STUDY below (one compile).
     spec = get_object("triangle")
     grid = region.make_grid([spec.hull], n=64)[0]
-    com = np.array([[0.004, -0.002], [-0.01, 0.003]])
-    contacts = jax.tree.map(lambda x: jnp.broadcast_to(x, (2, *x.shape)), outline_contacts(spec))
-    push_fn = mvt_push_fn(spec, com, np.array([0.1, 0.6]))
+    com = np.array([[0.004, -0.002], [-0.01, 0.003], [0.0, 0.01], [0.008, 0.004]])
+    contacts = jax.tree.map(lambda x: jnp.broadcast_to(x, (4, *x.shape)), outline_contacts(spec))
+    push_fn = mvt_push_fn(spec, com, np.array([0.1, 0.6, 0.3, 0.9]))
     base = EstimateConfig(variant="evt1", pushes=3)
     scheduled = dataclasses.replace(base, schedule=(("evt1", 1.0),) * 3)
     a, b = (
@@ -438,13 +439,15 @@ def test_translate_prefers_the_highest_calibrated_success(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # Studies with a calibration (com_estimation, translation): the fields, the columns, the report
 
+# 4 trials, 64 candidates (the default) on a 64 grid: the batch of test_study.py's suite and
+# smoke estimates, so in a run of the whole suite the variants' compiles are shared.
 COM_STUDY = """\
 # held-out check, tiny
 name = "com_cal"
 experiment = "com_estimation"
 objects = ["rectangle"]
-trials = 6
-chunk_size = 6
+trials = 4
+chunk_size = 4
 seed = 3
 [physics]
 engine = "mvt"
@@ -455,7 +458,6 @@ source = "exact"
 [algorithm]
 methods = ["evt"]
 pushes = 2
-candidates = 16
 grid = 64
 """
 
@@ -525,7 +527,7 @@ def test_translation_calibration_field_is_checked(tmp_path):
 
 
 def test_calibrated_com_estimation_columns_and_report(tiny_run, tmp_path):
-    """6 trials on the MVT engine at targets 0.8 (met: 2 pushes bounded at 0.0895 each by the
+    """4 trials on the MVT engine at targets 0.8 (met: 2 pushes bounded at 0.0895 each by the
     tiny run's 32 pushes) and 0.99 (refused); the evt columns are those of the same study
     without a calibration, value for value."""
     from evtjax.study.store import read_results
@@ -556,9 +558,9 @@ def test_calibrated_com_estimation_columns_and_report(tiny_run, tmp_path):
     assert not {k for k in without if "calibrat" in k or "predicted" in k}
     report = (tmp_path / "cal" / "report.md").read_text()
     assert report.count("## Held-out validation") == 2
-    assert "| convex polygonal | 0.8 | 6 | 0 | 0.8" in report
+    assert "| convex polygonal | 0.8 | 4 | 0 | 0.8" in report
     assert (
-        "| convex polygonal | 0.99 | 0 | 6 |" in report and "Refused by the calibration" in report
+        "| convex polygonal | 0.99 | 0 | 4 |" in report and "Refused by the calibration" in report
     )
     assert "Held-out" not in (tmp_path / "plain" / "report.md").read_text()
 

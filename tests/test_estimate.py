@@ -47,15 +47,14 @@ def test_exact_normals_no_execution_error_contain_and_shrink(name, variant):
     assert np.mean(rec.area[:, -1] / rec.initial_area) < 0.5  # at least halved on average
 
 
-def ideal_run(spec, com, mu, variant, seed, n_grid=128, pushes=8):
+def ideal_run(spec, com, mu, variant, key, n_grid=128, pushes=8):
     """Algorithm 1 on the ideal engine (the MVT decides), exact normals, execution errors drawn
-    within d_e 2 mm and theta_e 3 deg: (B,) contained after every push, inconsistent."""
+    from `key` within d_e 2 mm and theta_e 3 deg: (B,) contained after every push,
+    inconsistent."""
     grid = region.make_grid([spec.hull], n=n_grid)[0]
     config = EstimateConfig(variant=variant, pushes=pushes)
     contacts = batch_contacts(outline_contacts(spec, 64, d_e=config.d_e), len(com))
-    rec = run_algorithm1(
-        spec, grid, contacts, com, mvt_push_fn(spec, com, mu), jax.random.key(seed), config
-    )
+    rec = run_algorithm1(spec, grid, contacts, com, mvt_push_fn(spec, com, mu), key, config)
     return rec.contained.all(axis=1), rec.inconsistent, rec
 
 
@@ -74,7 +73,7 @@ def test_ideal_engine_never_loses_the_com_on_any_object(variant):
         blocks = np.stack([spec.mass_properties(names[i % len(names)]).com_xy for i in range(24)])
         com = np.concatenate([hull, blocks])
         mu = np.asarray(jax.random.uniform(key_mu, (48,), minval=0.12, maxval=0.85))
-        contained, inconsistent, rec = ideal_run(spec, com, mu, variant, seed=k)
+        contained, inconsistent, rec = ideal_run(spec, com, mu, variant, jax.random.key(k))
         assert contained.all(), (name, np.flatnonzero(~contained))
         assert not inconsistent.any(), name
         assert (rec.finger_contacts[rec.pushed] == 1).all()
@@ -96,7 +95,9 @@ def hull_grid(spec, step: float) -> np.ndarray:
 # The full check of issue 10 (5 mm grid, seeds 0-4) takes about ten minutes on the 2-core
 # machine; the suite runs a 10 mm grid with seed 0. EVTJAX_FULL_GRID=1 runs the full one.
 FULL_GRID = os.environ.get("EVTJAX_FULL_GRID") == "1"
-GRID_BATCH = 112  # the 10 mm grids hold 81-108 CoMs (a multiple of SCORE_GROUP, 8)
+# The 10 mm grids hold 81-108 CoMs: they run in batches of N_IDEAL (a multiple of SCORE_GROUP,
+# 8), so every test of Algorithm 1 on the ideal engine here shares one compile per variant.
+GRID_BATCH = N_IDEAL
 
 
 @pytest.mark.parametrize("name", ["l-shape", "t-shape", "u-shape", "crescent", "c-ring"])
@@ -109,16 +110,21 @@ def test_ideal_engine_keeps_every_com_on_a_grid_over_concave_objects(name, capsy
     step, seeds = (5e-3, range(5)) if FULL_GRID else (10e-3, range(1))
     com = hull_grid(spec, step)
     # Padded (the last CoM repeated) to a multiple of GRID_BATCH, so the five objects share
-    # one compile per variant; the padding is dropped from the counts.
+    # one compile per variant; the padding is dropped from the counts. Each batch draws its
+    # execution errors from its own key.
     padded = np.concatenate([com, np.repeat(com[-1:], -len(com) % GRID_BATCH, axis=0)])
     lost = inconsistent = 0
     for seed in seeds:
         for mu_p in (0.12, 0.85):
             for variant in ("band", "evt1"):
-                mu = np.full(len(padded), mu_p)
-                contained, bad, _ = ideal_run(spec, padded, mu, variant, seed)
-                lost += int(np.sum(~contained[: len(com)]))
-                inconsistent += int(np.sum(bad[: len(com)]))
+                for start in range(0, len(padded), GRID_BATCH):
+                    batch = padded[start : start + GRID_BATCH]
+                    mu = np.full(len(batch), mu_p)
+                    key = jax.random.fold_in(jax.random.key(seed), start)
+                    contained, bad, _ = ideal_run(spec, batch, mu, variant, key)
+                    real = len(com) - start  # the batch's CoMs before the padding
+                    lost += int(np.sum(~contained[:real]))
+                    inconsistent += int(np.sum(bad[:real]))
     with capsys.disabled():
         print(
             f"\n{name}: {len(com)} CoMs on a {step * 1e3:g} mm grid x {len(seeds)} seeds x 2 "
@@ -128,17 +134,19 @@ def test_ideal_engine_keeps_every_com_on_a_grid_over_concave_objects(name, capsy
 
 
 def test_no_recompile_across_rounds():
+    # The grid, batch and candidate count of the tests above (N_IDEAL CoMs, 64 candidates, a
+    # 128 grid): in a run of the file the one compile is theirs, and no round adds another.
     spec = get_object("hexagon")
-    grid = region.make_grid([spec.hull], n=64)[0]
-    com = np.asarray(spec.sample_com_in_hull(jax.random.key(3), 8))
-    contacts = batch_contacts(outline_contacts(spec, 32, delta=math.radians(1.0)), 8)
+    grid = region.make_grid([spec.hull], n=128)[0]
+    com = np.asarray(spec.sample_com_in_hull(jax.random.key(3), N_IDEAL))
+    contacts = batch_contacts(outline_contacts(spec, 64, delta=math.radians(1.0)), N_IDEAL)
     before = choose_pushes._cache_size()
     run_algorithm1(
         spec,
         grid,
         contacts,
         com,
-        mvt_push_fn(spec, com, np.full(8, 0.5)),
+        mvt_push_fn(spec, com, np.full(N_IDEAL, 0.5)),
         jax.random.key(4),
         EstimateConfig(pushes=5),
     )

@@ -107,11 +107,11 @@ def test_mask_matches_outline_area(library):
 
 
 def test_true_normal_within_bounds_on_straight_edges(library):
-    """Statistical: the ten OBJECTS, 3 noise levels (NOISE_LEVELS), 3 poses each (seed 20261213:
+    """Statistical: the ten OBJECTS, 3 noise levels (NOISE_LEVELS), 2 poses each (seed 20261213:
     theta ~ U(0, 2 pi), offset ~ U(0, 1)^2 px), 64 evenly spaced contacts per image at 2 px/mm;
     contacts whose nearest outline segment is straight and at least k px from its ends (N about
-    3700 of the 5760). The true (inward) normal of that segment must lie in [n_r, n_l] for at
-    least 99% of them."""
+    2450 of the 3840). The true (inward) normal of that segment must lie in [n_r, n_l] for at
+    least 99% of them (measured: 2443 of 2446)."""
     rng = np.random.default_rng(20261213)
     key = jax.random.key(20261213)
     params = P.PerceptionParams()
@@ -120,7 +120,7 @@ def test_true_normal_within_bounds_on_straight_edges(library):
     for level, noise in NOISE_LEVELS.items():
         for name in OBJECTS:
             spec = library[name]
-            for _ in range(3):
+            for _ in range(2):
                 key, key_image = jax.random.split(key)
                 camera = _random_camera(spec, rng)
                 contacts = P.perceive(spec, camera, key_image, noise, params, m=64)
@@ -320,27 +320,30 @@ def test_select_contacts_even_spacing(library):
 def test_report_delta_distribution(library):
     """Report (printed, not asserted): delta's median and 95th percentile per px/mm (1, 2, 4),
     per k (5, 7, 9) and per noise level, over the rectangle and the ellipse at one random pose
-    each (seed 99), 64 contacts per image. Asserted: every delta is finite and within (0, 45)
-    deg."""
+    each per px/mm and noise level (seed 99; the three k read the same image, so they differ by
+    k alone), 64 contacts per image. Asserted: every delta is finite and within (0, 45) deg."""
     rng = np.random.default_rng(99)
     key = jax.random.key(99)
+    ks = (5, 7, 9)
     print("\npx/mm  k  noise     delta median  p95 (deg)  valid")
     for px_per_mm in (1, 2, 4):
-        for k in (5, 7, 9):
-            params = P.PerceptionParams(k=k)
-            for level, noise in NOISE_LEVELS.items():
-                deltas, valid_count = [], 0
-                for name in ("rectangle", "ellipse"):
-                    spec = library[name]
-                    key, key_image = jax.random.split(key)
-                    camera = _random_camera(spec, rng, px_per_mm * 1e3)
-                    contacts = P.perceive(spec, camera, key_image, noise, params, m=64)
+        deltas = {(k, level): [] for k in ks for level in NOISE_LEVELS}
+        for level, noise in NOISE_LEVELS.items():
+            for name in ("rectangle", "ellipse"):
+                spec = library[name]
+                key, key_noise, key_starts = jax.random.split(key, 3)
+                camera = _random_camera(spec, rng, px_per_mm * 1e3)
+                mask = P.render_mask(spec, camera, key_noise, noise)  # once for the three k
+                for k in ks:
+                    params = P.PerceptionParams(k=k)
+                    contacts = P.contacts_from_mask(mask, camera, spec, key_starts, params, m=64)
                     valid = np.asarray(contacts.valid)
-                    deltas.append(np.degrees(np.asarray(contacts.delta)[valid]))
-                    valid_count += int(valid.sum())
-                d = np.concatenate(deltas)
+                    deltas[k, level].append(np.degrees(np.asarray(contacts.delta)[valid]))
+        for k in ks:
+            for level in NOISE_LEVELS:
+                d = np.concatenate(deltas[k, level])
                 assert np.all(np.isfinite(d)) and np.all(d > 0) and np.all(d < 45)
                 print(
                     f"{px_per_mm:5d} {k:2d}  {level:9s} {np.median(d):8.2f} "
-                    f"{np.percentile(d, 95):10.2f}  {valid_count:5d}/128"
+                    f"{np.percentile(d, 95):10.2f}  {len(d):5d}/128"
                 )

@@ -5,8 +5,6 @@ sizes. Fixed seeds; no simulation (the check set is stored with the checkpoint).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,8 +91,11 @@ def test_checkpoint_round_trips(tmp_path):
 
 
 def test_a_checkpoint_of_another_shape_is_refused(tmp_path):
+    # SMALL's parameters under the default config (the shipped one): loading builds that
+    # config's shapes, as loading the shipped checkpoint below does (one compile for both).
     params = pushnet.init_params(jax.random.key(8), SMALL)
-    pushnet.save_checkpoint(tmp_path, params, dataclasses.replace(SMALL, hidden=8), {})
+    assert pushnet.PushNetConfig() != SMALL
+    pushnet.save_checkpoint(tmp_path, params, pushnet.PushNetConfig(), {})
     with pytest.raises(EvtjaxError, match="parameters"):
         pushnet.load_checkpoint(tmp_path)
 

@@ -265,29 +265,38 @@ SMOKE = {
     "single_push": '[physics]\nengine = "mujoco"\n',
     "com_estimation": '[physics]\nengine = "mujoco"\n[algorithm]\npushes = 2\ngrid = 64\n[normals]\nsource = "exact"\n',
     "translation": "[planner]\nmax_stroke_mm = 200.0\n[target]\ndirection_deg = 90.0\ndistance_mm = 60.0\n",
-    "friction_condition": "[planner]\nmax_stroke_mm = 200.0\n[physics]\ndistance_mm = 40.0\n",
+    # 45 mm: the rollout length of issue 15's first push (test_translate_defaults.py), so the
+    # outcome reduction compiles once.
+    "friction_condition": "[planner]\nmax_stroke_mm = 200.0\n[physics]\ndistance_mm = 45.0\n",
 }
+
+
+# com_estimation: 4 trials, the batch of the suite's estimates above (MuJoCo pads 2 and 4
+# trials alike), so both variants' scoring compiles are shared.
+SMOKE_TRIALS = {"com_estimation": 4}
 
 
 @pytest.mark.parametrize("experiment", sorted(SMOKE))
 def test_every_experiment_runs_with_physics_and_reports(experiment, tmp_path):
-    """Smoke test: every experiment, two trials of the rectangle with the simulator, a report
-    (the rectangle: most other study tests push it, so its scenes and rollouts compile once)."""
+    """Smoke test: every experiment, two trials of the rectangle (SMOKE_TRIALS where more) with
+    the simulator, a report (the rectangle: most other study tests push it, so its scenes and
+    rollouts compile once)."""
     from evtjax.experiments.registry import EXPERIMENTS
 
     assert set(SMOKE) == set(EXPERIMENTS)
+    n = SMOKE_TRIALS.get(experiment, 2)
     path = tmp_path / "smoke.toml"
     path.write_text(
         f'# smoke\nname = "smoke"\nexperiment = "{experiment}"\nobjects = ["rectangle"]\n'
-        f"trials = 2\nchunk_size = 2\nseed = 0\n" + SMOKE[experiment]
+        f"trials = {n}\nchunk_size = {n}\nseed = 0\n" + SMOKE[experiment]
     )
     out = tmp_path / "run"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
     results = read_results(out)
-    assert len(results["trial"]) == 2 and results["broken"].dtype == bool
+    assert len(results["trial"]) == n and results["broken"].dtype == bool
     broken = int(results["broken"].sum())
     assert (
-        f"Broken rollouts** (NaN/inf or penetration over 2 mm; counted, excluded from the rates below): {broken}/2"
+        f"Broken rollouts** (NaN/inf or penetration over 2 mm; counted, excluded from the rates below): {broken}/{n}"
         in (out / "report.md").read_text()
     )
 

@@ -396,7 +396,9 @@ def test_cli_translate_json(setup, tmp_path, capsys):
         "--region-from",
         str(region_file),
     ]
-    base += ["--exact-normals", "--assumed-mu-p", "0.8", "--speed-mm-s", "150"]
+    # 30 mm/s: the pushes' rollout length is that of test_study.py's translation smoke test, so
+    # their outcome reduction compiles once.
+    base += ["--exact-normals", "--assumed-mu-p", "0.8", "--speed-mm-s", "30"]
     assert main([*base, "--target-mm", "40,0", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in (

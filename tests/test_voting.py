@@ -322,7 +322,8 @@ def test_raster_rules_keep_every_kept_point_and_little_more(variant):
 
 
 def test_a_mirrored_rule_is_caught():
-    s = sample_pushes(jax.random.key(5), 20_000, math.radians(3), (0.0, math.radians(40)))
+    # 4000 pushes, the batch of the paper's-shift test below: the eager ops compile once.
+    s = sample_pushes(jax.random.key(5), 4000, math.radians(3), (0.0, math.radians(40)))
     b = bands_for("band", s)
     vote = jax.vmap(voting.mvt_vote)(s["alpha"], s["normal"], s["contact"], s["push"], s["com"])
     kept_mirrored = jax.vmap(voting.keeps_point)(b, -vote, s["com"])
