@@ -69,10 +69,49 @@ def build_parser() -> argparse.ArgumentParser:
         prog="evtjax",
         description="How often do the Extended Voting Theorems and the modified ZMTEP hold?",
     )
+    parser.add_argument("--version", action="version", version=f"evtjax {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"evtjax.commands.{name}").add(sub)
+    _add_cache_flags(parser)
     return parser
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("evtjax")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _add_cache_flags(parser: argparse.ArgumentParser) -> None:
+    """--no-cache and --cache-stats on every command that does work (the leaves of the tree)."""
+    actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not actions:
+        parser.add_argument(
+            "--no-cache",
+            action="store_true",
+            help="compile from scratch, without the persistent compilation cache "
+            "(also EVTJAX_CACHE_DIR=off; see evtjax cache info)",
+        )
+        parser.add_argument(
+            "--cache-stats",
+            action="store_true",
+            help="at the end, print the compilation cache's hits and misses on stderr",
+        )
+    for action in actions:
+        for child in dict.fromkeys(action.choices.values()):
+            _add_cache_flags(child)
+
+
+def _compile_notice(cached: bool):
+    def notice(what: str) -> None:
+        tail = "once; later runs reuse it" if cached else "again: the compilation cache is off"
+        print(f"evtjax: compiling {what}, {tail}", file=sys.stderr, flush=True)
+
+    return notice
 
 
 def _os_error_line(err: OSError) -> str:
@@ -90,6 +129,13 @@ def main(argv: list[str] | None = None) -> int:
     except CommandLineError as err:
         print(err, file=sys.stderr)
         return 2
+    from evtjax import compile_cache
+
+    chosen = compile_cache.settings(args.no_cache)
+    if args.command != "cache":  # which only reads and removes folders
+        chosen = compile_cache.enable(chosen)
+    compile_cache.notice_fn = _compile_notice(chosen.directory is not None)
+    counts = compile_cache.count_hits() if args.cache_stats else None
     try:
         args.run(args)
     except EvtjaxError as err:
@@ -101,6 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"evtjax {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if counts is not None:
+            where = chosen.directory or "off"
+            print(
+                f"evtjax: compilation cache {where}: {counts.hits} hits, {counts.misses} misses",
+                file=sys.stderr,
+            )
     return 0
 
 

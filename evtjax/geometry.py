@@ -13,10 +13,9 @@ end; "inward" is the left of the direction of travel.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from functools import cached_property
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import shapely
 
@@ -30,7 +29,12 @@ CONTACT_SAMPLE_SPACING = 0.5e-3
 
 
 def _xp(*arrays):
-    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
+    # No jax.Array exists before JAX is imported, so numpy-only callers (the command line's
+    # validation, the object library) never pay for importing it.
+    jax = sys.modules.get("jax")
+    if jax is not None and any(isinstance(a, jax.Array) for a in arrays):
+        return jax.numpy
+    return np
 
 
 def rotate(v, angle):

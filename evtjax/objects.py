@@ -16,15 +16,17 @@ from collections.abc import Mapping
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
 from evtjax import geometry
 from evtjax.errors import EvtjaxError, input_error
+
+if TYPE_CHECKING:  # JAX is imported where a draw needs it, not by the library's loader
+    import jax
 
 CATEGORIES = ("convex_polygonal", "convex_curved", "concave_polygonal", "concave_curved")
 # The ten test objects of the paper's four categories (the library also holds the MIT objects).
@@ -224,6 +226,8 @@ class ObjectSpec:
 
     def sample_com_in_hull(self, key: jax.Array, n: int) -> jax.Array:
         """(n, 2) m, CoM positions drawn uniformly inside the convex hull."""
+        import jax.numpy as jnp
+
         return sample_in_convex_polygon(key, jnp.asarray(self.hull), n)
 
 
@@ -290,6 +294,9 @@ def sample_in_convex_polygon(key: jax.Array, vertices: jax.Array, n: int) -> jax
 
     vertices: (H, 2), counter-clockwise.
     """
+    import jax
+    import jax.numpy as jnp
+
     a = vertices[0]
     b, c = vertices[1:-1], vertices[2:]
     areas = 0.5 * jnp.abs(jnp.cross(b - a, c - a))

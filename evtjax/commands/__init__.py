@@ -14,5 +14,6 @@ COMMANDS = (
     "calibrate",
     "bench",
     "train",
+    "cache",
 )
 # (commands.flags and commands.trial are shared helpers, not subcommands.)

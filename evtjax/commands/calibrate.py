@@ -21,10 +21,14 @@ def add(sub) -> None:
 
 
 def run(args) -> None:
-    from evtjax.calibration import calibrate, write_calibration
-    from evtjax.study.store import check_writable
+    from evtjax.commands.flags import existing_dirs
 
-    check_writable(args.out.parent if str(args.out.parent) else Path("."))
+    existing_dirs(args.run_dirs)
+
+    from evtjax.calibration import calibrate, write_calibration
+    from evtjax.commands.flags import output_file
+
+    output_file(args.out, "--out")
     calib = calibrate(args.run_dirs)
     write_calibration(args.out, calib)
     for rule, bins in calib["rules"].items():

@@ -10,8 +10,14 @@ import math
 from pathlib import Path
 
 from evtjax.errors import EvtjaxError, input_error
-from evtjax.sim.config import LIMIT_SURFACES, MU_G, MU_P, PushConfig, QuasistaticConfig
-from evtjax.sim.scene import PRESSURE_MODELS
+from evtjax.sim.config import (
+    LIMIT_SURFACES,
+    MU_G,
+    MU_P,
+    PRESSURE_MODELS,
+    PushConfig,
+    QuasistaticConfig,
+)
 
 # Ranges of the command line's numbers (README, "Commands"); the studies' fields use the same.
 FRICTION_RANGE = (0.0, 5.0)  # (lo, hi]: a friction coefficient
@@ -152,19 +158,27 @@ px_per_mm = number("a camera scale", 0.25, 20.0, unit="px/mm")
 
 
 def readable_file(path: Path, what: str = "file") -> Path:
-    """An existing, readable regular file; EvtjaxError naming it otherwise."""
+    """An existing, readable regular file; EvtjaxError naming it otherwise. The kind is checked
+    before the file is opened: opening a FIFO blocks until someone writes to it."""
+    from evtjax.user_files import regular_file
+
+    regular_file(path, what)
     try:
         with open(path, "rb") as f:
             f.read(1)
-    except FileNotFoundError:
-        raise EvtjaxError(f"{path}: no such {what}") from None
-    except IsADirectoryError:
-        raise EvtjaxError(f"{path}: is a directory, expected a {what}") from None
     except OSError as err:
         raise EvtjaxError(f"{path}: cannot read the {what} ({err.strerror or err})") from None
-    if not path.is_file():
-        raise EvtjaxError(f"{path}: not a regular file, expected a {what}")
     return path
+
+
+def existing_dirs(paths, what: str = "study directory") -> None:
+    """Each path an existing directory (the store's own first check, made here before the store
+    imports JAX, so a mistyped directory is one quick line)."""
+    for path in paths:
+        if not path.exists():
+            raise EvtjaxError(f"{path}: not a {what} (no such directory)")
+        if not path.is_dir():
+            raise EvtjaxError(f"{path}: not a {what} (it is a file)")
 
 
 def png_path(path: Path, flag: str) -> Path:
@@ -172,6 +186,8 @@ def png_path(path: Path, flag: str) -> Path:
     created and must be writable. The caller prints the returned path, the one written."""
     from evtjax.study.store import check_writable, ensure_dir
 
+    if path.name in ("", ".", ".."):  # "", "/", "dir/..": no file name to write
+        raise EvtjaxError(f"{flag}: expected a .png file name, got {str(path)!r}")
     if path.suffix == "":
         path = path.with_name(path.name + ".png")
     elif path.suffix.lower() != ".png":
@@ -180,6 +196,16 @@ def png_path(path: Path, flag: str) -> Path:
         raise EvtjaxError(f"{path}: is a directory, expected a PNG file name ({flag})")
     folder = ensure_dir(path.parent if str(path.parent) else Path("."), "directory")
     check_writable(folder)
+    return path
+
+
+def output_file(path: Path, flag: str) -> Path:
+    """A file a command will write: a name (not "", "/" or a directory) in a writable folder."""
+    from evtjax.study.store import check_writable
+
+    if path.name in ("", ".", "..") or path.is_dir():
+        raise EvtjaxError(f"{flag}: expected a file name to write, got {str(path)!r}")
+    check_writable(path.parent if str(path.parent) else Path("."))
     return path
 
 

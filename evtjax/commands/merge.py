@@ -14,6 +14,10 @@ def add(sub) -> None:
 
 
 def run(args) -> None:
+    from evtjax.commands.flags import existing_dirs
+
+    existing_dirs(args.dirs)
+
     from evtjax.study.store import merge_runs
 
     out = args.out or args.dirs[0]

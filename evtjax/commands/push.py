@@ -17,8 +17,7 @@ from evtjax.commands.flags import (
     true_com,
 )
 from evtjax.errors import input_error
-from evtjax.sim.config import MU_G, MU_P
-from evtjax.sim.scene import PRESSURE_MODELS
+from evtjax.sim.config import MU_G, MU_P, PRESSURE_MODELS
 
 
 def add(sub) -> None:
@@ -79,18 +78,22 @@ def add(sub) -> None:
 
 def run(args) -> None:
     from evtjax.objects import get_object
-    from evtjax.sim.engines import default_engine
 
     spec = get_object(args.object)
     true_com(spec, None, args.config, flag="--config")  # refuses a configuration it lacks
     # The CoM is --com-mm or the origin; --config gives the mass and inertia only.
     com, _ = true_com(spec, args.com_mm, None, default=None)
+    if args.jaw_contact_mm is None and args.asynchrony_mm:
+        raise input_error("command line", "--asynchrony-mm", "--jaw-contact-mm beside it")
+    if args.jaw_contact_mm is not None and args.direction_deg is None:
+        raise input_error("command line", "--direction-deg", "a direction with --jaw-contact-mm")
+
+    from evtjax.sim.engines import default_engine  # JAX and MuJoCo: only once the input is good
+
     engine = args.engine or default_engine()
     if args.jaw_contact_mm is not None:
         _print(args, _jaw_row(args, spec, com, engine))
         return
-    if args.asynchrony_mm:
-        raise input_error("command line", "--asynchrony-mm", "--jaw-contact-mm beside it")
     _print(args, _finger_row(args, spec, com, engine))
 
 
@@ -162,8 +165,6 @@ def _jaw_row(args, spec, com, engine: str) -> dict:
     from evtjax.types import JawPush
     from evtjax.zmtep.planner import TranslateConfig
 
-    if args.direction_deg is None:
-        raise input_error("command line", "--direction-deg", "a direction with --jaw-contact-mm")
     a = math.radians(args.direction_deg)
     # The widest opening the flags allow: the scene's stroke only bounds the opening.
     scene = build_scene(spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=0.5))

@@ -73,12 +73,12 @@ def add(sub) -> None:
 
 
 def run(args) -> None:
+    for path in args.paths:
+        readable_file(path, "replay file")
 
     from evtjax.replay.dataset import unique_paths
     from evtjax.replay.report import format_report, replay_report
 
-    for path in args.paths:
-        readable_file(path, "replay file")
     # replay_report leaves repeats out too, and lists them in its JSON.
     _, duplicates = unique_paths(args.paths)
     if duplicates:

@@ -15,6 +15,10 @@ def add(sub) -> None:
 
 
 def run(args) -> None:
+    from evtjax.commands.flags import existing_dirs
+
+    existing_dirs([args.dir])
+
     from evtjax.report import write_report
 
     print(f"wrote {write_report(args.dir)}", file=sys.stderr)

@@ -41,6 +41,10 @@ def add(sub) -> None:
 
 
 def run(args) -> None:
+    from evtjax.commands.flags import readable_file
+
+    readable_file(args.study, "study file")  # before the study loader imports JAX
+
     from evtjax.report import write_report
     from evtjax.study.loading import load_studies
     from evtjax.study.runner import parse_chunks

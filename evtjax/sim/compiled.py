@@ -11,10 +11,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evtjax.compile_cache import slow_compile
+
 # How many times each jitted sim function was traced (tests guard against recompiles), and
 # the seconds spent compiling each (the bench reports them apart from run time).
 TRACE_COUNTS: collections.Counter = collections.Counter()
 COMPILE_SECONDS: collections.Counter = collections.Counter()
+# What a long compile of each program is, for its one-line notice (compile_cache.slow_compile).
+_WHAT = {
+    "quasistatic": "the quasi-static engine",
+    "mjx": "the MJX rollout",
+    "reduce": "the push outcome reduction",
+}
+
+
+def _what(name: str) -> str:
+    kind = next((what for prefix, what in _WHAT.items() if name.startswith(prefix)), name)
+    return f"{kind} for this object"
 
 
 def compiled_call(cache: dict, name: str, fn, static: dict, args: tuple):
@@ -28,7 +41,8 @@ def compiled_call(cache: dict, name: str, fn, static: dict, args: tuple):
     executable = cache.get(key)
     if executable is None:
         t0 = time.perf_counter()
-        executable = jax.jit(functools.partial(fn, **static)).lower(*args).compile()
+        with slow_compile(_what(name)):
+            executable = jax.jit(functools.partial(fn, **static)).lower(*args).compile()
         COMPILE_SECONDS[name] += time.perf_counter() - t0
         cache[key] = executable
     return executable(*args)

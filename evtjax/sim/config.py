@@ -48,6 +48,11 @@ class OutcomeThresholds:
 
 
 LIMIT_SURFACES = ("exact", "ellipsoid")
+# Ground pressure models of a scene (sim.scene.support_pads). "uniform" (a dense support grid) is
+# the quasi-static engine's; MuJoCo scenes for it stand on the prisms, and the MuJoCo engines
+# refuse it. Declared here, not in sim.scene, so the command line knows the choices without
+# importing MuJoCo.
+PRESSURE_MODELS = ("pads", "corners", "uniform")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,11 +31,9 @@ from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
 from evtjax.errors import EvtjaxError
+from evtjax.sim.config import PRESSURE_MODELS
 from evtjax.objects import ObjectSpec
 
-# "uniform" (a dense support grid) is the quasi-static engine's; MuJoCo scenes for it stand on the
-# prisms, and the MuJoCo engines refuse it.
-PRESSURE_MODELS = ("pads", "corners", "uniform")
 # Rim pads (see support_pads): the hull is simplified to this tolerance, and at most this many.
 RIM_TOLERANCE = 0.5e-3
 RIM_PADS = 32
