@@ -77,6 +77,14 @@ def add(sub) -> None:
         "tan(2 delta) for the largest perceived delta, Eq. 5)",
     )
     p.add_argument(
+        "--max-detour",
+        type=number("a detour limit (times the target distance)", 1.0, 100.0),
+        default=3.0,
+        help="two pushes should travel at most this many times the target distance; when no "
+        "pair of stable directions does, the pair with the least detour is planned and the "
+        "plan says so, [1, 100] (default 3)",
+    )
+    p.add_argument(
         "--pairs",
         type=count("contact pairs", 1, 1 << 16),
         default=4096,
@@ -116,10 +124,13 @@ def _add_region_flags(p) -> None:
 def run(args) -> None:
     from evtjax.objects import get_object
 
-    get_object(args.object)
+    spec = get_object(args.object)
     calibration_flags(args, need_target=False)
     if args.region_from is not None:
         readable_file(args.region_from, "region file (--region-from)")
+        from evtjax.zmtep.planner import region_from_json
+
+        region_from_json(args.region_from, spec)  # refused before perception and planning
     elif args.method in REGIONLESS_METHODS:
         raise EvtjaxError(
             f"--method: {args.method} keeps no CoM region to plan from; expected evt, evt1 or "
@@ -130,6 +141,8 @@ def run(args) -> None:
     from evtjax.report import plot_translation
 
     summary, spec, stable, plan = trial.run_translate(args)
+    if plan.note is not None:
+        print(f"evtjax translate: {plan.note}", file=sys.stderr)
     if plot is not None:
         plot_translation(spec, stable, plan, plot)
         print(f"wrote {plot}", file=sys.stderr)

@@ -347,6 +347,7 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         cosine_threshold=args.cosine_threshold,
         max_stroke=args.max_stroke_mm * 1e-3,
         assumed_mu_p=args.assumed_mu_p,
+        max_detour=args.max_detour,
     )
     region, source, contacts, estimates = _planning_region(args, spec, key_perception, config)
     # The plan sees the assumed friction only; --mu-p is the simulated truth.
@@ -385,6 +386,8 @@ def run_translate(args) -> tuple[dict, ObjectSpec, StableSet, Plan]:
         "true_mu_p": args.mu_p,
         "plan": [_plan_push_json(p) for p in plan.pushes],
         "n_pushes": len(plan.pushes),
+        "detour": round(plan.detour, 4),
+        "plan_note": plan.note,
         "friction_condition_ok": all(p.friction_ok for p in plan.pushes),
         "engine": engine,
         "speed_mm_s": args.speed_mm_s,

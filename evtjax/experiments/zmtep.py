@@ -88,6 +88,14 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
             lo=-1.0,
             hi=1.0,
         ),
+        "planner.max_detour": Field(
+            "number",
+            3.0,
+            "two pushes should travel at most this many times the target distance; beyond "
+            "it for every pair, the pair with the least detour is planned",
+            lo=1.0,
+            hi=100.0,
+        ),
         "planner.asynchrony_mm": Field(
             "dist", 0.0, "finger 1 touches this much later than finger 0", lo=-20.0, hi=20.0
         ),
@@ -131,6 +139,7 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
         if v["planner.cosine_threshold"] >= 0
         else None,
         assumed_mu_p=v["planner.assumed_mu_p"] or None,
+        max_detour=v["planner.max_detour"],
     )
     octagon = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], 1)
     stable = {}

@@ -22,7 +22,6 @@ within δ of ñ and every α >= α_a, so what it plans holds for every true fric
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -71,8 +70,10 @@ class TranslateConfig:
         only where Eq. 5 holds for α_a, which `StableSet.friction_ok` records).
     min_press: both fingers must move into their edges, n_d · ñ at least this (a finger that
         moves within 10 deg of its edge's tangent slides along it more than it pushes).
-    max_detour: a two-push plan may travel at most this many times the target distance (two
-        nearly opposite directions span a target only with absurd distances).
+    max_detour: a two-push plan should travel at most this many times the target distance (two
+        nearly opposite directions span a target only with long pushes). The plan is the best
+        pair within it; when no pair is, the pair with the least detour, and the plan says so
+        (`Plan.note`): every target the stable directions positively span is planned.
     """
 
     n_pairs: int = 4096
@@ -104,6 +105,8 @@ class TranslateConfig:
             raise input_error("translate", "max_stroke", "> 0 m", self.max_stroke)
         if self.limits not in LIMITS:
             raise input_error("translate", "limits", f"one of {LIMITS}", self.limits)
+        if not (math.isfinite(self.max_detour) and self.max_detour >= 1):
+            raise input_error("translate", "max_detour", "a finite number >= 1", self.max_detour)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -142,22 +145,40 @@ def region_area_mm2(region: PlanningRegion) -> float:
     return float(Polygon(region.vertices).area) * 1e6
 
 
-def region_from_json(path: Path, spec: ObjectSpec) -> PlanningRegion:
-    """The `region_mm` outline of a JSON file (e.g. `evtjax estimate --json`), checked to lie
-    inside the object's convex hull (1 mm tolerance)."""
-    try:
-        payload = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise input_error(path, "file", "an existing JSON file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise input_error(path, "file", f"JSON ({err})") from None
+MAX_REGION_VERTICES = 100_000  # an estimate's outline has a few hundred
+
+
+def region_outline(payload, path: Path) -> np.ndarray:
+    """(K, 2) m, the `region_mm` of a parsed region file, checked field by field: a list of
+    3 to MAX_REGION_VERTICES [x, y] pairs of finite numbers in mm (not strings, not booleans),
+    each within 1 m of the origin of O. EvtjaxError naming the file and the field otherwise."""
     if not isinstance(payload, dict) or "region_mm" not in payload:
         raise input_error(path, "region_mm", "a list of [x, y] points in mm (field missing)")
-    try:
-        vertices = np.asarray(payload["region_mm"], dtype=float) * 1e-3
-    except (TypeError, ValueError):
-        raise input_error(path, "region_mm", "a list of [x, y] points in mm") from None
-    region = PlanningRegion.from_outline(vertices, str(path))
+    points = payload["region_mm"]
+    if not (isinstance(points, list) and 3 <= len(points) <= MAX_REGION_VERTICES):
+        got = f"{len(points)} points" if isinstance(points, list) else type(points).__name__
+        raise input_error(
+            path, "region_mm", f"a list of 3 to {MAX_REGION_VERTICES:,} [x, y] points in mm", got
+        )
+    for i, point in enumerate(points):
+        ok = isinstance(point, list) and len(point) == 2
+        ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in point)
+        if ok:
+            ok = all(abs(v) <= 1000 for v in point)  # also refuses NaN, inf and huge ints
+        if not ok:
+            raise input_error(
+                path, f"region_mm[{i}]", "[x, y], two finite numbers in mm within 1000", point
+            )
+    return np.asarray(points, dtype=float) * 1e-3
+
+
+def region_from_json(path: Path, spec: ObjectSpec) -> PlanningRegion:
+    """The `region_mm` outline of a JSON file (e.g. `evtjax estimate --json`), checked field by
+    field (`region_outline`) and to lie inside the object's convex hull (1 mm tolerance)."""
+    from evtjax.user_files import load_json
+
+    payload = load_json(path, "region file (--region-from)")
+    region = PlanningRegion.from_outline(region_outline(payload, Path(path)), str(path))
     hull = spec.polygon.convex_hull.buffer(1e-3)
     if not hull.contains(Polygon(region.vertices)):
         raise input_error(path, "region_mm", f"a region inside the convex hull of {spec.name}")
@@ -517,10 +538,18 @@ class PlannedPush:
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-    """A translation plan: target (2,) m in O (from the canonical pose), one or two pushes."""
+    """A translation plan: target (2,) m in O (from the canonical pose), one or two pushes.
+    note: what the plan had to give up, e.g. a two-push plan beyond `max_detour` (None: none).
+    """
 
     target: np.ndarray
     pushes: tuple[PlannedPush, ...]
+    note: str | None = None
+
+    @property
+    def detour(self) -> float:
+        """The pushes' total distance over the target's (1 for a straight single push)."""
+        return sum(p.distance for p in self.pushes) / float(np.linalg.norm(self.target))
 
 
 def configuration_push(stable: StableSet, k: int, distance: float) -> PlannedPush:
@@ -552,11 +581,14 @@ def plan_translation(
     """One push when a stable direction's error cannot take the object more than
     config.tolerance off the target at its distance (the widest such configuration, preferring
     those that meet Eq. 5), else the two stable directions that positively span it with the
-    least total distance (Eq. 6). With a calibrated stable set (`success`), the configurations
-    most likely to translate come first in both cases.
+    least total distance (Eq. 6) within config.max_detour times the target distance, or, when
+    no pair is within it, the pair with the least detour (the plan's `note` says so). With a
+    calibrated stable set (`success`), the configurations most likely to translate come first
+    in both cases (within the detour limit).
 
     target: (2,) m. The single push travels the target's projection on its direction (the
-    closest it can get). Raises EvtjaxError for a zero target or one no pair can reach.
+    closest it can get). Raises EvtjaxError for a zero target or one outside the positive span
+    of the stable directions (no pair spans it).
     """
     target = np.asarray(target, dtype=float)
     d_target = float(np.linalg.norm(target))
@@ -580,20 +612,30 @@ def plan_translation(
     safe = np.where(ok, det, 1.0)
     di = d_target * cross(n_target, d[b]) / safe
     dj = d_target * cross(d[a], n_target) / safe
-    feasible = ok & (di >= 0) & (dj >= 0) & (di + dj <= config.max_detour * d_target)
-    if not feasible.any():
-        deg = math.degrees(math.atan2(n_target[1], n_target[0]))
+    spans = ok & (di >= 0) & (dj >= 0)
+    deg = math.degrees(math.atan2(n_target[1], n_target[0]))
+    if not spans.any():
         raise EvtjaxError(
             f"translate: target: the direction {deg:.1f} deg is not reachable: no stable "
             f"direction reaches it within the tolerance of {config.tolerance * 1e3:g} mm and no "
-            f"two of the {len(best)} stable directions positively span it within "
-            f"{config.max_detour:g} times its distance"
+            f"two of the {len(best)} stable directions positively span it (the largest gap "
+            f"between them is {math.degrees(largest_gap(stable.angles)):.1f} deg)"
         )
-    total = np.where(feasible, di + dj, np.inf)
-    if stable.success is not None:  # calibrated: the pair least likely to fail, then the shortest
-        failure = 2.0 - stable.success[a] - stable.success[b]
-        total = np.where(feasible, failure * 1e6 + di + dj, np.inf)
+    feasible = spans & (di + dj <= config.max_detour * d_target)
+    note = None
+    if feasible.any():
+        total = np.where(feasible, di + dj, np.inf)
+        if stable.success is not None:  # calibrated: the least likely to fail, then the shortest
+            failure = 2.0 - stable.success[a] - stable.success[b]
+            total = np.where(feasible, failure * 1e6 + di + dj, np.inf)
+    else:
+        total = np.where(spans, di + dj, np.inf)
+        least = float(total.min()) / d_target
+        note = (
+            f"no two of the {len(best)} stable directions span the target direction {deg:.1f} "
+            f"deg within {config.max_detour:g} times its distance; planned the pair with the "
+            f"least detour, {least:.2f} times"
+        )
     w = int(np.argmin(total))
-    return Plan(
-        target, (configuration_push(stable, a[w], di[w]), configuration_push(stable, b[w], dj[w]))
-    )
+    pushes = (configuration_push(stable, a[w], di[w]), configuration_push(stable, b[w], dj[w]))
+    return Plan(target, pushes, note)
