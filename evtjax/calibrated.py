@@ -10,13 +10,13 @@ A rule's bins are keyed by what the algorithm knows when it decides (RULES); eac
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from evtjax.errors import EvtjaxError, input_error
+from evtjax.user_files import load_json
 from evtjax.zmtep.planner import separation_over_region_width
 
 FORMAT = "evtjax-calibration"
@@ -97,17 +97,12 @@ def separation_bin(ratio) -> np.ndarray:
 
 
 def load_calibration(path: Path) -> dict:
-    """A calibration file, checked: its format, format version and bin edges must be this
-    module's (a file of another version is refused, naming the field)."""
+    """A calibration file, checked field by field before any work: its format, format version
+    and bin edges must be this module's (a file of another version is refused, naming the
+    field), and every bin of every rule must hold the keys, counts and bounds `evtjax
+    calibrate` writes (a hand-edited bound that is negative, NaN or a string is refused)."""
     path = Path(path)
-    try:
-        calib = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise EvtjaxError(f"{path}: no such calibration file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise EvtjaxError(f"{path}: cannot read the calibration file ({err})") from None
-    except json.JSONDecodeError as err:
-        raise EvtjaxError(f"{path}: not valid JSON: {err}") from None
+    calib = load_json(path, "calibration file")
     if not isinstance(calib, dict) or calib.get("format") != FORMAT:
         got = calib.get("format") if isinstance(calib, dict) else type(calib).__name__
         raise input_error(path, "format", f'"{FORMAT}" (from `evtjax calibrate`)', got)
@@ -117,10 +112,75 @@ def load_calibration(path: Path) -> dict:
     for name, values in bin_edges().items():
         if not isinstance(edges, dict) or edges.get(name) != values:
             raise input_error(path, f"bin_edges.{name}", f"{values}", None)
-    if not isinstance(calib.get("rules"), dict):
-        raise input_error(path, "rules", "an object of rule bins", calib.get("rules"))
+    rules = calib.get("rules")
+    if not isinstance(rules, dict):
+        raise input_error(path, "rules", "an object of rule bins", rules)
+    for rule, bins in rules.items():
+        _check_bins(path, rule, bins)
     calib["_path"] = str(path)
     return calib
+
+
+MAX_BINS = 100_000  # per rule; a calibration of every object and band has a few thousand
+
+
+def _check_bins(path: Path, rule: str, bins) -> None:
+    """One rule's bins as `bin_rule` writes them; EvtjaxError naming the file and the field."""
+    where = f"rules.{rule}"
+    if rule not in RULES:
+        raise input_error(path, where, f"a rule of {', '.join(RULES)}")
+    if not (isinstance(bins, list) and len(bins) <= MAX_BINS):
+        got = f"{len(bins)} bins" if isinstance(bins, list) else type(bins).__name__
+        raise input_error(path, where, f"a list of at most {MAX_BINS:,} bins", got)
+    keys, quantity, edges, _ = RULES[rule]
+    last_bin = 0 if quantity is None else len(edges)
+    seen = set()
+    for i, b in enumerate(bins):
+        at = f"{where}[{i}]"
+        if not isinstance(b, dict):
+            raise input_error(path, at, "an object (one bin)", type(b).__name__)
+        for name in keys:
+            value = b.get(name)
+            if name in ("category", "edge"):
+                ok = isinstance(value, str)
+                want = "a string"
+            elif name in ("separation_bin", "n_pushes"):
+                ok = _is_count(value)
+                want = "a whole number >= 0"
+            else:
+                ok = _is_finite(value)
+                want = "a finite number"
+            if not ok:
+                raise input_error(path, f"{at}.{name}", f"{want} (a key of every bin)", value)
+        if not (_is_count(b.get("bin")) and b["bin"] <= last_bin):
+            raise input_error(path, f"{at}.bin", f"a bin index in 0..{last_bin}", b.get("bin"))
+        n = b.get("n")
+        if not _is_count(n):
+            raise input_error(path, f"{at}.n", "a whole number >= 0 (trials in the bin)", n)
+        failures = b.get("failures")
+        if not (_is_count(failures) and failures <= n):
+            raise input_error(path, f"{at}.failures", f"a whole number in 0..{n}", failures)
+        for name in ("upper", "upper_monotone"):
+            value = b.get(name)
+            if not (_is_finite(value) and 0.0 <= value <= 1.0):
+                raise input_error(path, f"{at}.{name}", "a probability in [0, 1]", value)
+        for name in ("lo", "hi"):
+            if b.get(name) is not None and not _is_finite(b[name]):
+                raise input_error(path, f"{at}.{name}", "a finite number or null", b[name])
+        identity = (*(key_value(b[name]) for name in keys), b["bin"])
+        if identity in seen:
+            raise input_error(path, at, "each key and bin once", dict(zip(keys, identity, strict=False)))
+        seen.add(identity)
+
+
+def _is_count(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _is_finite(v) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    return abs(v) <= 1e300 if isinstance(v, int) else math.isfinite(v)  # JSON ints are unbounded
 
 
 def rule_bound(calib: dict, rule: str, key: dict, value: float | None = None) -> float:

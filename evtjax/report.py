@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from evtjax import region as region_ops  # noqa: E402
 from evtjax.calibrated import PLAN_MAX_ROTATION_DEG  # noqa: E402
+from evtjax.errors import EvtjaxError  # noqa: E402
 from evtjax.experiments.com_estimation import CALIBRATED, LOSS_CAUSES  # noqa: E402
 from evtjax.experiments.single_push import (  # noqa: E402
     FAILURE_CAUSES,
@@ -41,6 +42,15 @@ from evtjax.study.store import (  # noqa: E402
 from evtjax.zmtep.planner import TranslateConfig  # noqa: E402
 
 CONFIG_COLOURS = {"A": "tab:green", "B": "tab:orange", "C": "tab:purple"}
+
+
+def _savefig(fig, path: Path, dpi: int) -> None:
+    """fig written to path; a full disk or an unwritable folder is refused naming the file."""
+    try:
+        fig.savefig(path, dpi=dpi)
+    except OSError as err:
+        plt.close(fig)
+        raise EvtjaxError(f"{path}: cannot write the figure ({err.strerror or err})") from None
 
 
 def draw_outline(ax, spec: ObjectSpec, edge_ids: bool = False) -> None:
@@ -105,7 +115,7 @@ def plot_object(spec: ObjectSpec, path: Path) -> None:
     ax.set_title(f"{spec.name} ({spec.category.replace('_', ' ')}), edge ids; curved in blue")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -145,7 +155,7 @@ def _write_study_report(out_dir: Path) -> Path:
     n = len(results["trial"])
     recorded = sum(manifest["chunks"][str(c)]["rows"] for c in manifest["chunks_done"])
     if n != recorded:  # verify_store makes this impossible; a wrong count must never be printed
-        raise AssertionError(f"{out_dir}: results.parquet has {n} rows, the manifest {recorded}")
+        raise EvtjaxError(f"{out_dir / 'results.parquet'}: has {n} rows, {MANIFEST} {recorded}")
     done, total = len(manifest["chunks_done"]), manifest["n_chunks"]
     lines = [
         f"# Study `{manifest['study_name']}`: {manifest['experiment']}",
@@ -470,7 +480,7 @@ def _failure_against_delta_minus_alpha(
     ax.set_ylabel("CoM cut away (% of pushes, 95% CI)")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "failure_vs_delta_minus_alpha.png", dpi=110)
+    _savefig(fig, out_dir / "failure_vs_delta_minus_alpha.png", dpi=110)
     plt.close(fig)
     return lines + ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
 
@@ -739,7 +749,7 @@ def _error_against_pushes(r: dict, methods: list[str], out_dir: Path) -> list[st
     ax.set_ylabel("CoM error (mm), mean ± std over trials")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "error_vs_pushes.png", dpi=110)
+    _savefig(fig, out_dir / "error_vs_pushes.png", dpi=110)
     plt.close(fig)
     return [
         "## Error against the number of pushes (Fig. 12)",
@@ -776,7 +786,7 @@ def _final_regions(r: dict, methods: list[str], out_dir: Path) -> list[str]:
     for ax in axes.flat[len(objects) :]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(out_dir / "regions.png", dpi=100)
+    _savefig(fig, out_dir / "regions.png", dpi=100)
     plt.close(fig)
     return [
         f"## Final CoM regions ({method}, first three trials per object; dots: true CoM; Fig. 14)",
@@ -837,7 +847,7 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
     ax.set_ylabel("rotation error (deg)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out_dir / "translation_joint.png", dpi=110)
+    _savefig(fig, out_dir / "translation_joint.png", dpi=110)
     plt.close(fig)
     lines += ["![translation and rotation errors](translation_joint.png)", ""]
     every = {k: np.asarray(v) for k, v in results.items()}
@@ -953,7 +963,7 @@ def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) 
         ax.set_ylabel("pure translation (% of pushes, 95% CI)")
         ax.legend()
         fig.tight_layout()
-        fig.savefig(out_dir / "translation_vs_alpha_over_delta.png", dpi=110)
+        _savefig(fig, out_dir / "translation_vs_alpha_over_delta.png", dpi=110)
         plt.close(fig)
         lines += ["![success vs alpha/delta](translation_vs_alpha_over_delta.png)", ""]
     return lines + zmtep_why_lines(
@@ -973,7 +983,8 @@ REPORT_SECTIONS = {
 
 def plot_estimate(result, path: Path) -> None:
     """Like the paper's Fig. 9: the object, the CoM region after each push (darker = later), the
-    pushes (commanded, arrows) and the true and estimated CoM."""
+    pushes (commanded, arrows) and the true and estimated CoM. A method that keeps no region
+    (qp-uniform, pushnet: result.record is None) is drawn with its pushes and points only."""
     spec, grid, record = result.spec, result.grid, result.record
     fig, ax = plt.subplots(figsize=(6, 5.5))
     draw_outline(ax, spec)
@@ -984,7 +995,12 @@ def plot_estimate(result, path: Path) -> None:
             if not piece.is_empty:
                 xy = np.asarray(piece.exterior.coords) * 1e3
                 ax.fill(xy[:, 0], xy[:, 1], color=shade, alpha=0.45, lw=0)
-    for t in np.flatnonzero(record.pushed[0]):
+    if record is None:  # the QP's or the network's pushes, every one of them made
+        record = result.qp
+        pushes = np.arange(record.contact.shape[1])
+    else:
+        pushes = np.flatnonzero(record.pushed[0])
+    for t in pushes:
         p = record.contact[0, t] * 1e3
         d = record.direction[0, t] * 12
         ax.annotate(
@@ -1004,7 +1020,7 @@ def plot_estimate(result, path: Path) -> None:
     ax.set_title(f"{spec.name}: {result.method}, {summary['n_pushes']} pushes")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -1044,7 +1060,7 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
     )
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -1060,5 +1076,5 @@ def plot_training_curve(curve: dict, path: Path) -> None:
     twin.set_ylabel("held-out error after the last push (mm)", color="C1")
     fig.legend(loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _savefig(fig, path, dpi=120)
     plt.close(fig)

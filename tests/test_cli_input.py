@@ -11,11 +11,13 @@ the wrong kind, unreadable or read-only, manifests of the wrong content).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from evtjax import cli
@@ -689,6 +691,141 @@ CASES = [
         "--distance-mm",
     ),
 ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 35: the cases an independent tester found (tracebacks, hangs, nonsense accepted)
+
+
+def _fifo(c, name: str) -> str:
+    """A FIFO: opening it for reading blocks until a writer comes, so it must be refused unread."""
+    path = c.tmp / name
+    os.mkfifo(path)
+    return str(path)
+
+
+def _calibration() -> dict:
+    from evtjax import calibrated, calibration
+
+    n = 8
+    rows = {
+        "category": np.array(["convex_polygonal"] * n),
+        "edge": np.array(["straight"] * n),
+        "d_e_mm": np.full(n, 2.0),
+        "theta_e_deg": np.full(n, 3.0),
+        "applied_scale": np.ones(n),
+        "normal_error_scale": np.ones(n),
+        "delta_minus_alpha_deg": np.zeros(n),
+        "failed": np.zeros(n, bool),
+    }
+    return {
+        "format": calibrated.FORMAT,
+        "format_version": calibrated.FORMAT_VERSION,
+        "bin_edges": calibrated.bin_edges(),
+        "rules": {"band": calibration.bin_rule("band", rows)},
+    }
+
+
+def _calib_case(case: str, edit, names: str):
+    def build(c):
+        calib = _calibration()
+        edit(calib["rules"]["band"])
+        path = c.file("calib.json", json.dumps(calib).encode())
+        return [*EST, "--com-mm", "10,5", "--calibration", path, "--target-containment", "0.5"]
+
+    return (case, build, names)
+
+
+def _set_all(key, value):
+    return lambda bins: [b.__setitem__(key, value) for b in bins]
+
+
+def _region_case(case: str, payload: bytes, names: str):
+    return (case, lambda c: [*TRA, "--target-mm", "40,0", "--region-from", c.file("r.json", payload)], names)
+
+
+ENDPOINTS = "real_push_endpoints_plywood_rect1_v20.json"
+
+
+def _replay_case(case: str, payload: bytes, names: str):
+    return (case, lambda c: ["replay", c.file(ENDPOINTS, payload), "--sim-sample", "0"], names)
+
+
+def _endpoints(speed: str) -> bytes:
+    record = '{"init_object_pose": [0, 0, 0], "final_object_pose": [0.01, 0, 0], '
+    record += '"init_tip_xy": [-0.06, 0], "final_tip_xy": [-0.05, 0]}'
+    return f'{{"shape": "rect1", "push_speed_mm_per_s": {speed}, "records": [{record}]}}'.encode()
+
+
+def _nested(depth: int):
+    value: object = 1
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+SQUARE = b'{"region_mm": [[-5, -5], [5, -5], [5, 5], [-5, 5]]}'
+DEEP = b"[" * 5000 + b"]" * 5000
+
+CASES += [
+    # Hangs: a FIFO given as the study, region, calibration or replay file.
+    ("run-study-fifo", lambda c: ["run", _fifo(c, "s.toml"), "--out", c.path("o")], "a FIFO"),
+    (
+        "translate-region-fifo",
+        lambda c: [*TRA, "--target-mm", "40,0", "--region-from", _fifo(c, "r.json")],
+        "a FIFO",
+    ),
+    (
+        "estimate-calibration-fifo",
+        lambda c: [*EST, "--calibration", _fifo(c, "c.json"), "--target-containment", "0.5"],
+        "a FIFO",
+    ),
+    ("replay-fifo", lambda c: ["replay", _fifo(c, ENDPOINTS)], "a FIFO"),
+    # Study files: a top-level key given as an inline table, draws no object allows.
+    ("run-study-inline-name", lambda c: ["run", c.study('name = {x = 1}\n' + TINY.split("\n", 2)[2]), "--out", c.path("o")], "name: expected a string"),
+    ("run-study-inline-objects", lambda c: ["run", c.study(TINY.replace('objects = ["rectangle"]', "objects = {a = 1}")), "--out", c.path("o")], "objects"),
+    ("run-study-com-margin", lambda c: ["run", c.study(TINY + "[true]\ncom_margin_mm = 50.0\n"), "--out", c.path("o")], "true.com_margin_mm"),
+    ("run-study-corner-margin", lambda c: ["run", c.study(TINY + "[contacts]\ncorner_margin_mm = 100.0\n"), "--out", c.path("o")], "contacts.corner_margin_mm"),
+    ("run-study-deep", lambda c: ["run", c.study(TINY + "[true]\nmu_p = " + "[" * 3000 + "]" * 3000 + "\n"), "--out", c.path("o")], "nested deeper"),
+    ("run-study-huge-int", lambda c: ["run", c.study(TINY + "[true]\nmu_p = " + "9" * 400 + "\n"), "--out", c.path("o")], "true.mu_p"),
+    ("run-study-too-large", lambda c: ["run", c.study(TINY + "#" * (2 << 20) + "\n"), "--out", c.path("o")], "larger than"),
+    # Calibration files edited by hand.
+    _calib_case("calibration-bin-string", lambda b: b.__setitem__(0, "x"), "rules.band[0]"),
+    _calib_case("calibration-bin-no-edge", lambda b: b[0].pop("edge"), "rules.band[0].edge"),
+    _calib_case("calibration-upper-string", _set_all("upper", "0.1"), "rules.band[0].upper"),
+    _calib_case("calibration-upper-null", _set_all("upper", None), "rules.band[0].upper"),
+    _calib_case("calibration-monotone-nan", _set_all("upper_monotone", math.nan), "upper_monotone"),
+    _calib_case("calibration-monotone-negative", _set_all("upper_monotone", -1.0), "upper_monotone"),
+    _calib_case("calibration-failures-over-n", _set_all("failures", 99), "failures"),
+    _calib_case("calibration-bin-out-of-range", _set_all("bin", 999), "bin"),
+    _calib_case("calibration-deep", lambda b: b[0].__setitem__("hi", _nested(40)), "nested deeper"),
+    ("estimate-calibration-deep", lambda c: [*EST, "--calibration", c.file("c.json", DEEP), "--target-containment", "0.5"], "nested deeper"),
+    # --region-from files.
+    _region_case("region-strings", b'{"region_mm": [["-5", "-5"], ["5", "-5"], ["5", "5"], ["-5", "5"]]}', "region_mm[0]"),
+    _region_case("region-nan", SQUARE.replace(b"[5, 5]", b"[NaN, 5]"), "region_mm[2]"),
+    _region_case("region-bool", SQUARE.replace(b"[5, 5]", b"[true, 5]"), "region_mm[2]"),
+    _region_case("region-huge", SQUARE.replace(b"[5, 5]", b"[1e999, 5]"), "region_mm[2]"),
+    _region_case("region-two-points", b'{"region_mm": [[0, 0], [1, 1]]}', "region_mm"),
+    _region_case("region-not-list", b'{"region_mm": {"a": 1}}', "region_mm"),
+    _region_case("region-deep", DEEP, "nested deeper"),
+    _region_case("region-outside-hull", SQUARE.replace(b"5", b"500"), "convex hull"),
+    # Replay files.
+    _replay_case("replay-speed-nan", _endpoints("NaN"), "push_speed_mm_per_s"),
+    _replay_case("replay-speed-inf", _endpoints("1e999"), "push_speed_mm_per_s"),
+    _replay_case("replay-speed-huge", _endpoints("5000"), "push_speed_mm_per_s"),
+    _replay_case("replay-pose-strings", _endpoints("20").replace(b"[0, 0, 0]", b'["0", "0", "0"]'), "init_object_pose"),
+    _replay_case("replay-deep", DEEP, "nested deeper"),
+    # Empty or folder-only output names.
+    ("estimate-plot-empty", lambda c: [*EST, "--plot", ""], "--plot"),
+    ("estimate-plot-root", lambda c: [*EST, "--plot", "/"], "--plot"),
+    ("estimate-plot-dotdot", lambda c: [*EST, "--plot", c.path("x/..")], "--plot"),
+    ("translate-plot-empty", lambda c: [*TRA, "--target-mm", "40,0", "--plot", ""], "--plot"),
+    ("calibrate-out-empty", lambda c: ["calibrate", c.run_dir(), "--out", ""], "--out"),
+    ("calibrate-out-dir", lambda c: ["calibrate", c.run_dir(), "--out", c.directory()], "--out"),
+    # The planner's new flag.
+    _translate_flag("translate-max-detour-below-1", "--max-detour", "0.5"),
+    _translate_flag("translate-max-detour-nan", "--max-detour", "nan"),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize(("argv", "names"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])

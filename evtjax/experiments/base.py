@@ -46,6 +46,38 @@ def validate_block_objects(study: Study, library) -> None:
                 )
 
 
+def _validate_draws(study: Study, library) -> None:
+    v = study.values
+    if v.get("true.com") == "hull" and v.get("true.com_margin_mm") is not None:
+        margin = v["true.com_margin_mm"] * 1e-3
+        for i, name in enumerate(study.objects):
+            hull = library[name].polygon.convex_hull
+            if margin > 0 and not hull.buffer(-margin).area > 0:
+                raise input_error(
+                    study.path,
+                    "true.com_margin_mm",
+                    f"a margin that leaves part of the convex hull of {name} (objects[{i}]) to "
+                    f"draw CoMs in; it has none {margin * 1e3:g} mm from its rim",
+                    v["true.com_margin_mm"],
+                )
+    if v.get("contacts.corner_margin_mm") is not None:
+        edges, margin = v["contacts.edges"], v["contacts.corner_margin_mm"] * 1e-3
+        d_e = v["assumed.d_e_mm"] * 1e-3
+        for i, name in enumerate(study.objects):
+            spec = library[name]
+            if edges != "any" and not any(e.straight == (edges == "straight") for e in spec.edges):
+                continue  # no such edges at all: single_push's own check says so
+            if _single_contact_arc(spec, edges, margin, d_e).size == 0:
+                raise input_error(
+                    study.path,
+                    "contacts.corner_margin_mm",
+                    f"a margin that leaves contacts on {name} (objects[{i}]); it has none on "
+                    f"{edges} edges {margin * 1e3:g} mm clear of its corners where a finger "
+                    f"within d_e {d_e * 1e3:g} mm touches one wall only",
+                    v["contacts.corner_margin_mm"],
+                )
+
+
 def check_calibration(study: Study, field: str) -> dict | None:
     """The calibration file a study names in `field` (None when it names none), read and checked
     as the commands' --calibration is; EvtjaxError naming the study file and the field."""

@@ -11,7 +11,6 @@ centroid for the triangles) into O. Host-side numpy.
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -21,9 +20,10 @@ import numpy as np
 import shapely
 
 from evtjax import geometry
-from evtjax.errors import EvtjaxError, input_error
+from evtjax.errors import input_error
 from evtjax.objects import CORNER_TURN_RAD, ObjectSpec, load_library
 from evtjax.types import RealPushes
+from evtjax.user_files import load_json
 
 # The kit's pusher: a round steel tip of radius 4.75 mm (probe_db.py; README "Physical parameters").
 TIP_RADIUS_M = 4.75e-3
@@ -47,6 +47,7 @@ _ENDPOINT_NAME = re.compile(
     r"real_push_endpoints_(?P<surface>[a-z]+)_(?P<shape>[a-z0-9]+)_v(?P<v>[0-9]+)\.json"
 )
 _STREAMS = ("tip_pose", "object_pose", "ft_wrench")
+MAX_SPEED_MM_S = 1000.0  # the MIT pushes run at 10 to 500 mm/s
 _RECORD_FIELDS = {
     "init_object_pose": 3,
     "final_object_pose": 3,
@@ -148,12 +149,8 @@ def read_file(path: str | Path) -> ReplayFile:
 
 
 def _load_json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise EvtjaxError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise EvtjaxError(f"{path}: not valid JSON: {err}") from None
+    # The MIT recordings run to a few MB; a regular file, bounded in size and nesting.
+    data = load_json(path, "replay file", max_bytes=256 << 20)
     if not isinstance(data, dict):
         raise input_error(path, "top level", "a JSON object", type(data).__name__)
     return data
@@ -163,9 +160,12 @@ def _numeric(value, path: Path, field: str, shape: tuple) -> np.ndarray:
     """`value` as a finite float array of `shape` (None in it: any length >= 2)."""
     expected = "an array of shape (" + ", ".join("R" if s is None else str(s) for s in shape) + ")"
     try:
-        array = np.asarray(value, dtype=float)
+        array = np.asarray(value)
     except (TypeError, ValueError):
         raise input_error(path, field, f"{expected} of numbers") from None
+    if array.dtype.kind not in "iuf":  # strings, booleans, null, ragged lists, huge ints
+        raise input_error(path, field, f"{expected} of numbers")
+    array = array.astype(float)
     ok = array.ndim == len(shape) and all(
         (n >= 2 if s is None else n == s) for n, s in zip(array.shape, shape, strict=True)
     )
@@ -251,8 +251,11 @@ def _endpoint_pushes(spec: ObjectSpec, path: Path, data: dict, shape: str) -> Re
     if data.get("shape") != shape:
         raise input_error(path, "shape", f"{shape!r} as in the file name", data.get("shape"))
     speed_mm_s = data.get("push_speed_mm_per_s")
-    if not isinstance(speed_mm_s, int | float) or isinstance(speed_mm_s, bool) or speed_mm_s <= 0:
-        raise input_error(path, "push_speed_mm_per_s", "a positive number", speed_mm_s)
+    number = isinstance(speed_mm_s, int | float) and not isinstance(speed_mm_s, bool)
+    if not (number and 0 < speed_mm_s <= MAX_SPEED_MM_S):  # also NaN, inf and 1e999
+        raise input_error(
+            path, "push_speed_mm_per_s", f"a speed in (0, {MAX_SPEED_MM_S:g}] mm/s", speed_mm_s
+        )
     records = data.get("records")
     if not isinstance(records, list) or not records:
         raise input_error(path, "records", "a non-empty list of push records")

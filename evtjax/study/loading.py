@@ -13,7 +13,10 @@ from evtjax.errors import EvtjaxError, input_error
 from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
 from evtjax.schema import Field, Study
-from evtjax.study.store import PART_NAME, _os_problem
+from evtjax.study.store import PART_NAME
+from evtjax.user_files import MAX_DEPTH, check_depth, read_bytes
+
+MAX_STUDY_BYTES = 1 << 20
 
 TOP_LEVEL = {
     "name": Field("str", None, "study name"),
@@ -35,19 +38,15 @@ def load_studies(path: str | Path) -> list[Study]:
     runs into DIR/<part name>/.
     """
     path = Path(path)
-    try:
-        text = path.read_bytes()
-    except FileNotFoundError:
-        raise EvtjaxError(f"{path}: no such study file") from None
-    except IsADirectoryError:
-        raise EvtjaxError(f"{path}: is a directory, expected a study file (TOML)") from None
-    except OSError as err:
-        raise EvtjaxError(f"{path}: cannot read the study file ({_os_problem(err)})") from None
+    text = read_bytes(path, "study file", MAX_STUDY_BYTES)
     try:
         # utf-8-sig: editors on Windows start files with a byte-order mark, which TOML forbids.
         raw = tomllib.loads(text.decode("utf-8-sig"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise EvtjaxError(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise EvtjaxError(f"{path}: nested deeper than {MAX_DEPTH} levels") from None
+    check_depth(raw, path, "study file")
     text_hash = hashlib.sha256(text).hexdigest()
     if "parts" not in raw:
         return [_parse_study(raw, path, text_hash, "")]
@@ -86,7 +85,7 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
             if field.default is None:
                 raise input_error(path, prefix + key, f"a value ({field.help})")
             top[key] = field.default
-    sections = {k: v for k, v in raw.items() if isinstance(v, dict)}
+    sections = {k: v for k, v in raw.items() if isinstance(v, dict) and k not in TOP_LEVEL}
     for key, value in raw.items():
         if key in sections:
             continue
@@ -165,8 +164,10 @@ def _parse_value(field: Field, value, path: Path, name: str):
         return None
 
     def number(v, where=name):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, int | float):
             raise input_error(path, where, "a number", v)
+        if isinstance(v, int) and abs(v) > 1e300 or isinstance(v, float) and not math.isfinite(v):
+            raise input_error(path, where, "a finite number", v)  # TOML ints are unbounded
         if not field.lo <= v <= field.hi:
             raise input_error(path, where, f"a number in [{field.lo:g}, {field.hi:g}]", v)
         return float(v)
