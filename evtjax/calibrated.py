@@ -169,7 +169,9 @@ def _check_bins(path: Path, rule: str, bins) -> None:
                 raise input_error(path, f"{at}.{name}", "a finite number or null", b[name])
         identity = (*(key_value(b[name]) for name in keys), b["bin"])
         if identity in seen:
-            raise input_error(path, at, "each key and bin once", dict(zip(keys, identity, strict=False)))
+            raise input_error(
+                path, at, "each key and bin once", dict(zip(keys, identity, strict=False))
+            )
         seen.add(identity)
 
 

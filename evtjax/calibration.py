@@ -36,7 +36,13 @@ from evtjax.errors import EvtjaxError
 from evtjax.objects import load_library
 from evtjax.stats import clopper_pearson
 from evtjax.study.loading import load_studies
-from evtjax.study.store import is_complete, read_manifest, read_results, versions
+from evtjax.study.store import (
+    is_complete,
+    read_manifest,
+    read_results,
+    study_file_of,
+    versions,
+)
 
 
 def upper_bound(k: int, n: int, confidence: float = CONFIDENCE) -> float:
@@ -129,7 +135,7 @@ def load_run(run_dir: Path) -> tuple[dict, object, dict]:
             f"{run_dir}: a {manifest['experiment']} run; calibrate reads single_push, "
             "friction_condition and translation runs"
         )
-    studies = load_studies(manifest["study_file"])
+    studies = load_studies(study_file_of(run_dir, manifest))
     study = next((s for s in studies if s.name == manifest["study_name"]), None)
     if study is None or study.text_hash != manifest["study_sha256"]:
         raise EvtjaxError(

@@ -57,6 +57,26 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+# What a killed process leaves: `_tmp_name`s and `check_writable`'s probes, by their pid.
+LEFTOVER = re.compile(r"\..+\.tmp-(\d+)|\.write-test-(\d+)")
+
+
+def _tidy(out_dir: Path) -> None:
+    """Removes the temporary files other processes left in DIR and DIR/chunks (a kill between
+    writing one and renaming it). Called with the lock held: every writer of DIR holds it, so no
+    one else is writing them now. What cannot be removed stays for the next try."""
+    for folder in (out_dir, out_dir / CHUNK_DIR):
+        try:
+            names = [e.name for e in os.scandir(folder) if e.is_file(follow_symlinks=False)]
+        except OSError:
+            continue
+        for name in names:
+            match = LEFTOVER.fullmatch(name)
+            if match and int(match[1] or match[2]) != os.getpid():
+                with contextlib.suppress(OSError):
+                    (folder / name).unlink()
+
+
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp = _tmp_name(path)
     try:
@@ -222,6 +242,7 @@ def locked(out_dir: str | Path, create: bool = True):
         check_writable(out_dir)
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        _tidy(out_dir)
         _HELD[key] = [fd, 1]
         yield out_dir
     finally:
@@ -267,6 +288,8 @@ def validate_manifest(m, path: Path) -> None:
     for key in ("study_file", "study_name", "experiment"):
         if not isinstance(m.get(key), str):
             raise input_error(path, key, "a string", m.get(key))
+    if not isinstance(m.get("study_file_from_dir", ""), str):
+        raise input_error(path, "study_file_from_dir", "a string", m["study_file_from_dir"])
     sha = m.get("study_sha256")
     if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
         raise input_error(path, "study_sha256", "a sha256 in hex", sha)
@@ -346,9 +369,13 @@ def _validate_failed(failed, path: Path) -> None:
         raise input_error(path, "chunks_failed", '{"<chunk>": "<error>", ...}', failed)
 
 
-def _new_manifest(study: Study) -> dict:
+def _new_manifest(study: Study, out_dir: Path) -> dict:
+    study_file = Path(study.path).resolve()
     return {
-        "study_file": str(study.path),
+        # Absolute, and relative to DIR (for a DIR moved with its study, or merged elsewhere),
+        # so that `calibrate` finds it from any directory (study_file_of).
+        "study_file": str(study_file),
+        "study_file_from_dir": os.path.relpath(study_file, Path(out_dir).resolve()),
         "study_sha256": study.text_hash,
         "study_name": study.name,
         "experiment": study.experiment,
@@ -371,8 +398,14 @@ def _open_run(study: Study, out_dir: Path) -> dict:
     ensure_dir(out_dir / CHUNK_DIR, "chunk directory")
     check_writable(out_dir / CHUNK_DIR)
     if not (out_dir / MANIFEST).exists() and not (out_dir / MANIFEST).is_symlink():
-        return _new_manifest(study)
+        return _new_manifest(study, out_dir)
     manifest = read_manifest(out_dir)
+    if (manifest["study_name"], manifest["experiment"]) != (study.name, study.experiment):
+        raise EvtjaxError(
+            f"{out_dir}: holds another study ({manifest['study_name']!r}, a "
+            f"{manifest['experiment']} study from {manifest['study_file']}), not "
+            f"{study.name!r} of {study.path}; run into a new directory"
+        )
     if manifest["study_sha256"] != study.text_hash:
         raise EvtjaxError(
             f"{out_dir}: was started from a different version of {study.path} "
@@ -394,12 +427,24 @@ def _open_run(study: Study, out_dir: Path) -> dict:
     return manifest
 
 
+def study_file_of(out_dir: Path, manifest: dict) -> Path:
+    """The study file a run came from: its absolute path, else where it lies relative to DIR,
+    else (a manifest written before either was recorded) the path as given, relative to the
+    directory the run started in. The first that exists; the recorded path when none does."""
+    recorded = Path(manifest["study_file"])
+    candidates = [recorded] if recorded.is_absolute() else []
+    if manifest.get("study_file_from_dir"):
+        candidates.append(Path(out_dir) / manifest["study_file_from_dir"])
+    if not recorded.is_absolute():
+        candidates.append(recorded)
+    return next((c for c in candidates if c.is_file()), recorded)
+
+
 def write_suite_index(out_dir: Path, studies: list[Study]) -> None:
     """DIR/suite.json: the parts of a suite file in file order (their directories are DIR/<name>)."""
     out_dir = ensure_dir(out_dir)
-    _write_json(
-        out_dir / SUITE, {"study_file": str(studies[0].path), "parts": [s.name for s in studies]}
-    )
+    study_file = str(Path(studies[0].path).resolve())
+    _write_json(out_dir / SUITE, {"study_file": study_file, "parts": [s.name for s in studies]})
 
 
 def read_suite_index(out_dir: Path) -> list[str]:
@@ -425,29 +470,91 @@ def read_suite_index(out_dir: Path) -> list[str]:
 # Checking the files against the manifest
 
 
-def _chunk_problem(
-    path: Path, record: dict | None, study_hash: str, chunk: int
-) -> tuple[str, str] | None:
-    """None when the chunk file is the one the manifest records; else (kind, what is wrong) with
-    kind "damaged" (missing, truncated, altered: ours to recompute) or "foreign" (a readable
-    chunk of another study or of another chunk index: someone else's data)."""
+def _chunk_problem(path: Path, record: dict | None, manifest: dict, chunk: int):
+    """None when the chunk file is the one the manifest records and says so of itself; else
+    (kind, what is wrong) with kind "damaged" (missing, truncated, altered: ours to recompute),
+    "foreign" (a readable chunk of another study, of another chunk index, or with other rows
+    than the manifest lists: someone else's data, or a hand-edited manifest) or "blocked" (a
+    directory or other non-file where the chunk should be)."""
+    study_hash = manifest["study_sha256"]
     if record is None:
         return "damaged", f"no checksum in {MANIFEST} (written by an older evtjax)"
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return "damaged", "missing"
+    if path.is_symlink() and not path.exists():
+        return "damaged", "a dangling symlink"
     if not path.is_file():
-        return "damaged", "not a regular file"
+        return "blocked", "is a directory" if path.is_dir() else "not a regular file"
     try:
-        if _sha256(path) == record["sha256"]:
-            return None
+        same = _sha256(path) == record["sha256"]
     except OSError as err:
         raise EvtjaxError(f"{path}: cannot read ({_os_problem(err)})") from None
     owner = _chunk_owner(path)
+    if not same:
+        if owner is None:
+            return "damaged", f"does not match its sha256 in {MANIFEST} (truncated or altered)"
+        if owner != (study_hash, chunk):
+            return "foreign", _foreign_text(owner, study_hash, chunk)
+        return "damaged", f"does not match its sha256 in {MANIFEST} (altered)"
+    # The checksum is the manifest's: what the file says of itself must agree too, or the
+    # manifest was edited to pass someone else's file.
     if owner is None:
-        return "damaged", f"does not match its sha256 in {MANIFEST} (truncated or altered)"
-    if owner != (study_hash, chunk):
+        return "foreign", "not a Parquet file evtjax can read, though its sha256 is the manifest's"
+    if owner[0] is not None and owner != (study_hash, chunk):
         return "foreign", _foreign_text(owner, study_hash, chunk)
-    return "damaged", f"does not match its sha256 in {MANIFEST} (altered)"
+    wrong = _rows_problem(path, manifest, chunk, record["rows"])
+    return None if wrong is None else ("foreign", wrong)
+
+
+def chunk_rows(manifest: dict, chunk: int) -> tuple[str, np.ndarray]:
+    """The object and trial indices (n,) that chunk `chunk` of the manifest's study holds
+    (schema.Study.chunk_object and chunk_trials, from the manifest's own fields)."""
+    per_object = math.ceil(manifest["trials_per_object"] / manifest["chunk_size"])
+    start = (chunk % per_object) * manifest["chunk_size"]
+    stop = min(start + manifest["chunk_size"], manifest["trials_per_object"])
+    return manifest["objects"][chunk // per_object], np.arange(start, stop)
+
+
+def _rows_problem(path: Path, manifest: dict, chunk: int, recorded_rows: int) -> str | None:
+    """What is wrong with a chunk file's rows, None when they are exactly its chunk's: the row
+    count the manifest records, every row's chunk id, object and trial, each trial once."""
+    try:
+        table = pq.read_table(path, columns=["chunk", "object", "trial"])
+    except (pa.ArrowException, OSError, KeyError):
+        return "has no chunk, object and trial columns (not a chunk of any study)"
+    name, trials = chunk_rows(manifest, chunk)
+    if table.num_rows != recorded_rows:
+        return f"has {table.num_rows} rows, its record in {MANIFEST} {recorded_rows}"
+    ids = table.column("chunk").to_numpy(zero_copy_only=False)
+    if not np.all(ids == chunk):
+        return f"holds rows of chunk(s) {_listed(np.setdiff1d(ids, [chunk]))}"
+    objects = table.column("object").to_numpy(zero_copy_only=False)
+    if not np.all(objects == name):
+        return (
+            f"holds rows of {_listed(np.setdiff1d(objects, [name]))} (chunk {chunk} is of {name})"
+        )
+    got = table.column("trial").to_numpy(zero_copy_only=False)
+    values, counts = np.unique(got, return_counts=True)
+    problems = [
+        f"trials {_listed(found)} {what}"
+        for found, what in (
+            (values[counts > 1], "more than once"),
+            (np.setdiff1d(trials, got), "missing"),
+            (np.setdiff1d(got, trials), "not of this chunk"),
+        )
+        if found.size
+    ]
+    if problems:
+        return (
+            f"has {', '.join(problems)} (chunk {chunk}: trials {trials[0]}..{trials[-1]} of {name})"
+        )
+    return None
+
+
+def _listed(values: np.ndarray, most: int = 6) -> str:
+    values = np.asarray(values).tolist()
+    head = ", ".join(map(str, values[:most]))
+    return head if len(values) <= most else f"{head}, ... ({len(values)} in all)"
 
 
 def _chunk_owner(path: Path) -> tuple[str | None, int | None] | None:
@@ -482,14 +589,19 @@ def _check_chunks(out_dir: Path, manifest: dict, repair: bool, delete: bool = Tr
     records = manifest.get("chunks", {})
     for chunk in list(manifest["chunks_done"]):
         path = chunk_file(out_dir, chunk)
-        problem = _chunk_problem(path, records.get(str(chunk)), manifest["study_sha256"], chunk)
+        problem = _chunk_problem(path, records.get(str(chunk)), manifest, chunk)
         if problem is None:
             continue
         kind, text = problem
         if kind == "foreign":
             raise EvtjaxError(
-                f"{path}: {text}, listed as chunk {chunk} in {out_dir / MANIFEST}; "
-                "move it away (the next run recomputes it) or run into a new directory"
+                f"{path}: {text}, listed as chunk {chunk} in {out_dir / MANIFEST}; move it away "
+                "(the next run recomputes it) or run into a new directory"
+            )
+        if kind == "blocked":
+            raise EvtjaxError(
+                f"{path}: {text}, where chunk {chunk} (listed in {out_dir / MANIFEST}) should be; "
+                "move it away (the next run recomputes the chunk)"
             )
         if not repair:
             raise EvtjaxError(
@@ -542,9 +654,35 @@ def _results_current(out_dir: Path, manifest: dict) -> bool:
     if record is None or record["chunks"] != manifest["chunks_done"] or not path.is_file():
         return False
     try:
-        return _sha256(path) == record["sha256"]
+        if _sha256(path) != record["sha256"]:
+            return False
     except OSError as err:
         raise EvtjaxError(f"{path}: cannot read ({_os_problem(err)})") from None
+    return _results_hold_chunks(path, manifest)
+
+
+def _results_hold_chunks(path: Path, manifest: dict) -> bool:
+    """results.parquet says it is this study's and holds exactly the listed chunks' rows, in
+    chunk order (a checksum edited into the manifest must not pass another study's table)."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+        table = pq.read_table(path, columns=["chunk", "trial"])
+    except (pa.ArrowException, OSError, KeyError):
+        return False
+    if meta.get(META_STUDY, b"").decode(errors="replace") != manifest["study_sha256"]:
+        return False
+    done = manifest["chunks_done"]
+    trials = [chunk_rows(manifest, c)[1] for c in done]
+    rows = sum(manifest["chunks"][str(c)]["rows"] for c in done)
+    if table.num_rows != rows or rows != sum(len(t) for t in trials):
+        return False
+    chunks = np.repeat(done, [len(t) for t in trials])
+    return bool(
+        np.array_equal(table.column("chunk").to_numpy(zero_copy_only=False), chunks)
+        and np.array_equal(
+            table.column("trial").to_numpy(zero_copy_only=False), np.concatenate(trials)
+        )
+    )
 
 
 def _finish_results(out_dir: Path, manifest: dict) -> None:
