@@ -699,9 +699,10 @@ CASES = [
 
 def _fifo(c, name: str) -> str:
     """A FIFO: opening it for reading blocks until a writer comes, so it must be refused unread."""
-    path = c.tmp / name
-    os.mkfifo(path)
-    return str(path)
+    path = c.path(name)
+    if isinstance(c, Ctx):  # not the coverage test's stand-in
+        os.mkfifo(path)
+    return path
 
 
 def _calibration() -> dict:
