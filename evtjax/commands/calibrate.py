@@ -11,12 +11,25 @@ def add(sub) -> None:
         "calibrate",
         help="failure rates of each rule, binned by what the algorithm knows, from finished runs",
         description="Reads finished single_push, friction_condition and translation runs and "
-        "writes the binned failure counts of each rule with one-sided 95%% Clopper-Pearson upper "
+        "writes the binned failure counts of each rule with one-sided 95% Clopper-Pearson upper "
         "bounds (monotone where the theory says the rate only grows), for `evtjax estimate "
         "--calibration` and `evtjax translate --calibration`.",
     )
-    p.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
-    p.add_argument("--out", type=Path, required=True, metavar="CALIB.json")
+    p.add_argument(
+        "run_dirs",
+        type=Path,
+        nargs="+",
+        metavar="RUN_DIR",
+        help="finished `evtjax run` directories of single_push, friction_condition or "
+        "translation studies (for example the parts of studies/calibration.toml)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="CALIB.json",
+        help="the calibration file to write (JSON), for --calibration of estimate and translate",
+    )
     p.set_defaults(run=run)
 
 

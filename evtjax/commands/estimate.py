@@ -3,18 +3,59 @@ pushes, the region and estimate after each push."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
 from evtjax.commands.flags import add_estimate_flags, calibration_flags, png_path, print_json
 
+_TRUE_COM = (
+    "lead-block configuration (true CoM, mass); with neither --com-mm nor --blocks the true CoM "
+    "is that of blocks A (the outline's centroid on an object without blocks)"
+)
+
 
 def add(sub) -> None:
-    p = sub.add_parser("estimate", help="estimate one object's CoM by pushing (Algorithm 1)")
+    p = sub.add_parser(
+        "estimate",
+        help="estimate one object's CoM by pushing (Algorithm 1)",
+        description="Algorithm 1 (or a QP baseline, or the learned estimator) on one simulated "
+        "trial: perception, pushes, and the CoM region and estimate after each push. Points in "
+        "the object frame O (mm), directions in degrees from +x.",
+    )
     add_estimate_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", type=Path, metavar="FILE", help="draw the regions and pushes (PNG)")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        metavar="FILE",
+        help="draw the regions and pushes (.png, .svg or .pdf by the suffix; none: .png)",
+    )
+    show_defaults(p, {"blocks": _TRUE_COM})
     p.set_defaults(run=run)
+
+
+def show_defaults(p: argparse.ArgumentParser, helps: dict[str, str] = ()) -> None:
+    """Every flag's help ends with its default where it has one and does not say it already;
+    `helps` replaces the help of the flags it names (by dest) first."""
+    for action in p._actions:
+        if action.dest in dict(helps):
+            action.help = dict(helps)[action.dest]
+        default = action.default
+        if not action.help or action.help == argparse.SUPPRESS or "default" in action.help:
+            continue
+        if default is None or default is False or default == argparse.SUPPRESS:
+            continue
+        text = f"{default:g}" if isinstance(default, float) else str(default)
+        bare = f" ({text})"  # a help that ends with its bare default, "(0.4)", says so now
+        if action.help.endswith(bare):
+            action.help = action.help[: -len(bare)]
+        action.help += f" (default {text})"
+
+
+def _contained_text(contained: bool | None) -> str:
+    """The contained column: yes / no, and '—' for a method that keeps no region."""
+    return "—" if contained is None else ("yes" if contained else "no")
 
 
 def run(args) -> None:
@@ -50,12 +91,17 @@ def run(args) -> None:
         area = "—" if rec["area_mm2"] is None else f"{rec['area_mm2']:.1f}"
         print(
             f"{i:>4} ({x:7.1f},{y:7.1f}) {rec['direction_deg']:8.1f} {dth:>10} "
-            f"{area:>9} {rec['error_mm']:8.2f} {rec['contained']}"
+            f"{area:>9} {rec['error_mm']:8.2f} {_contained_text(rec['contained'])}"
         )
     ex, ey = summary["estimate_mm"]
+    contained = summary["contained"]
     print(
         f"estimate ({ex:.1f}, {ey:.1f}) mm, error {summary['error_mm']:.2f} mm, "
-        f"contained {summary['contained']}"
+        + (
+            f"true CoM in the region: {_contained_text(contained)}"
+            if contained is not None
+            else f"{args.method} keeps no CoM region (a point estimate only)"
+        )
     )
     if "calibration" in summary:
         c = summary["calibration"]

@@ -181,19 +181,24 @@ def existing_dirs(paths, what: str = "study directory") -> None:
             raise EvtjaxError(f"{path}: not a {what} (it is a file)")
 
 
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
 def png_path(path: Path, flag: str) -> Path:
-    """Where a --plot PNG goes: FILE.png as given, FILE without a suffix gets .png; its folder is
-    created and must be writable. The caller prints the returned path, the one written."""
+    """Where a --plot figure goes: FILE.png, FILE.svg or FILE.pdf as given (the suffix picks the
+    format), FILE without a suffix gets .png; its folder is created and must be writable. The
+    caller prints the returned path, the one written."""
     from evtjax.study.store import check_writable, ensure_dir
 
+    expected = "a .png, .svg or .pdf file name"
     if path.name in ("", ".", ".."):  # "", "/", "dir/..": no file name to write
-        raise EvtjaxError(f"{flag}: expected a .png file name, got {str(path)!r}")
+        raise EvtjaxError(f"{flag}: expected {expected}, got {str(path)!r}")
     if path.suffix == "":
         path = path.with_name(path.name + ".png")
-    elif path.suffix.lower() != ".png":
-        raise EvtjaxError(f"{flag}: expected a .png file name, got {str(path)!r}")
+    elif path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise EvtjaxError(f"{flag}: expected {expected}, got {str(path)!r}")
     if path.is_dir():
-        raise EvtjaxError(f"{path}: is a directory, expected a PNG file name ({flag})")
+        raise EvtjaxError(f"{path}: is a directory, expected a figure file name ({flag})")
     folder = ensure_dir(path.parent if str(path.parent) else Path("."), "directory")
     check_writable(folder)
     return path

@@ -11,8 +11,17 @@ from evtjax.commands.flags import print_json
 def add(sub) -> None:
     p = sub.add_parser("objects", help="list the object library; --plot DIR draws it")
 
-    p.add_argument("--plot", type=Path, metavar="DIR", help="write one PNG per object into DIR")
-    p.add_argument("--json", action="store_true", help="print the list as JSON")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        metavar="DIR",
+        help="write one PNG per object into DIR (outline, hull, edge ids, block cells, configs)",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the list as JSON (size_mm: the largest distance across the outline)",
+    )
     p.set_defaults(run=run)
 
 
@@ -52,7 +61,10 @@ def run(args) -> None:
                 f"{r['name']:<14}{r['category']:<20}{r['size_mm']:>8.1f}"
                 f"{r['mass_g']:>8.1f}{r['edges']:>7}{r['cells']:>7}"
             )
-        print("mass: shell plus the lead blocks of configuration A, where the object has blocks")
+        print(
+            "size: the largest distance across the outline (its diagonal, the hull's diameter); "
+            "mass: shell plus the lead blocks of configuration A, where the object has blocks"
+        )
     if args.plot is not None:
         from evtjax.report import plot_object
 

@@ -18,6 +18,7 @@ from evtjax.commands.flags import (
     readable_file,
     theta_e_deg,
 )
+from evtjax.errors import EvtjaxError
 from evtjax.sim.config import MU_P
 
 # The MIT data's pusher is a steel tip on steel objects: mu_p = 0.25 +- 0.1 (Zhou; README
@@ -97,12 +98,20 @@ def run(args) -> None:
     if args.sim_sample:
         from evtjax.replay.sim_to_real import sim_to_real_report
 
-        report["sim_to_real"] = sim_to_real_report(
-            args.paths,
-            n_per_file=args.sim_sample,
-            engine=args.engine,
-            config=engine_push_config(args),
-        )
+        try:
+            report["sim_to_real"] = sim_to_real_report(
+                args.paths,
+                n_per_file=args.sim_sample,
+                engine=args.engine,
+                config=engine_push_config(args),
+            )
+        except EvtjaxError as err:
+            if "sim_sample" not in str(err):
+                raise
+            raise EvtjaxError(
+                f"{err}; `--sim-sample 0` skips the simulation (a raw recording alone is one "
+                "push at a corner, which the simulation leaves out)"
+            ) from None
     if args.json:
         print_json(report)
     else:

@@ -12,11 +12,15 @@ from evtjax.errors import EvtjaxError
 # The sizes a user may change: flag, converter, help (defaults: TrainConfig's, which the
 # shipped checkpoint was trained with).
 _SIZES = (
-    ("--objects", count("an object count", 1, 10000), "procedural objects (16)"),
-    ("--trials", count("a trial count", 2, 100000), "CoMs and frictions per object (64)"),
-    ("--pushes", count("a push count", 8, 4096), "simulated pushes per trial, at least 8 (32)"),
-    ("--steps", count("a step count", 1, 10**7), "Adam steps (1500)"),
-    ("--batch", count("a batch size", 1, 65536), "trials per Adam step (128)"),
+    ("--objects", count("an object count", 1, 10000), "procedural objects (default 16)"),
+    ("--trials", count("a trial count", 2, 100000), "CoMs and frictions per object (default 64)"),
+    (
+        "--pushes",
+        count("a push count", 8, 4096),
+        "simulated pushes per trial, at least 8 (default 32)",
+    ),
+    ("--steps", count("a step count", 1, 10**7), "Adam steps (default 1500)"),
+    ("--batch", count("a batch size", 1, 65536), "trials per Adam step (default 128)"),
 )
 
 
@@ -25,13 +29,37 @@ _DEFAULTS = " The defaults reproduce the checkpoint that ships in the package (a
 
 def add(sub) -> None:
     text = "train a learned estimator (pushnet) on evtjax's own simulated pushes"
-    p = sub.add_parser("train", help=text, description=__doc__ + _DEFAULTS)
-    p.add_argument("model", choices=("pushnet",))
-    p.add_argument("--out", type=Path, required=True, metavar="DIR")
-    p.add_argument("--seed", type=count("a seed", *SEED_RANGE), default=0)
+    p = sub.add_parser(
+        "train",
+        help=text,
+        description="Train a learned CoM estimator on evtjax's own simulated pushes. One model "
+        "so far: `evtjax train pushnet --out DIR` (see `evtjax train pushnet --help` for its "
+        "flags).",
+    )
+    models = p.add_subparsers(dest="model", required=True)
+    net = models.add_parser(
+        "pushnet",
+        help="the PushNet-style estimator (a GRU over pushes beside a mask encoder)",
+        description="Train the PushNet-style CoM estimator on procedural objects and the "
+        "quasi-static engine; write its checkpoint (npz + JSON), held-out check set and "
+        "training curve into DIR." + _DEFAULTS,
+    )
+    net.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="folder for pushnet.npz, its JSON record, pushnet_check.npz and the training curve",
+    )
+    net.add_argument(
+        "--seed",
+        type=count("a seed", *SEED_RANGE),
+        default=0,
+        help="PRNG seed of the objects, the data and the fit, 0 to 2^32-1 (default 0)",
+    )
     for flag, convert, text in _SIZES:
-        p.add_argument(flag, type=convert, default=None, help=text)
-    p.set_defaults(run=run)
+        net.add_argument(flag, type=convert, default=None, help=text)
+    net.set_defaults(run=run)
 
 
 class _Bar:

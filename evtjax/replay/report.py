@@ -206,10 +206,11 @@ def format_report(report: dict) -> str:
         f"disagreements ({len(report['disagreements'])}): file index, push angle, dtheta, "
         "predicted/observed, moment arm"
     )
+    width = max((len(Path(d["file"]).name) for d in report["disagreements"]), default=0)
     for d in report["disagreements"]:
         cone = "in " if d["inside_cone"] else "out"
         out.append(
-            f"  {Path(d['file']).name[:40]:<40} {d['index']:>4} {cone} t {d['push_angle_deg']:>7.2f} deg"
+            f"  {Path(d['file']).name:<{width}} {d['index']:>4} {cone} t {d['push_angle_deg']:>7.2f} deg"
             f"  dtheta {d['dtheta_deg']:>7.2f} deg  {d['predicted']:+d}/{d['observed']:+d}"
             f"  arm {d['moment_arm_mm']:>7.2f} mm  {d['cause']}"
         )
