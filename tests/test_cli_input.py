@@ -963,3 +963,17 @@ def _stop():
     from evtjax.errors import EvtjaxError
 
     raise EvtjaxError("stopped after reading")
+
+
+@pytest.mark.parametrize(
+    "extra",
+    ["[true]\ncom_margin_mm = 50.0\n", "[contacts]\ncorner_margin_mm = 100.0\n"],
+    ids=["com-margin", "corner-margin"],
+)
+def test_study_draws_refused_before_dir_is_written(tmp_path, capsys, extra):
+    """Issue 35: these failed in the first chunk, after DIR and manifest.json were written."""
+    study = tmp_path / "s.toml"
+    study.write_text(TINY + extra)
+    assert main(["run", str(study), "--out", str(tmp_path / "out")]) == 2
+    assert str(study) in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
