@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import platform
 import re
+from datetime import datetime
 from pathlib import Path
 
 import matplotlib
@@ -44,8 +47,30 @@ from evtjax.zmtep.planner import TranslateConfig  # noqa: E402
 CONFIG_COLOURS = {"A": "tab:green", "B": "tab:orange", "C": "tab:purple"}
 
 
-def _savefig(fig, path: Path, dpi: int) -> None:
-    """fig written to path; a full disk or an unwritable folder is refused naming the file."""
+# How the paper names the methods (figure legends, the headline); the code's names in brackets
+# in the tables.
+METHOD_NAMES = {
+    "evt": "EVT-CoM +C_n",
+    "evt1": "EVT-CoM C_p",
+    "qp_uniform": "QP-uniform",
+    "qp-uniform": "QP-uniform",
+    "qp_evt": "QP-EVT",
+    "qp-evt": "QP-EVT",
+    "pushnet": "PushNet (trained here)",
+    CALIBRATED: "EVT-CoM calibrated",
+}
+
+# Resolution of the PNG figures (svg and pdf are vector; --plot picks the format by suffix).
+PNG_DPI = 150
+
+
+def method_name(method: str) -> str:
+    return METHOD_NAMES.get(method, method)
+
+
+def _savefig(fig, path: Path, dpi: int = PNG_DPI) -> None:
+    """fig written to path, in the format its suffix names (.png, .svg, .pdf); a full disk or an
+    unwritable folder is refused naming the file."""
     try:
         fig.savefig(path, dpi=dpi)
     except OSError as err:
@@ -115,7 +140,7 @@ def plot_object(spec: ObjectSpec, path: Path) -> None:
     ax.set_title(f"{spec.name} ({spec.category.replace('_', ' ')}), edge ids; curved in blue")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
-    _savefig(fig, path, dpi=110)
+    _savefig(fig, path)
     plt.close(fig)
 
 
@@ -157,9 +182,11 @@ def _write_study_report(out_dir: Path) -> Path:
     if n != recorded:  # verify_store makes this impossible; a wrong count must never be printed
         raise EvtjaxError(f"{out_dir / 'results.parquet'}: has {n} rows, {MANIFEST} {recorded}")
     done, total = len(manifest["chunks_done"]), manifest["n_chunks"]
+    broken = np.asarray(results.get("broken", np.zeros(n, bool)), dtype=bool)
     lines = [
         f"# Study `{manifest['study_name']}`: {manifest['experiment']}",
         "",
+        *headline_lines(manifest, results, ~broken),
         f"- study file: `{manifest['study_file']}` (sha256 `{manifest['study_sha256'][:16]}…`), seed {manifest['seed']}",
         f"- trials: {n} over {len(manifest['objects'])} objects; chunks done: {done} of {total}"
         + (
@@ -172,7 +199,6 @@ def _write_study_report(out_dir: Path) -> Path:
         "- rates are given as k/n with their two-sided 95% Clopper–Pearson interval",
         "",
     ]
-    broken = np.asarray(results.get("broken", np.zeros(n, bool)), dtype=bool)
     lines += [
         f"**Broken rollouts** (NaN/inf or penetration over 2 mm; counted, excluded from the rates "
         f"below): {rate_cell(broken)}",
@@ -183,6 +209,192 @@ def _write_study_report(out_dir: Path) -> Path:
     if section is not None:
         lines += section(results, ~broken, out_dir)
     return _write_text(out_dir / "report.md", "\n".join(lines) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# The headline: each guarantee the study measured, under the condition it is claimed for
+
+
+def _held_row(name: str, held: np.ndarray, condition: str) -> list[str]:
+    """One guarantee: how often it held (k/n, 95% CI), its condition, holds or violated."""
+    held = np.asarray(held, dtype=bool)
+    if not held.size:
+        return [name, "—", condition, "not tested (no trial met the condition)"]
+    failed = int((~held).sum())
+    verdict = "holds" if not failed else f"**violated** ({failed} of {held.size}; causes below)"
+    return [name, str(rate(held)), condition, verdict]
+
+
+_ASSUMPTIONS = (
+    "true normal within delta of the estimate, contact within d_e, direction within theta_e"
+)
+
+
+def _single_push_guarantees(r: dict) -> list[list[str]]:
+    alpha, dma = r["alpha_deg"], r["delta_minus_alpha_deg"]
+    sound = r["evt1_sound"].astype(bool) if "evt1_sound" in r else alpha > dma + alpha
+    decided = r["sense"] != 0
+    inside = r["push_inside_cone"].astype(bool)
+    rows = [
+        _held_row(
+            "EVT 1 with +C_n: one update keeps the true CoM",
+            r["kept_band"].astype(bool),
+            f"any friction; {_ASSUMPTIONS}",
+        ),
+        _held_row(
+            "EVT 1 with C_p: one update keeps the true CoM",
+            r["kept_evt1"].astype(bool)[sound],
+            "alpha >= delta − theta_e (plus the angle phi of a push commanded off the estimated "
+            "normal); " + _ASSUMPTIONS,
+        ),
+        _held_row(
+            "MVT: the observed sense is the vote's",
+            (r["sense"] == r["mvt_sense"])[decided & inside],
+            "push inside the true friction cone, rotation beyond theta_PT",
+        ),
+    ]
+    if np.isfinite(r["dtheta_deg"]).any():
+        library = load_library()
+        straight = np.array(
+            [library[o].edges[e].straight for o, e in zip(r["object"], r["edge"], strict=True)]
+        )
+        both = decided & (r["initial_sense"] != 0) & inside & straight
+        rows.append(
+            _held_row(
+                "EVT 2: the final sense is the initial sense",
+                (r["initial_sense"] == r["sense"])[both],
+                "straight edge, push inside the friction cone, both senses decided",
+            )
+        )
+    return rows
+
+
+def _com_estimation_guarantees(r: dict) -> list[list[str]]:
+    rows = []
+    for method in _methods(r):
+        if f"{method}_ever_lost" not in r:
+            continue  # a point estimate (QP-uniform, PushNet) claims no region
+        consistent = ~r[f"{method}_inconsistent"].astype(bool)
+        condition = f"every push: {_ASSUMPTIONS}; trials whose observations stayed consistent"
+        if method == "evt1":
+            # C_p is claimed only where it is sound; a loss below its range is not a violation.
+            consistent &= r[f"{method}_lost_cause"] != "evt1_alpha"
+            condition += "; C_p sound at each push (alpha >= delta − theta_e)"
+        rows.append(
+            _held_row(
+                f"{method_name(method)}: true CoM in the region after every push",
+                ~r[f"{method}_ever_lost"].astype(bool)[consistent],
+                condition,
+            )
+        )
+    return rows
+
+
+def _friction_condition_guarantees(r: dict) -> list[list[str]]:
+    m = r["planned"].astype(bool) & (r["alpha_over_delta"] >= 2)
+    return [
+        _held_row(
+            "modified ZMTEP: a planned push translates (rotation within the threshold)",
+            r["translated"].astype(bool)[m],
+            "Eq. 5: alpha >= 2 delta at both contacts (alpha from the true friction)",
+        )
+    ]
+
+
+def _translation_guarantees(r: dict) -> list[list[str]]:
+    promised = r["planned"].astype(bool) & r["friction_condition_ok"].astype(bool)
+    assumed = np.asarray(r.get("planner_assumed_mu_p", np.full(len(promised), np.nan)), float)
+    known = np.isfinite(assumed)
+    promised &= ~known | (r["true_mu_p"] >= assumed)
+    failed = r["cause"] != "" if "cause" in r else np.zeros(len(promised), bool)
+    promised |= failed
+    return [
+        _held_row(
+            f"modified ZMTEP: every push of a plan within {PLAN_MAX_ROTATION_DEG:g}° relative "
+            "rotation",
+            ~failed[promised],
+            "Eq. 5 at every push of the plan, true friction at least the assumed one",
+        )
+    ]
+
+
+_GUARANTEES = {
+    "single_push": _single_push_guarantees,
+    "com_estimation": _com_estimation_guarantees,
+    "friction_condition": _friction_condition_guarantees,
+    "translation": _translation_guarantees,
+}
+
+
+def guarantee_rows(experiment: str, results: dict, valid: np.ndarray) -> list[list[str]]:
+    """The headline table's rows for a study of `experiment` (broken rollouts left out)."""
+    rows_of = _GUARANTEES.get(experiment)
+    if rows_of is None or not valid.any():
+        return []
+    return rows_of({k: np.asarray(v)[valid] for k, v in results.items()})
+
+
+GUARANTEE_HEADER = ["guarantee", "held (k/n, 95% CI)", "claimed when", "verdict"]
+
+
+def _timestamp(text: str | None) -> datetime | None:
+    try:
+        return datetime.fromisoformat(text) if text else None
+    except ValueError:
+        return None
+
+
+def run_time_text(manifest: dict) -> str:
+    """The study's run time as the manifest records it: the chunks' own compute seconds where
+    workers recorded them, and the wall time from its creation to its last update (which spans
+    any pause between a run and its resumption)."""
+    start, end = _timestamp(manifest.get("created")), _timestamp(manifest.get("updated"))
+    parts = []
+    if start and end:
+        parts.append(
+            f"{(end - start).total_seconds():.0f} s wall from the manifest's `created` "
+            f"({manifest['created']}) to its last `updated` ({manifest['updated']}; a resumed "
+            "run counts the pause)"
+        )
+    chunks = manifest.get("chunks", {}).values()
+    compute = [c["compute_s"] for c in chunks if isinstance(c.get("compute_s"), (int, float))]
+    if compute:
+        parts.append(f"{sum(compute):.0f} s of chunk compute over {len(compute)} chunks")
+    return "; ".join(parts) or "not recorded (the manifest has no timestamps)"
+
+
+def machine_text(manifest: dict) -> str:
+    """Where the study ran (the manifest's devices and the hosts its workers recorded), and the
+    machine that wrote this report."""
+    hosts = sorted({str(c["host"]) for c in manifest.get("chunks", {}).values() if c.get("host")})
+    ran = f"devices {', '.join(manifest.get('devices', [])) or 'not recorded'}"
+    if hosts:
+        ran += f" on {', '.join(hosts)}"
+    here = platform.processor() or platform.machine()
+    return (
+        f"{ran}; report written on {platform.node() or 'this machine'} ({platform.system()} "
+        f"{here}, {os.cpu_count()} CPUs, Python {platform.python_version()})"
+    )
+
+
+def headline_lines(manifest: dict, results: dict, valid: np.ndarray) -> list[str]:
+    """What a report opens with: the guarantees measured, the run time and the machine."""
+    rows = guarantee_rows(manifest["experiment"], results, valid)
+    lines = ["## Guarantees measured", ""]
+    if rows:
+        lines += markdown_table(GUARANTEE_HEADER, rows)
+    else:
+        lines += ["No guarantee of this experiment was tested (no valid trial).", ""]
+    lines += [
+        "The 95% interval is the two-sided Clopper–Pearson interval of the rate at which the "
+        "guarantee held; broken rollouts are left out (counted below). A violation's causes are "
+        "in the sections below.",
+        "",
+        f"- run time: {run_time_text(manifest)}",
+        f"- machine: {machine_text(manifest)}",
+        "",
+    ]
+    return lines
 
 
 def _write_text(path: Path, text: str) -> Path:
@@ -198,6 +410,7 @@ def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Pa
     lines = [f"# Suite `{out_dir.name}`: {len(parts)} studies", ""]
     lines += [f"- [{p.name}](#{p.name}) (`{p.name}/report.md`)" for p in parts] + [""]
     fresh = {Path(p).resolve() for p in fresh_parts}
+    headline: list[list[str]] = []
     for part in parts:
         if not (part / MANIFEST).exists():
             lines += [f'<a id="{part.name}"></a>', f"## Study `{part.name}`: not started", ""]
@@ -215,6 +428,7 @@ def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Pa
         report = part / "report.md"
         if part.resolve() not in fresh or not report.exists():
             write_report(part)
+        headline += _part_headline_rows(part)
         text = report.read_text()
         text = re.sub(
             r"\]\(([^)#:/][^):]*\.png)\)", lambda m, d=part.name: f"]({d}/{m.group(1)})", text
@@ -223,7 +437,20 @@ def _write_suite_report(out_dir: Path, fresh_parts: tuple[Path, ...] = ()) -> Pa
             "# Study", f'<a id="{part.name}"></a>\n## Study', 1
         )
         lines += [text, ""]
+    if headline:  # the guarantees of every part first, as a study's report opens
+        top = ["## Guarantees measured (every part)", ""]
+        top += markdown_table(["part", *GUARANTEE_HEADER], headline)
+        lines[2:2] = top
     return _write_text(out_dir / "report.md", "\n".join(lines) + "\n")
+
+
+def _part_headline_rows(part: Path) -> list[list[str]]:
+    """A suite part's guarantee rows, each led by the part's name (linked to its section)."""
+    manifest = read_manifest(part)
+    results = read_results(part)
+    broken = np.asarray(results.get("broken", np.zeros(len(results["trial"]), bool)), bool)
+    rows = guarantee_rows(manifest["experiment"], results, ~broken)
+    return [[f"[{part.name}](#{part.name})", *row] for row in rows]
 
 
 def _bins(values: np.ndarray, width: float) -> np.ndarray:
@@ -249,7 +476,12 @@ def _contacts_held_lines(results: dict, valid: np.ndarray, held: float = 0.99) -
         f"SolverConfig.ground_load_factor), and a loaded finger contact, >= 1% of the push's "
         f"mean): both >= "
         f"{held:g} in {rate_cell(both)} of the pushes; ground {spread(ground)}; finger "
-        f"{spread(finger)}.",
+        f"{spread(finger)}. What it means for the results: the theorems are proved in the "
+        "quasi-static model, where both contacts hold throughout; a push whose contact let go "
+        "for a while (the finger chattering while it slides, the slider hopping) is not that "
+        "model's push, so a failure there is first compared with the same push on the "
+        "quasi-static engine and, where that one did not fail, named a physics_* cause (see "
+        '"Why it failed"), not a failure of the theory.',
         "",
     ]
 
@@ -469,20 +701,49 @@ def _failure_against_delta_minus_alpha(
         evt1_rates.append(rate(cut_evt1[m]))
     lines = ["## Failure rate against delta − alpha (degrees)", ""]
     lines += markdown_table(["delta − alpha (deg)", "trials", "band (+C_n)", "EVT 1 (C_p)"], rows)
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for rates, label, shift in ((band_rates, "band +C_n", -0.15), (evt1_rates, "EVT 1 C_p", 0.15)):
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    variants = ((band_rates, "EVT-CoM +C_n (band)", -0.15), (evt1_rates, "EVT-CoM C_p", 0.15))
+    for rates, label, shift in variants:
         x = np.asarray(xs) + shift
         y = np.array([q.value for q in rates])
         err = np.array([[q.value - q.low for q in rates], [q.high - q.value for q in rates]])
         ax.errorbar(x, 100 * y, yerr=100 * err, fmt="o-", capsize=3, label=label)
-    ax.axvline(0, color="0.6", ls="--", lw=1)
-    ax.set_xlabel("delta − alpha (deg): perceived normal error minus friction half angle")
+    ax.axvline(0, color="0.6", ls="--", lw=1, label="delta = alpha")
+    theta_e = np.unique(np.asarray(r.get("assumed_theta_e_deg", []), float))
+    if not theta_e.size:  # a constant: not a column, but a value of the study
+        theta_e = np.array([_study_value(out_dir, "assumed.theta_e_deg")], float)
+    for i, t in enumerate(theta_e[np.isfinite(theta_e)][:3]):
+        ax.axvline(
+            t,
+            color="tab:red",
+            ls=":",
+            lw=1.4,
+            label="delta − alpha = theta_e: C_p sound to the left" if i == 0 else None,
+        )
+    ax.set_xlabel("delta − alpha (deg): normal error bound minus friction half-angle")
     ax.set_ylabel("CoM cut away (% of pushes, 95% CI)")
-    ax.legend()
+    ax.set_title(f"One update per push, N = {len(bins)} pushes in {width:g}° bins", fontsize=10)
+    ax.legend(fontsize=8)
     fig.tight_layout()
-    _savefig(fig, out_dir / "failure_vs_delta_minus_alpha.png", dpi=110)
+    _savefig(fig, out_dir / "failure_vs_delta_minus_alpha.png")
     plt.close(fig)
     return lines + ["![failure rate against delta - alpha](failure_vs_delta_minus_alpha.png)", ""]
+
+
+def _study_value(out_dir: Path, field: str):
+    """A field's value in the study a directory ran (from the study file the manifest names),
+    else that field's default in the experiment's schema (the file moved or changed)."""
+    from evtjax.experiments.registry import EXPERIMENTS
+    from evtjax.study.loading import load_studies
+
+    manifest = read_manifest(out_dir)
+    try:
+        for study in load_studies(manifest["study_file"]):
+            if study.name == manifest["study_name"] and field in study.values:
+                return study.values[field]
+    except (EvtjaxError, OSError, KeyError):
+        pass
+    return EXPERIMENTS[manifest["experiment"]].fields[field].default
 
 
 def _sense_against_mvt_lines(r: dict) -> list[str]:
@@ -643,7 +904,7 @@ def _loss_cause_lines(r: dict, methods: list[str]) -> list[str]:
             pushes = r[f"{method}_n_pushes"][m].sum()
             rows.append(
                 [
-                    method,
+                    f"{method_name(method)} (`{method}`)",
                     category.replace("_", " "),
                     int(np.sum(cause != "")),
                     *[int(np.sum(cause == c)) for c in LOSS_CAUSES],
@@ -707,7 +968,7 @@ def _final_error_lines(r: dict, methods: list[str]) -> list[str]:
                 consistent = m & ~r[bad].astype(bool) if bad in r else m
                 rows.append(
                     [
-                        method,
+                        f"{method_name(method)} (`{method}`)",
                         category.replace("_", " "),
                         level,
                         n,
@@ -734,25 +995,59 @@ def _final_error_lines(r: dict, methods: list[str]) -> list[str]:
     )
 
 
+def _mean_interval(values: np.ndarray) -> tuple[float, float, float]:
+    """The mean and its two-sided 95% interval (Student t over the trials; the mean alone for
+    one trial)."""
+    from scipy import stats as scipy_stats
+
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return np.nan, np.nan, np.nan
+    mean = float(np.mean(values))
+    if values.size == 1:
+        return mean, mean, mean
+    half = scipy_stats.t.ppf(0.975, values.size - 1) * np.std(values, ddof=1)
+    half /= np.sqrt(values.size)
+    return mean, mean - half, mean + half
+
+
 def _error_against_pushes(r: dict, methods: list[str], out_dir: Path) -> list[str]:
-    """Fig. 12: the mean error (± std over trials) after each number of pushes, per method."""
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    """Fig. 12: the mean error after each number of pushes per method, with the 95% interval of
+    the mean, beside the guess of the outline's centroid (the origin of O)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    n = len(r["object"])
     for method in methods:
         steps = sorted(int(k.rsplit("_", 1)[1]) for k in r if k.startswith(f"{method}_error_mm_"))
         series = [r[f"{method}_initial_error_mm"]] + [r[f"{method}_error_mm_{t}"] for t in steps]
-        mean = np.array([np.mean(s) for s in series])
-        std = np.array([np.std(s) for s in series])
+        stats = np.array([_mean_interval(s) for s in series])
         x = np.arange(len(series))
-        ax.plot(x, mean, "o-", label=method)
-        ax.fill_between(x, mean - std, mean + std, alpha=0.15)
-    ax.set_xlabel("number of pushes")
-    ax.set_ylabel("CoM error (mm), mean ± std over trials")
-    ax.legend()
+        ax.plot(x, stats[:, 0], "o-", label=method_name(method))
+        ax.fill_between(x, stats[:, 1], stats[:, 2], alpha=0.15)
+    centroid = np.hypot(r["com_x_mm"], r["com_y_mm"])
+    ax.axhline(
+        float(np.mean(centroid)),
+        color="0.4",
+        ls="--",
+        lw=1,
+        label="guess: the outline's centroid",
+    )
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    ax.set_xlabel("number of pushes (0: before the first)")
+    ax.set_ylabel("CoM error (mm), mean and 95% CI")
+    ax.set_title(f"N = {n} trials", fontsize=10)
+    ax.legend(fontsize=8)
     fig.tight_layout()
-    _savefig(fig, out_dir / "error_vs_pushes.png", dpi=110)
+    _savefig(fig, out_dir / "error_vs_pushes.png")
     plt.close(fig)
     return [
         "## Error against the number of pushes (Fig. 12)",
+        "",
+        "Push 0 is each method's estimate before any push (for EVT-CoM the centroid of the "
+        "region it starts from, the convex hull). An error can rise over the first pushes: the "
+        "region's centroid moves as the region is cut, and a cut that keeps the CoM may still "
+        "move the centroid away from it. Bands: the 95% interval of the mean (Student t over "
+        "the trials).",
         "",
         "![error vs pushes](error_vs_pushes.png)",
         "",
@@ -769,7 +1064,9 @@ def _final_regions(r: dict, methods: list[str], out_dir: Path) -> list[str]:
         return []
     cols = min(5, len(objects))
     rows_n = int(np.ceil(len(objects) / cols))
-    fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.2 * rows_n), squeeze=False)
+    fig, axes = plt.subplots(
+        rows_n, cols, figsize=(max(3.2 * cols, 6.5), 3.2 * rows_n + 0.9), squeeze=False
+    )
     for ax, name in zip(axes.flat, objects, strict=False):
         spec = library[name]
         draw_outline(ax, spec)
@@ -780,19 +1077,33 @@ def _final_regions(r: dict, methods: list[str], out_dir: Path) -> list[str]:
             if len(ring):
                 ax.fill(ring[:, 0], ring[:, 1], color="tab:green", alpha=0.25, lw=0)
             ax.plot(r["com_x_mm"][i], r["com_y_mm"][i], "o", color="tab:green", mec="k", ms=5)
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel("")
-        ax.set_ylabel("")
+        ax.set_title(f"{name} (N = {int(m.sum())}, first {len(first)} drawn)", fontsize=9)
     for ax in axes.flat[len(objects) :]:
         ax.axis("off")
-    fig.tight_layout()
-    _savefig(fig, out_dir / "regions.png", dpi=100)
+    fig.tight_layout(rect=(0, 0.6 / (3.2 * rows_n + 0.9), 1, 1))
+    fig.legend(handles=_region_legend(method), loc="lower center", ncol=3, fontsize=7)
+    _savefig(fig, out_dir / "regions.png")
     plt.close(fig)
     return [
         f"## Final CoM regions ({method}, first three trials per object; dots: true CoM; Fig. 14)",
         "",
         "![regions](regions.png)",
         "",
+    ]
+
+
+def _region_legend(method: str) -> list:
+    """What the regions figure draws, for its legend."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    return [
+        Patch(color="tab:green", alpha=0.25, label=f"final CoM region ({method_name(method)})"),
+        Line2D([], [], marker="o", ls="", color="tab:green", mec="k", label="true CoM"),
+        Line2D([], [], marker="+", ls="", color="k", ms=8, label="origin of O (area centroid)"),
+        Line2D([], [], ls="--", color="0.6", label="convex hull"),
+        Line2D([], [], color="black", label="straight edge"),
+        Line2D([], [], color="tab:blue", label="curved edge"),
     ]
 
 
@@ -834,21 +1145,7 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
         rows,
     )
     lines += _asynchrony_table(r, planned)
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    for category in sorted(set(r["category"])):
-        m = planned & (r["category"] == category)
-        ax.scatter(
-            r["translation_error_mm"][m],
-            r["rotation_error_deg"][m],
-            s=14,
-            label=category.replace("_", " "),
-        )
-    ax.set_xlabel("translation error against the target (mm)")
-    ax.set_ylabel("rotation error (deg)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    _savefig(fig, out_dir / "translation_joint.png", dpi=110)
-    plt.close(fig)
+    _translation_joint(r, planned, out_dir / "translation_joint.png")
     lines += ["![translation and rotation errors](translation_joint.png)", ""]
     every = {k: np.asarray(v) for k, v in results.items()}
     why = zmtep_why_lines(
@@ -858,6 +1155,33 @@ def translation_section(results: dict, valid: np.ndarray, out_dir: Path) -> list
         lambda i: _chunk_command(every, i),
     )
     return lines + _held_out_translation_lines(r) + why
+
+
+# The paper's goals for a translation (Sec. VII): within 2 mm and 1 deg of the target.
+GOAL_MM, GOAL_DEG = 2.0, 1.0
+
+
+def _translation_joint(r: dict, planned: np.ndarray, path: Path) -> None:
+    """Fig. 17: each plan's translation and rotation error against the target, per category,
+    with the goal lines."""
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    for category in sorted(set(r["category"])):
+        m = planned & (r["category"] == category)
+        ax.scatter(
+            r["translation_error_mm"][m],
+            r["rotation_error_deg"][m],
+            s=14,
+            label=f"{category.replace('_', ' ')} (N = {int(m.sum())})",
+        )
+    ax.axvline(GOAL_MM, color="tab:red", ls="--", lw=1, label=f"goal: {GOAL_MM:g} mm")
+    ax.axhline(GOAL_DEG, color="tab:red", ls=":", lw=1, label=f"goal: {GOAL_DEG:g} deg")
+    ax.set_xlabel("translation error against the target (mm)")
+    ax.set_ylabel("rotation error against the target (deg)")
+    ax.set_title(f"{int(planned.sum())} planned plans", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _savefig(fig, path)
+    plt.close(fig)
 
 
 def _chunk_command(r: dict, i: int) -> str:
@@ -959,11 +1283,13 @@ def friction_condition_section(results: dict, valid: np.ndarray, out_dir: Path) 
         err = np.array([[q.value - q.low for q in rates], [q.high - q.value for q in rates]])
         ax.errorbar(xs, 100 * y, yerr=100 * err, fmt="o-", capsize=3)
         ax.axvline(2.0, color="0.5", ls="--", lw=1, label="Eq. 5: alpha = 2 delta")
-        ax.set_xlabel("alpha / delta")
+        ax.plot([], [], "o-", color="C0", label="modified ZMTEP push, 95% CI")
+        ax.set_xlabel("alpha / delta (ratio of angles, no unit)")
         ax.set_ylabel("pure translation (% of pushes, 95% CI)")
-        ax.legend()
+        ax.set_title(f"N = {int(m.sum())} planned pushes", fontsize=10)
+        ax.legend(fontsize=8)
         fig.tight_layout()
-        _savefig(fig, out_dir / "translation_vs_alpha_over_delta.png", dpi=110)
+        _savefig(fig, out_dir / "translation_vs_alpha_over_delta.png")
         plt.close(fig)
         lines += ["![success vs alpha/delta](translation_vs_alpha_over_delta.png)", ""]
     return lines + zmtep_why_lines(
@@ -1020,7 +1346,7 @@ def plot_estimate(result, path: Path) -> None:
     ax.set_title(f"{spec.name}: {result.method}, {summary['n_pushes']} pushes")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
-    _savefig(fig, path, dpi=110)
+    _savefig(fig, path)
     plt.close(fig)
 
 
@@ -1060,7 +1386,7 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
     )
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
     fig.tight_layout()
-    _savefig(fig, path, dpi=110)
+    _savefig(fig, path)
     plt.close(fig)
 
 
@@ -1076,5 +1402,5 @@ def plot_training_curve(curve: dict, path: Path) -> None:
     twin.set_ylabel("held-out error after the last push (mm)", color="C1")
     fig.legend(loc="upper right")
     fig.tight_layout()
-    _savefig(fig, path, dpi=120)
+    _savefig(fig, path)
     plt.close(fig)
