@@ -294,7 +294,7 @@ def half_plane(grid: RegionGrid, point: jax.Array, direction: jax.Array, side) -
 
     point: (2,) m in O. direction: (2,) (any length; zero keeps everything).
     side: () +1 keeps the left (counter-clockwise) side, the points c with moment
-        m = (point - c) x direction >= 0 (DESIGN.md); -1 keeps the right side.
+        m = (point - c) x direction >= 0 (docs/theory.md); -1 keeps the right side.
     """
     return Region(_half_plane_words(grid, point, direction, side))
 
@@ -308,7 +308,7 @@ def band(
     d_right: jax.Array,
 ) -> Region:
     """The band between two rays' lines: right of the left ray's line and left of the right
-    ray's line, closed (C_p and +C_n of DESIGN.md, rays from two base points).
+    ray's line, closed (C_p and +C_n of docs/theory.md, rays from two base points).
 
     p_left, p_right: (2,) m, base points. d_left, d_right: (2,) directions.
     """

@@ -163,7 +163,7 @@ class JawPush:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class PushOutcome:
-    """Outcome of a single-finger push (DESIGN.md "Physics"; thresholds in
+    """Outcome of a single-finger push (docs/physics.md "Outcome of a push"; thresholds in
     sim.config.OutcomeThresholds), read at the end of the rollout, after the finger has stopped.
 
     dtheta: () rad, the object's rotation (counter-clockwise positive, unwrapped).
@@ -254,7 +254,7 @@ class Line:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Band:
-    """The family of lines that may decide a push's vote (C_p or +C_n of DESIGN.md "The CoM
+    """The family of lines that may decide a push's vote (C_p or +C_n of docs/theory.md "The CoM
     region"): a base point within d_e of `contact` and a direction swept counter-clockwise from
     d_right to d_left (less than 180 deg apart). The four lines of its update rules are the two
     edge directions through `contact`, each shifted d_e to either side (voting.rule_lines).

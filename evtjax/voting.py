@@ -1,12 +1,12 @@
 """Mason's Voting Theorem and its extensions (EVT 1, Sec. III-C/E): the vote, the bands of rays
 that may decide it, and the CoM-region update rules derived from the vote.
 
-Conventions (DESIGN.md): the moment of a ray (p, d) about c is m = (p - c) x d; m > 0 turns the body
+Conventions (docs/theory.md): the moment of a ray (p, d) about c is m = (p - c) x d; m > 0 turns the body
 counter-clockwise about c, and then c lies on the ray's left. So an observed counter-clockwise
 rotation puts the CoM left of the deciding ray, a clockwise one right of it, and a pure
 translation on it. Every function here works on single rays and points; vmap adds trials.
 
-The update rules (DESIGN.md "The CoM region") hold on both sides of the contact: the vote says on
+The update rules (docs/theory.md "The CoM region") hold on both sides of the contact: the vote says on
 which side of the deciding ray's whole line of action the CoM lies, and on a concave object the
 CoM can lie behind the contact. The deciding line is one of a family (a base point within d_e of
 the contact, a direction between d_r and d_l, types.Band); each rule keeps exactly the points

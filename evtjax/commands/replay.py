@@ -21,8 +21,8 @@ from evtjax.commands.flags import (
 from evtjax.errors import EvtjaxError
 from evtjax.sim.config import MU_P
 
-# The MIT data's pusher is a steel tip on steel objects: mu_p = 0.25 +- 0.1 (Zhou; README
-# "Friction"), not the simulator's default.
+# The MIT data's pusher is a steel tip on steel objects: mu_p = 0.25 +- 0.1 (Zhou; see
+# docs/validation.md), not the simulator's default.
 MIT_MU_P = 0.25
 
 

@@ -257,7 +257,7 @@ def run_single_estimate(args, assumed_friction=None, key=None) -> SingleEstimate
 def estimation_method(contacts: Contacts, mu_a: float | None, theta_e: float) -> str:
     """Algorithm 1's variant where the command names none (translate): "evt1" (C_p) when the
     asserted friction mu_a makes the C_p rule sound at every valid candidate, alpha_a >= delta -
-    theta_e for pushes along the perceived normal (DESIGN.md "The CoM region"), else "evt"
+    theta_e for pushes along the perceived normal (docs/theory.md "The CoM region"), else "evt"
     (+C_n, sound for any friction). At the nominal friction (alpha_a = 2 max delta) C_p is
     always sound: the plan that follows relies on the same assertion (Eq. 5)."""
     worst = largest_delta(contacts)

@@ -1,7 +1,7 @@
 """Real pushes through the voting rules, with the true CoM at the area centroid (uniform steel:
 the origin of O):
 1. the MVT vote under an assumed friction against the observed final sense of rotation;
-2. the CoM-region update (Alg. 1, rules of DESIGN.md) of each push alone: does it keep the centroid;
+2. the CoM-region update (Alg. 1, rules of docs/theory.md) of each push alone: does it keep the centroid;
 and, for a raw recording, the instantaneous sense of rotation over the push (EVT 2).
 The vote and the update run jitted and vmapped over pushes.
 """
@@ -53,7 +53,7 @@ RATE_NOISE_RAD_S = 0.05
 CONTACT_FORCE_N = 4.0
 # After the touch, a push force below 1 N while the tip moves means the object ran ahead of it.
 CONTACT_LOST_FORCE_N = 1.0
-# DESIGN.md "Physics": the initial sense is read over the first 2 mm of travel after contact and
+# docs/physics.md "Outcome of a push": the initial sense is read over the first 2 mm of travel after contact and
 # is 0 below 0.05 deg; the same definitions apply to the real recording.
 INITIAL_SENSE_TRAVEL_M = 2e-3
 INITIAL_SENSE_MIN_RAD = math.radians(0.05)
@@ -159,7 +159,7 @@ def update_keeps(
     delta: jax.Array,
     theta_pt: jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
-    """Whether the update rule of each push alone keeps `com` (Alg. 1 step, DESIGN.md rules):
+    """Whether the update rule of each push alone keeps `com` (Alg. 1 step, docs/theory.md rules):
     (N,) bool for the EVT 1 band C_p and (N,) bool for +C_n. The commanded contact and direction
     are the measured ones; the estimated normal is the outline's. +C_n takes each push's own
     angle from the normal, so it also holds the pushes made far off it."""
@@ -214,7 +214,7 @@ def rotation_over_time(replay: ReplayFile) -> dict:
     The yaw rate is differentiated, smoothed over RATE_SMOOTH_SAMPLES, and its sign read where it
     exceeds RATE_NOISE_RAD_S. Travel is the tip's, in mm from its start, along the push. Returns:
     the travel at first touch (push force over CONTACT_FORCE_N) and where the object starts to
-    turn (0.05 deg); the initial sense over the first 2 mm after the touch (DESIGN.md); the final
+    turn (0.05 deg); the initial sense over the first 2 mm after the touch (docs/physics.md); the final
     sense; whether the instantaneous sense ever opposed the final one after the touch; the travel
     from which the sense is decided (the first sample whose rotation since the touch has the final
     sign beyond 0.05 deg, with no opposing instantaneous sense after it); the travel with the push

@@ -15,7 +15,7 @@ from evtjax.replay.dataset import TIP_RADIUS_M, ReplayFile, read_file, unique_pa
 
 # The grid of the sim-to-real comparison: Zhou's mu_p = 0.25 +- 0.1 (README "Friction") plus
 # the simulator's current default 0.4; three object-ground values around the hex sample's force
-# ratio (0.37); and both ground pressure models of DESIGN.md "Physics".
+# ratio (0.37); and both ground pressure models of docs/physics.md.
 SIM_MU_P = (0.15, 0.25, 0.4)
 SIM_MU_G = (0.2, 0.3, 0.4)
 SIM_PRESSURES = ("pads", "corners")
