@@ -27,7 +27,7 @@ LAYERS = (
     ("experiments",),
     ("study",),
     ("calibration",),
-    ("report",),
+    ("report", "study_fields_doc"),
     ("commands",),
     ("cli",),
 )
