@@ -19,12 +19,18 @@ from evtjax.calibrated import load_calibration
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec, reaches_second_contact, sample_in_convex_polygon
 from evtjax.schema import Field, Study
-from evtjax.sim.config import LIMIT_SURFACES, PushConfig, QuasistaticConfig
+from evtjax.sim.config import LIMIT_SURFACES, PRESSURE_MODELS, PushConfig, QuasistaticConfig
 from evtjax.sim.push import ENGINES, make_params
-from evtjax.sim.scene import PRESSURE_MODELS, SceneConfig, build_scene
+from evtjax.sim.scene import SceneConfig, build_scene
 
 
 def validate_block_objects(study: Study, library) -> None:
+    """The checks every experiment shares (each calls this from its own validate): the pressure
+    model against the engine, lead-block objects for true.com = 'blocks', and draws that can be
+    made on every object (a CoM margin that leaves part of the hull, contacts clear of the
+    corners), so that a study which would fail in its first chunk is refused before DIR is
+    written."""
+    _validate_draws(study, library)
     if study.values["physics.pressure"] == "uniform" and study.values["physics.engine"] in (
         "mujoco",
         "mjx",

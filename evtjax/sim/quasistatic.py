@@ -1062,12 +1062,13 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
     (both stick, or one slides without slip), else one finger pushing while the other falls
     behind, else both sliding (on the sides the translation's force leans to)."""
     t_dir = geometry.left_normal(n)
-    singles, warms = [], []
-    for k in range(2):
-        own = dict(t=warm["t"][k], slide=warm["slide"][k])
-        xi, solved, _ = finger_twist(slider, c[k], n[k], v_p, mu, own, iterations)
-        singles.append(xi)
-        warms.append(solved)
+    # Each finger alone, and below the four both-sliding tries, vmapped rather than written
+    # out: one copy of each solve in the compiled program instead of two and four.
+    singles, solved, _ = jax.vmap(
+        lambda ck, nk, t, slide: finger_twist(
+            slider, ck, nk, v_p, mu, dict(t=t, slide=slide), iterations
+        )
+    )(c, n, warm["t"], warm["slide"])
     rows = jnp.stack([n[k] @ _point_jacobian(c[k]) for k in range(2)])
     approach = n @ v_p
     # One finger pushing, the other falling behind; a single twist without scale (its contact
@@ -1085,15 +1086,19 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
     # whose slips the friction forces oppose (a finger in a concave corner, where the lean
     # can be wrong on one wall), and never with a twist that has no scale.
     lean = jnp.where(jnp.sum(t_dir * g[:2], -1) >= 0, 1.0, -1.0)
-    xi_both, both_slide = jnp.zeros(3), jnp.zeros((), bool)
-    for flip in ((-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)):
-        sides = lean * jnp.array(flip)
+
+    def both_sliding(flip):
+        sides = lean * flip
         e = jnp.stack([_edge(n[k], t_dir[k], mu, sides[k]) for k in range(2)])
         xi_k, ok = both_slide_twist(slider, c, n, e, v_p, iterations)
         slip = jnp.stack([t_dir[k] @ (v_p - _point_jacobian(c[k]) @ xi_k) for k in range(2)])
-        ok = ok & jnp.all(sides * slip > 0) & jnp.all(jnp.abs(xi_k) < _NO_SCALE)
-        xi_both = jnp.where(ok, xi_k, xi_both)
-        both_slide = both_slide | ok
+        return xi_k, ok & jnp.all(sides * slip > 0) & jnp.all(jnp.abs(xi_k) < _NO_SCALE)
+
+    flips = jnp.array([(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)])
+    xi_tries, ok_tries = jax.vmap(both_sliding)(flips)
+    both_slide = jnp.any(ok_tries)
+    last_ok = len(flips) - 1 - jnp.argmax(ok_tries[::-1])  # the last try that holds wins
+    xi_both = jnp.where(both_slide, xi_tries[last_ok], jnp.zeros(3))
     deeper = jnp.where(approach[0] >= approach[1], singles[0], singles[1])
     xi_two = jnp.where(
         _in_cone(g, generators),
@@ -1105,8 +1110,7 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
         ),
     )
     xi = jnp.where(over[0] & over[1], xi_two, jnp.where(over[0], singles[0], singles[1]))
-    warm = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *warms)
-    return xi, rows @ xi, warm
+    return xi, rows @ xi, solved
 
 
 def _jaw_stage(slider, outline, com, size, mu, pose, fingers_w, u_w, warm, radius, qs, th):
@@ -1294,11 +1298,14 @@ def _supports(points: np.ndarray, rows: int | None = None) -> _Supports:
 
 
 def _batch_rows(batch: int) -> int:
-    """The batch a rollout of `batch` trials runs at: 16, 32, 64, then multiples of _GROUP, so
-    that a handful of shapes serve every batch size."""
+    """The batch a rollout of `batch` trials runs at: 32, 64, then multiples of _GROUP, so that
+    a handful of shapes serve every batch size. Nothing smaller than 32: a plan's second pushes
+    (a few trials) then share the first pushes' compile (15-30 s for the jaw on 2 CPU cores),
+    for 0.01 s more per call (one 50 mm push on the rectangle: 0.025-0.037 s at 16 rows,
+    0.034-0.042 s at 32)."""
     if batch > _GROUP:
         return _GROUP * -(-batch // _GROUP)
-    return max(16, 1 << (batch - 1).bit_length())
+    return max(32, 1 << (batch - 1).bit_length())
 
 
 def _run(name, rollout, scene, config, trials, segments, steps, qs) -> dict:

@@ -28,6 +28,7 @@ from pathlib import Path
 import jax
 import pyarrow as pa
 
+from evtjax import compile_cache
 from evtjax.errors import EvtjaxError
 from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
@@ -114,6 +115,9 @@ def compute_chunk(study: Study, chunk: int) -> tuple[bytes, dict]:
     """One chunk, on a worker: its table as Arrow IPC bytes, and who ran it (worker address,
     host, pid) and for how long (`compute_s`, seconds)."""
     start = time.perf_counter()
+    # A local worker inherits the client's cache (JAX_COMPILATION_CACHE_DIR or
+    # EVTJAX_CACHE_DIR=off); a remote one uses its own user's cache. Before the first compile.
+    compile_cache.enable(compile_cache.settings())
     spec = _library()[study.chunk_object(chunk)]
     columns = _run_chunk(study, EXPERIMENTS[study.experiment], spec, chunk)
     table = chunk_table(study.text_hash, chunk, columns)
