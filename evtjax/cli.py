@@ -11,9 +11,11 @@ prints one line and exits with status 2, before anything is simulated or compile
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import re
+import signal
 import sys
 
 
@@ -121,6 +123,13 @@ def _os_error_line(err: OSError) -> str:
     return f"{where}: {err.strerror or err}"
 
 
+def _exit_interrupted(signum, frame) -> None:
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(130)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -157,5 +166,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry() -> None:
+    """The `evtjax` command: main, then the exit. Once the work is over (or refused), a Ctrl-C
+    would interrupt JAX's and Python's exit handlers with a traceback, so from then on it ends
+    the process quietly, with status 130."""
+    status = main()
+    signal.signal(signal.SIGINT, _exit_interrupted)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

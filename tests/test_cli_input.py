@@ -829,6 +829,15 @@ CASES += [
 ]  # fmt: skip
 
 
+CASES += [
+    # --- cache: its two actions take no value; a missing or unknown action is one line
+    ("cache-no-action", lambda c: ["cache"], "ACTION"),
+    ("cache-unknown-action", lambda c: ["cache", "wipe"], "wipe"),
+    ("cache-info-extra", lambda c: ["cache", "info", "--stale"], "--stale"),
+    ("cache-clear-value", lambda c: ["cache", "clear", "--stale=yes"], "--stale"),
+]
+
+
 @pytest.mark.parametrize(("argv", "names"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_input_is_one_line_and_status_2(argv, names, tmp_path, study_dir, capsys, no_work):
     ctx = Ctx(tmp_path, study_dir)

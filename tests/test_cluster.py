@@ -169,3 +169,27 @@ def test_workers_without_dask_is_one_line(tiny, tmp_path, capsys, monkeypatch):
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "--workers" in line and 'pip install -e ".[cluster]"' in line
     assert not (tmp_path / "x").exists()
+
+
+def test_run_says_so_when_every_chunk_failed(tiny, tmp_path, capsys, monkeypatch):
+    """`evtjax run` on workers where every chunk failed twice: one line naming the run and the
+    first chunk's error (not "no results yet"), status 2, and the manifest keeps the failures."""
+    import contextlib
+
+    from evtjax.commands import run as run_command
+
+    study, path, _ = tiny
+    out = tmp_path / "all-failed"
+
+    def fail_all(study, out_dir, **_):
+        manifest = {"n_chunks": study.n_chunks, "chunks": {}, "chunks_done": []}
+        manifest["chunks_failed"] = {"0": "RuntimeError: boom", "1": "x"}
+        out_dir.mkdir(parents=True, exist_ok=True)
+        return manifest
+
+    monkeypatch.setattr(run_command, "_runner", lambda args: contextlib.nullcontext(fail_all))
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "chunk 0 failed twice" in err[-3]
+    assert "every chunk run failed twice (2)" in err[-1] and "RuntimeError: boom" in err[-1]
+    assert "no results yet" not in "\n".join(err)

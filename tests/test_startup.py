@@ -183,3 +183,28 @@ def test_a_long_compile_says_so_once(monkeypatch):
             time.sleep(0.3)
     time.sleep(0.1)
     assert heard == ["a slow thing"]
+
+
+def test_ctrl_c_during_exit_handlers_is_quiet():
+    """A Ctrl-C after the work, while exit handlers run (JAX's take a moment), ends the process
+    with status 130 and no traceback."""
+    import signal
+    import time
+
+    script = (
+        "import atexit, sys, time\n"
+        "from evtjax import cli\n"
+        "atexit.register(time.sleep, 30)  # a slow exit handler, like JAX's backend teardown\n"
+        "sys.argv = ['evtjax', 'cache', 'info']\n"
+        "cli.entry()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert proc.stdout.readline().startswith("compilation cache")  # the work is done
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert "version key" in out  # what was printed before the exit survives

@@ -89,8 +89,15 @@ def run(args) -> None:
             done = len(manifest["chunks_done"])
             complete &= is_complete(manifest)
             print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
-            for chunk, error in sorted(manifest.get("chunks_failed", {}).items(), key=_by_index):
+            failed = sorted(manifest.get("chunks_failed", {}).items(), key=_by_index)
+            for chunk, error in failed:
                 print(f"chunk {chunk} failed twice, left pending: {error}", file=sys.stderr)
+            if failed and not done:
+                chunk, error = failed[0]
+                raise EvtjaxError(
+                    f"{out}: every chunk run failed twice ({len(failed)}), no results to report; "
+                    f"the first, chunk {chunk}: {error}"
+                )
             if suite and not args.no_report and done:
                 write_report(out)
                 fresh.append(out)
