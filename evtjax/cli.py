@@ -111,7 +111,13 @@ def _add_cache_flags(parser: argparse.ArgumentParser) -> None:
 def _compile_notice(cached: bool):
     def notice(what: str) -> None:
         tail = "once; later runs reuse it" if cached else "again: the compilation cache is off"
-        print(f"evtjax: compiling {what}, {tail}", file=sys.stderr, flush=True)
+        line = f"evtjax: compiling {what}, {tail}"
+        if "tqdm" in sys.modules:  # a progress bar may be drawn: the line goes above it
+            from tqdm import tqdm
+
+            tqdm.write(line, file=sys.stderr)
+        else:
+            print(line, file=sys.stderr, flush=True)
 
     return notice
 

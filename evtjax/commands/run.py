@@ -88,7 +88,13 @@ def run(args) -> None:
                 bar.close()
             done = len(manifest["chunks_done"])
             complete &= is_complete(manifest)
-            print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
+            if bar.total == 0:
+                print(
+                    f"nothing to do: {done}/{study.n_chunks} chunks already done in {out}",
+                    file=sys.stderr,
+                )
+            else:
+                print(f"{done}/{study.n_chunks} chunks done in {out}", file=sys.stderr)
             failed = sorted(manifest.get("chunks_failed", {}).items(), key=_by_index)
             for chunk, error in failed:
                 print(f"chunk {chunk} failed twice, left pending: {error}", file=sys.stderr)
@@ -146,17 +152,19 @@ class _Bar:
     call (after the files are checked, so repair lines come before it)."""
 
     def __init__(self, enabled: bool = True):
-        self.enabled, self.bar = enabled, None
+        self.enabled, self.bar, self.total = enabled, None, None
 
     def __call__(self, done: int, total: int, label: str) -> None:
-        if not self.enabled:
+        self.total = total
+        if not self.enabled or total == 0:  # nothing to run: no empty bar
             return
         if self.bar is None:
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, unit="trial", file=sys.stderr, dynamic_ncols=True)
         if label:
-            self.bar.set_postfix_str(label, refresh=False)
+            # Inside a chunk the trials may not move for a while; the label (its pushes) does.
+            self.bar.set_postfix_str(label, refresh=done == self.bar.n)
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:

@@ -102,7 +102,9 @@ def check_calibration(study: Study, field: str) -> dict | None:
 class Experiment:
     """A study's experiment. run_chunk(study, spec, params, key, trials) -> columns; validate(
     study, library) checks a parsed study against the library beyond its fields (by default the
-    lead-block objects that true.com = 'blocks' needs, a field every experiment takes)."""
+    lead-block objects that true.com = 'blocks' needs, a field every experiment takes).
+    pushes_per_trial(study): about how many pushes of its main engine a trial makes, so that a
+    progress bar can move inside the first chunk (None: the runner learns it from that chunk)."""
 
     name: str
     description: str
@@ -110,6 +112,7 @@ class Experiment:
     run_chunk: Callable
     validate: Callable = validate_block_objects
     conditions: tuple[str, ...] = ()
+    pushes_per_trial: Callable | None = None
 
 
 def physics_fields(

@@ -463,4 +463,6 @@ EXPERIMENT = Experiment(
     run_chunk=_run_single_push,
     validate=_validate_single_push,
     conditions=("object", "category"),
+    # The push itself; on a MuJoCo engine the quasi-static check of the same push is quick.
+    pushes_per_trial=lambda study: 1.0,
 )

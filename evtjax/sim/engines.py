@@ -30,12 +30,16 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from evtjax import progress
 from evtjax.errors import EvtjaxError
 from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
 from evtjax.sim.config import PushConfig
 from evtjax.sim.scene import Scene, without_load_sensors
 
 ENGINES = ("mjx", "mujoco")
+# Native MuJoCo's sub-batch while a progress bar listens: this many trials per thread (a 50 mm
+# push is 1-3 s of one core).
+PROGRESS_PUSHES_PER_THREAD = 4
 
 
 def default_engine() -> str:
@@ -140,13 +144,18 @@ def _simulate_native(scene, models, qpos0, qvel0, controls, config) -> np.ndarra
     datas = [mujoco.MjData(m0) for _ in range(threads)]
     out = np.empty((len(models), controls.shape[1], m0.nq))
     loads = np.empty((len(models), controls.shape[1], 2))
-    for lo in range(0, len(models), config.native_chunk):
-        hi = min(lo + config.native_chunk, len(models))
+    # Each trial is rolled out on its own, so sub-batches change nothing but how often a
+    # progress bar hears of them (a few pushes per thread: every few seconds).
+    step = min(config.native_chunk, PROGRESS_PUSHES_PER_THREAD * threads)
+    step = step if progress.listening() else config.native_chunk
+    for lo in range(0, len(models), step):
+        hi = min(lo + step, len(models))
         state, sensors = rollout.rollout(models[lo:hi], datas, state0[lo:hi], controls[lo:hi])
         out[lo:hi] = state[..., 1 : 1 + m0.nq]  # FULLPHYSICS: time, qpos, qvel, ...
         # |.|: a sensor may report the force on either body of the pair.
         loads[lo:hi, :, 0] = np.abs(sensors[..., scene.ground_load_slots]).sum(-1)
         loads[lo:hi, :, 1] = np.abs(sensors[..., scene.finger_load_slots]).sum(-1)
+        progress.pushes_done(hi - lo)
     return out, loads
 
 
@@ -233,4 +242,5 @@ def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
         keep = min(chunk, batch - lo)
         out.append(np.asarray(qpos)[:keep])
         loads.append(np.asarray(load)[:keep])
+        progress.pushes_done(keep)
     return np.concatenate(out), np.concatenate(loads)

@@ -25,7 +25,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import geometry
+from evtjax import geometry, progress
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
 from evtjax.sim import engines, outcome, quasistatic
@@ -314,6 +314,7 @@ def push(
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
         qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
+        progress.pushes_done(batch)
         return PushOutcome(**actual, **qs)
     pose0 = np.zeros((batch, 3))
     qpos, loads, steps = _run(scene, host, motion, None, pose0, engine, config, n_steps)
@@ -462,6 +463,7 @@ def push_jaw(
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
         fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
+        progress.pushes_done(batch)
     else:
         fields = _simulate_jaw(
             scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames

@@ -31,8 +31,8 @@ from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
 from evtjax.errors import EvtjaxError
-from evtjax.sim.config import PRESSURE_MODELS
 from evtjax.objects import ObjectSpec
+from evtjax.sim.config import PRESSURE_MODELS
 
 # Rim pads (see support_pads): the hull is simplified to this tolerance, and at most this many.
 RIM_TOLERANCE = 0.5e-3

@@ -12,6 +12,7 @@ advisory lock on the directory while it writes (evtjax.study.store).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -22,6 +23,7 @@ import numpy as np
 from evtjax.errors import input_error
 from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
+from evtjax.progress import counting_pushes
 from evtjax.schema import Study, chunk_key, column_name, param_key
 from evtjax.study.store import (
     CHUNK_DIR,
@@ -34,6 +36,9 @@ from evtjax.study.store import (
     _write_json,
     locked,
 )
+
+# The bar inside a chunk hears of its pushes at most this often (s).
+PROGRESS_SECONDS = 0.25
 
 # ---------------------------------------------------------------------------------------------
 # Sampling
@@ -112,8 +117,10 @@ def run_study(
     written once at the end (or on Ctrl-C), from the manifest's chunks. An interrupt loses at most
     the chunk in flight. `stop_after` ends the run after that many new chunks (tests use it to
     interrupt); `on_repair` hears one line per repaired file. `progress_fn(done, total, label)`
-    hears the trials done so far of those to do, once before the first chunk and after each (the
-    runner prints nothing; `evtjax run` draws a bar). Returns the manifest.
+    hears the trials done so far of those to do, once before the first chunk and after each,
+    and inside a chunk at most every PROGRESS_SECONDS as its pushes finish (the label then
+    counts them; `_ChunkProgress`). The runner prints nothing; `evtjax run` draws a bar.
+    Returns the manifest.
     """
     with locked(out_dir) as out_dir:
         manifest, todo = open_for_run(study, out_dir, chunks, on_repair)
@@ -122,11 +129,20 @@ def run_study(
         total, trials_done = sum(len(study.chunk_trials(c)) for c in todo), 0
         if progress_fn is not None:
             progress_fn(0, total, "")
+        # For the bar inside a chunk: the experiment's guess, then what the last chunk took.
+        per_trial = experiment.pushes_per_trial
+        pushes_per_chunk = per_trial(study) * study.chunk_size if per_trial else None
         try:
             for count, chunk in enumerate(todo):
                 if stop_after is not None and count >= stop_after:
                     break
-                columns = _run_chunk(study, experiment, library[study.chunk_object(chunk)], chunk)
+                inside = _ChunkProgress(
+                    progress_fn, study, chunk, trials_done, total, pushes_per_chunk
+                )
+                with counting_pushes(inside):
+                    spec = library[study.chunk_object(chunk)]
+                    columns = _run_chunk(study, experiment, spec, chunk)
+                pushes_per_chunk = inside.pushes or None
                 record = _write_chunk(out_dir, study.text_hash, chunk, columns)
                 record_chunk(out_dir, manifest, chunk, record)
                 trials_done += record["rows"]
@@ -139,6 +155,31 @@ def run_study(
             raise
         _finish_results(out_dir, manifest)
     return manifest
+
+
+class _ChunkProgress:
+    """progress_fn inside a chunk: hears the pushes the chunk finishes (evtjax.progress) and
+    passes them on at most every PROGRESS_SECONDS, the chunk's label with its push count, and
+    the trials done estimated from the pushes a chunk took before (never a whole chunk, which
+    only the finished chunk counts)."""
+
+    def __init__(self, progress_fn, study: Study, chunk: int, done: int, total: int, expected):
+        self.progress_fn, self.done, self.total, self.expected = progress_fn, done, total, expected
+        self.trials = len(study.chunk_trials(chunk))
+        self.label = chunk_label(study, chunk)
+        self.pushes, self.last = 0, time.monotonic()
+
+    def __call__(self, n: int) -> None:
+        self.pushes += n
+        if self.progress_fn is None or time.monotonic() - self.last < PROGRESS_SECONDS:
+            return
+        self.last = time.monotonic()
+        share = min(self.pushes / self.expected, 0.99) if self.expected else 0.0
+        self.progress_fn(
+            self.done + int(share * self.trials),
+            self.total,
+            f"{self.label}: {self.pushes:,} pushes",
+        )
 
 
 def open_for_run(
