@@ -14,9 +14,7 @@ import contextlib
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 
-_LISTENER: ContextVar[Callable[[int], None] | None] = ContextVar(
-    "evtjax_pushes_done", default=None
-)
+_LISTENER: ContextVar[Callable[[int], None] | None] = ContextVar("evtjax_pushes_done", default=None)
 
 
 @contextlib.contextmanager
