@@ -363,6 +363,41 @@ def get_object(name: str, directory: str | Path | None = None) -> ObjectSpec:
     return library[name]
 
 
+def true_com(
+    spec: ObjectSpec,
+    com=None,
+    blocks: str | None = None,
+    *,
+    default: str | None = "A",
+    source: str = "true CoM",
+    fields: tuple[str, str] = ("com", "blocks"),
+) -> tuple[np.ndarray, str | None]:
+    """The true CoM (2,) m in O and the lead-block configuration for mass and inertia (None:
+    the shell alone), from `com` ((2,) m, a point inside the convex hull) or the configuration
+    `blocks` (`default` where the object has it; with neither, the outline's centroid, the
+    origin). The one true-CoM choice of a simulated trial (estimate, translate, push).
+    EvtjaxError names `source` and the field (`fields`: com's and blocks' names there)."""
+    com_field, blocks_field = fields
+    if blocks is not None and blocks not in spec.configs:
+        raise EvtjaxError(
+            f"{source}: {blocks_field}: {spec.name} has no lead-block configuration {blocks}; "
+            f"expected one of {sorted(spec.configs) or 'none'}"
+        )
+    if com is not None:
+        point = np.asarray(com, dtype=float)
+        if not spec.polygon.convex_hull.buffer(1e-9).contains(shapely.Point(point)):
+            # A field in mm (a flag) shows the point in mm, as it was typed.
+            got = f"{point[0] * 1e3:g},{point[1] * 1e3:g}" if com_field.endswith("mm") else com
+            raise input_error(
+                source, com_field, f"a point inside the convex hull of {spec.name}", got
+            )
+        return point, blocks
+    name = blocks or (default if default in spec.configs else None)
+    if name is None:
+        return np.zeros(2), None
+    return spec.mass_properties(name).com_xy, name
+
+
 _TOP_KEYS = {
     "name",
     "category",

@@ -145,10 +145,10 @@ def _summary(contained):
     ],
 )
 def test_estimate_says_what_contained_means(method, contained, said, monkeypatch, capsys):
-    from evtjax.commands import trial
+    from evtjax import pipeline
 
     result = types.SimpleNamespace(summary=lambda: _summary(contained))
-    monkeypatch.setattr(trial, "run_single_estimate", lambda args: result)
+    monkeypatch.setattr(pipeline, "run_estimate", lambda trial, settings: result)
     argv = ["estimate", "--object", "rectangle", "--method", method, "--engine", "mvt"]
     assert main(argv) == 0
     out = capsys.readouterr().out

@@ -104,15 +104,15 @@ def no_work(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("work started before the input was checked")
 
-    import evtjax.commands.trial
+    import evtjax.pipeline
     import evtjax.sim.push
     import evtjax.study.runner
 
-    monkeypatch.setattr(evtjax.study.runner, "_run_chunk", forbidden)
+    monkeypatch.setattr(evtjax.study.runner, "chunk_columns", forbidden)
     # Every push (finger or jaw) simulates through sim.push.simulate, however it was imported.
     monkeypatch.setattr(evtjax.sim.push, "simulate", forbidden)
-    monkeypatch.setattr(evtjax.commands.trial, "run_single_estimate", forbidden)
-    monkeypatch.setattr(evtjax.commands.trial, "run_translate", forbidden)
+    monkeypatch.setattr(evtjax.pipeline, "run_estimate", forbidden)
+    monkeypatch.setattr(evtjax.pipeline, "run_translate", forbidden)
 
 
 class Ctx:

@@ -24,10 +24,12 @@ LAYERS = (
     ("estimate",),
     ("zmtep", "replay"),
     ("calibrated",),
+    ("pipeline",),
     ("experiments",),
     ("study",),
     ("calibration",),
     ("report", "study_fields_doc"),
+    ("api",),
     ("commands",),
     ("cli",),
 )

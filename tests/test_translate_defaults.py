@@ -147,7 +147,7 @@ def test_translate_estimates_with_c_p_under_the_assumed_friction():
     (evt1) where alpha_a >= delta - theta_e at every valid candidate (DESIGN.md's soundness
     bound for pushes along the perceived normal), which the nominal friction always meets, else
     +C_n (evt); with no assertion (estimate) +C_n."""
-    from evtjax.commands.trial import estimation_method
+    from evtjax.pipeline import estimation_method
 
     delta = np.radians([4.0, 12.0, 30.0])
     n = np.tile([0.0, 1.0], (3, 1))
@@ -192,7 +192,7 @@ def test_estimated_regions_intersect_or_contradict():
     an edge, or none, contradict the assumptions and are refused."""
     from shapely.geometry import box
 
-    from evtjax.commands.trial import intersect_regions
+    from evtjax.pipeline import intersect_regions
     from evtjax.errors import EvtjaxError
 
     squares = [box(0.0, 0.0, 0.02, 0.02), box(0.01, 0.005, 0.03, 0.025), box(0.0, 0.01, 0.02, 0.03)]

@@ -16,4 +16,4 @@ COMMANDS = (
     "train",
     "cache",
 )
-# (commands.flags and commands.trial are shared helpers, not subcommands.)
+# (commands.flags, commands.files and commands.trial_flags are shared helpers, not subcommands.)

@@ -7,7 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from evtjax.commands.flags import add_estimate_flags, calibration_flags, png_path, print_json
+from evtjax.commands.flags import png_path, print_json, true_com
+from evtjax.commands.trial_flags import add_estimate_flags, calibration_flags, trial_settings
 
 _TRUE_COM = (
     "lead-block configuration (true CoM, mass); with neither --com-mm nor --blocks the true CoM "
@@ -61,12 +62,13 @@ def _contained_text(contained: bool | None) -> str:
 def run(args) -> None:
     from evtjax.objects import get_object
 
-    get_object(args.object)  # a typo in the name is refused before perception starts
+    spec = get_object(args.object)  # a typo in the name is refused before perception starts
     calibration_flags(args, need_target=True)
     plot = None if args.plot is None else png_path(args.plot, "--plot")
-    from evtjax.commands import trial
+    true_com(spec, args.com_mm, args.blocks)
+    from evtjax import pipeline
 
-    result = trial.run_single_estimate(args)
+    result = pipeline.run_estimate(*trial_settings(args))
     if plot is not None:
         from evtjax.report import plot_estimate
 

@@ -7,11 +7,8 @@ import sys
 from pathlib import Path
 
 from evtjax.commands.flags import (
-    REGIONLESS_METHODS,
     TARGET_LIMIT_MM,
     add_asynchrony_flag,
-    add_estimate_flags,
-    calibration_flags,
     count,
     friction,
     number,
@@ -19,8 +16,16 @@ from evtjax.commands.flags import (
     point_mm,
     print_json,
     readable_file,
+    true_com,
 )
-from evtjax.errors import EvtjaxError
+from evtjax.commands.trial_flags import (
+    REGIONLESS_METHODS,
+    add_estimate_flags,
+    calibration_flags,
+    translate_settings,
+    trial_settings,
+)
+from evtjax.errors import EvtjaxError, input_error
 
 
 def add(sub) -> None:
@@ -137,14 +142,22 @@ def run(args) -> None:
             "qp-evt (or a region with --region-from)"
         )
     plot = None if args.plot is None else png_path(args.plot, "--plot")
-    from evtjax.commands import trial
+    if not (args.target_mm[0] ** 2 + args.target_mm[1] ** 2) ** 0.5 > 1e-6:
+        raise input_error("command line", "--target-mm", "a displacement of non-zero length")
+    if not args.max_stroke_mm > 0:
+        raise input_error(
+            "command line", "--max-stroke-mm", "a positive number", args.max_stroke_mm
+        )
+    true_com(spec, args.com_mm, args.blocks)
+    from evtjax import pipeline
     from evtjax.report import plot_translation
 
-    summary, spec, stable, plan = trial.run_translate(args)
+    done = pipeline.run_translate(*trial_settings(args), translate_settings(args))
+    summary, plan = done.summary, done.plan
     if plan.note is not None:
         print(f"evtjax translate: {plan.note}", file=sys.stderr)
     if plot is not None:
-        plot_translation(spec, stable, plan, plot)
+        plot_translation(spec, done.stable, plan, plot)
         print(f"wrote {plot}", file=sys.stderr)
     if args.json:
         print_json(summary)

@@ -22,7 +22,6 @@ from evtjax.estimate import baselines, pushnet
 from evtjax.estimate.algorithm1 import EstimateConfig, initial_regions, region_stats, run_algorithm1
 from evtjax.estimate.contacts import outline_contacts
 from evtjax.estimate.output import region_outline_mm
-from evtjax.estimate.push_sources import mvt_push_fn, physics_push_fn
 from evtjax.experiments.base import (
     ERROR_FIELDS,
     Experiment,
@@ -38,6 +37,7 @@ from evtjax.experiments.base import (
 )
 from evtjax.objects import ObjectSpec, load_library
 from evtjax.perception import Camera, perceive
+from evtjax.pipeline import push_source, run_method
 from evtjax.schema import Field, Study, column_name, param_key
 
 ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
@@ -129,16 +129,18 @@ def trial_push_fn(
     """The chunk's push source: the MVT itself, or the simulator with the trials' true values."""
 
     v = study.values
-    if v["physics.engine"] == "mvt":
-        return mvt_push_fn(spec, com, params["true_mu_p"])
-    physics_params = trial_physics_params(study, spec, params, com, config)
-    return physics_push_fn(
-        cached_scene(spec, v["physics.pressure"]),
-        physics_params,
+    return push_source(
+        spec,
+        com,
+        params["true_mu_p"],
+        v["physics.engine"],
+        lambda: (
+            cached_scene(spec, v["physics.pressure"]),
+            trial_physics_params(study, spec, params, com, config),
+        ),
         v["physics.distance_mm"] * 1e-3,
         math.radians(v["assumed.theta_pt_deg"]),
-        v["physics.engine"],
-        config=push_config(v),
+        push_config(v),
     )
 
 
@@ -174,46 +176,33 @@ def _run_com_estimation(
     # Algorithm 1 runs for evt and evt1, and for evt's pushes under qp-evt (the paper's QP-EVT
     # reuses EVT-CoM's pushes); the QP baselines add their own columns.
     runs = [m for m in ("evt", "evt1") if m in methods or (m == "evt" and "qp-evt" in methods)]
+    problem = (spec, grid, batched, com, push_fn)
     for method in runs:
         cfg = _estimate_config(study, method)
+        # evt's run under qp-evt is QP-EVT's Algorithm 1: one run for both methods' columns.
         with_qp = method == "evt" and "qp-evt" in methods
-        history = baselines.RegionHistory()
-        rec = run_algorithm1(
-            spec,
-            grid,
-            batched,
-            com,
-            push_fn,
-            param_key(key, f"pushes/{method}"),
-            cfg,
-            on_round=history if with_qp else None,
-        )
+        keys = (param_key(key, f"pushes/{method}"), param_key(key, "qp-evt"))
+        run = run_method("qp-evt" if with_qp else method, problem, keys, cfg, qp_config)
+        rec = run.record
         if with_qp:
-            qp = baselines.qp_evt(
-                rec,
-                history.stacked(cfg.pushes),
-                grid,
-                spec,
-                com,
-                param_key(key, "qp-evt"),
-                qp_config,
-            )
-            _qp_columns(out, "qp_evt", qp, rec.initial_error)
+            _qp_columns(out, "qp_evt", run.point, rec.initial_error)
             out["qp_evt_broken_pushes"] = (rec.broken & rec.pushed).sum(axis=1)
         if method in methods:
             alpha = np.arctan(params["true_mu_p"])
             _algorithm1_columns(out, method, rec, loss_causes(spec, rec, batched, cfg, alpha), grid)
     if "qp-uniform" in methods:
-        qp = baselines.run_qp_uniform(
-            spec, batched, com, push_fn, param_key(key, "qp-uniform"), qp_config
-        )
+        keys = (None, param_key(key, "qp-uniform"))
+        qp = run_method("qp-uniform", problem, keys, None, qp_config).point
         _, _, error0, _ = region_stats(
             grid, initial_regions(grid, spec, n), jnp.asarray(com, jnp.float32)
         )
         _qp_columns(out, "qp_uniform", qp, np.asarray(error0))
         out["qp_uniform_broken_pushes"] = qp.broken.sum(axis=1)
     if "pushnet" in methods:
-        _pushnet_columns(out, spec, batched, com, push_fn, param_key(key, "pushnet"), qp_config)
+        keys = (None, param_key(key, "pushnet"))
+        net = run_method("pushnet", problem, keys, None, qp_config, checkpoint=_shipped_pushnet())
+        _qp_columns(out, "pushnet", net.point, net.point.centroid_error)
+        out["pushnet_broken_pushes"] = net.point.broken.sum(axis=1)
     if v["algorithm.calibration"] is not None:
         calibrated = (spec, grid, contacts, batched, com, push_fn, np.arctan(params["true_mu_p"]))
         out |= _calibrated_columns(study, out, key, *calibrated)
@@ -221,25 +210,6 @@ def _run_com_estimation(
     for method in methods + ((CALIBRATED,) if CALIBRATED in _prefixes(out) else ()):
         out["broken"] |= out[f"{method.replace('-', '_')}_broken_pushes"] > 0
     return out
-
-
-def _pushnet_columns(out, spec, contacts, com, push_fn, key, qp_config) -> None:
-    """PushNet's columns like QP-uniform's: its pushes sampled as QP-uniform samples them (its
-    pushes, d_e and theta_e); its "initial" error is the guess before any push, the outline's
-    centroid."""
-    net = pushnet.run_pushnet(
-        spec,
-        contacts,
-        com,
-        push_fn,
-        key,
-        pushes=qp_config.pushes,
-        d_e=qp_config.d_e,
-        theta_e=qp_config.theta_e,
-        checkpoint=_shipped_pushnet(),
-    )
-    _qp_columns(out, "pushnet", net, net.centroid_error)
-    out["pushnet_broken_pushes"] = net.broken.sum(axis=1)
 
 
 @functools.cache

@@ -1,0 +1,179 @@
+"""The flags of one simulated trial, shared by `evtjax estimate` and `evtjax translate` (the true
+quantities, the engine, the estimator's assumptions, perception and calibration), their checks
+before any work starts, and the typed settings of evtjax.pipeline they turn into."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from evtjax.commands.flags import (
+    add_engine_flags,
+    count,
+    d_e_mm,
+    friction,
+    number,
+    point_mm,
+    px_per_mm,
+    readable_file,
+    seed,
+    speed_mm_s,
+    theta_e_deg,
+)
+from evtjax.errors import EvtjaxError
+from evtjax.sim.config import MU_G, MU_P, PRESSURE_MODELS
+
+METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
+REGIONLESS_METHODS = ("qp-uniform", "pushnet")  # they estimate a point, keep no CoM region
+
+
+def add_estimate_flags(p, method_help: str = "") -> None:
+    """The flags of `evtjax estimate` (also taken by `evtjax translate` for its estimation;
+    method_help: where given, --method has no default and this ends its help)."""
+    p.add_argument("--object", required=True, help="object name (see `evtjax objects`)")
+    com = p.add_mutually_exclusive_group(required=False)
+    com.add_argument("--com-mm", type=point_mm(), metavar="X,Y", help="true CoM in O, mm")
+    com.add_argument(
+        "--blocks", choices=("A", "B", "C"), help="lead-block configuration (true CoM, mass)"
+    )
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default=None if method_help else "evt",
+        help="evt: Algorithm 1 with +C_n; evt1: with C_p; qp-uniform, qp-evt: the QP "
+        "baselines; pushnet: the learned estimator (shipped checkpoint) on random pushes "
+        + (method_help or "(default evt)"),
+    )
+    p.add_argument(
+        "--mu-p",
+        type=friction,
+        default=MU_P,
+        help=f"true pusher-object friction, (0, 5] ({MU_P:g})",
+    )
+    p.add_argument(
+        "--mu-g",
+        type=friction,
+        default=MU_G,
+        help=f"true object-ground friction, (0, 5] ({MU_G:g})",
+    )
+    p.add_argument(
+        "--d-e-mm", type=d_e_mm, default=2.0, help="assumed contact error bound, [0, 50] mm"
+    )
+    p.add_argument(
+        "--theta-e-deg",
+        type=theta_e_deg,
+        default=3.0,
+        help="assumed direction error bound, [0, 45] deg",
+    )
+    p.add_argument(
+        "--pushes", type=count("pushes", 1, 64), default=8, help="most pushes (T of Alg. 1), 1-64"
+    )
+    p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
+    add_engine_flags(p, ("mujoco", "mjx", "quasistatic", "mvt"))
+    p.add_argument(
+        "--pressure",
+        choices=PRESSURE_MODELS,
+        default="pads",
+        help="ground pressure model ('uniform': the quasi-static engine only)",
+    )
+    p.add_argument("--speed-mm-s", type=speed_mm_s, default=50.0, help="push speed, [1, 1000] mm/s")
+    p.add_argument(
+        "--px-per-mm", type=px_per_mm, default=2.0, help="camera scale for perception, [0.25, 20]"
+    )
+    p.add_argument(
+        "--exact-normals",
+        action="store_true",
+        help="skip perception: candidates on the true outline with exact normals",
+    )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        metavar="CALIB.json",
+        help="failure rates from `evtjax calibrate`: with --target-containment, Algorithm 1 "
+        "chooses each push's variant and band from them",
+    )
+    p.add_argument(
+        "--target-containment",
+        type=target_probability,
+        metavar="P",
+        help="with --calibration: keep the final region's containment at least P, in (0, 1), "
+        "by the union bound of the per-push upper bounds",
+    )
+
+
+def target_probability(text: str) -> float:
+    """A probability strictly between 0 and 1."""
+    value = number("a probability in (0, 1)", 0.0, 1.0, lo_open=True)(text)
+    if value >= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in (0, 1), got {text!r}")
+    return value
+
+
+def calibration_flags(args, need_target: bool) -> None:
+    """--calibration and --target-containment: the file readable, and (for estimate) both or
+    neither; EvtjaxError naming the flag otherwise."""
+    if args.target_containment is not None and args.calibration is None:
+        raise EvtjaxError("--target-containment: needs --calibration CALIB.json")
+    if args.calibration is None:
+        return
+    readable_file(args.calibration, "calibration file (--calibration)")
+    if need_target and args.target_containment is None:
+        raise EvtjaxError("--calibration: needs --target-containment P for estimate")
+    from evtjax.calibrated import load_calibration
+
+    load_calibration(args.calibration)  # another format or version: refused before any work
+    if args.target_containment is not None and args.method in REGIONLESS_METHODS:
+        raise EvtjaxError(f"--target-containment: {args.method} keeps no region (use evt or evt1)")
+
+
+def trial_settings(args):
+    """(pipeline.Trial, pipeline.EstimateSettings) from the flags, in SI units."""
+    from evtjax.pipeline import EstimateSettings, Trial
+
+    trial = Trial(
+        object=args.object,
+        com=args.com_mm,
+        blocks=args.blocks,
+        mu_p=args.mu_p,
+        mu_g=args.mu_g,
+        speed=args.speed_mm_s * 1e-3,
+        engine=args.engine,
+        pressure=args.pressure,
+        limit_surface=args.limit_surface,
+        seed=args.seed,
+    )
+    settings = EstimateSettings(
+        method=args.method,
+        pushes=args.pushes,
+        d_e=args.d_e_mm * 1e-3,
+        theta_e=math.radians(args.theta_e_deg),
+        px_per_m=args.px_per_mm * 1e3,
+        exact_normals=args.exact_normals,
+        calibration=args.calibration,
+        target_containment=args.target_containment,
+    )
+    return trial, settings
+
+
+def translate_settings(args):
+    """pipeline.TranslateSettings from the flags, in SI units."""
+    from evtjax.pipeline import TranslateSettings
+    from evtjax.zmtep.planner import TranslateConfig
+
+    planner = TranslateConfig(
+        limits=args.limits,
+        n_pairs=args.pairs,
+        tolerance=args.tolerance_mm * 1e-3,
+        cosine_threshold=args.cosine_threshold,
+        max_stroke=args.max_stroke_mm * 1e-3,
+        assumed_mu_p=args.assumed_mu_p,
+        max_detour=args.max_detour,
+    )
+    return TranslateSettings(
+        target=args.target_mm,
+        planner=planner,
+        asynchrony=args.asynchrony_mm * 1e-3,
+        region_from=args.region_from,
+        estimates=args.estimates,
+    )
