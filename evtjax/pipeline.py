@@ -68,7 +68,7 @@ Progress = Callable[[int, int, str], None]
 class Trial:
     """One simulated trial: the truth only a simulation knows, and how pushes are simulated.
 
-    object: a library name (`evtjax objects`). com: (2,) m in O, the true CoM (a point inside
+    object: a library name (`evtjax objects`) or an ObjectSpec (a loaded asset). com: (2,) m in O, the true CoM (a point inside
     the convex hull); None: that of `blocks`, else of blocks A (the origin, the outline's
     centroid, on an object without blocks). blocks: "A", "B" or "C", the lead-block
     configuration for mass and inertia (and the CoM when `com` is None).
@@ -79,7 +79,7 @@ class Trial:
     trial's one PRNG seed.
     """
 
-    object: str
+    object: str | ObjectSpec
     com: tuple[float, float] | None = None
     blocks: str | None = None
     mu_p: float = MU_P
@@ -138,6 +138,11 @@ class TranslateSettings:
 
 # ---------------------------------------------------------------------------------------------
 # The pieces
+
+
+def trial_object(trial: Trial) -> ObjectSpec:
+    """The trial's object: the ObjectSpec given, or the library's of that name."""
+    return trial.object if isinstance(trial.object, ObjectSpec) else get_object(trial.object)
 
 
 def trial_params(spec: ObjectSpec, trial: Trial, blocks: str | None, com: np.ndarray) -> PushParams:
@@ -388,7 +393,7 @@ def run_estimate(
     perception, and with settings.method None it decides the variant (`estimation_method`).
     key: default jax.random.key(trial.seed). progress_fn(done, total, label) hears each push
     round of Algorithm 1 (the baselines: once, at the end)."""
-    spec = get_object(trial.object)
+    spec = trial_object(trial)
     com, config_name = true_com(spec, trial.com, trial.blocks)
     if settings.pushes < 1:
         raise EvtjaxError(f"pushes: expected at least 1, got {settings.pushes}")
@@ -530,7 +535,7 @@ def run_translate(
     if not np.linalg.norm(target) > 1e-6:
         raise input_error("translate", "target", "a displacement of non-zero length (m)")
     config = translation.planner
-    spec = get_object(trial.object)
+    spec = trial_object(trial)
     com, blocks = true_com(spec, trial.com, trial.blocks)
     key_perception, key_pairs = jax.random.split(jax.random.fold_in(jax.random.key(trial.seed), 5))
     source = _planning_region(trial, settings, translation, spec, key_perception, progress_fn)

@@ -6,12 +6,15 @@ import json
 import os
 import platform
 import re
+import sys
 from datetime import datetime
 from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")  # reports are written to files, never shown
+# Reports are written to files, never shown; a script that has chosen its backend keeps it.
+if "matplotlib.pyplot" not in sys.modules:
+    matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -1308,11 +1311,20 @@ REPORT_SECTIONS = {
 
 
 def plot_estimate(result, path: Path) -> None:
-    """Like the paper's Fig. 9: the object, the CoM region after each push (darker = later), the
-    pushes (commanded, arrows) and the true and estimated CoM. A method that keeps no region
-    (qp-uniform, pushnet: result.record is None) is drawn with its pushes and points only."""
-    spec, grid, record = result.spec, result.grid, result.record
+    """`draw_estimate` as a figure file (.png, .svg or .pdf by the suffix)."""
     fig, ax = plt.subplots(figsize=(6, 5.5))
+    draw_estimate(ax, result)
+    fig.tight_layout()
+    _savefig(fig, path)
+    plt.close(fig)
+
+
+def draw_estimate(ax, result) -> None:
+    """Like the paper's Fig. 9, on `ax` (mm in O): the object, the CoM region after each push
+    (darker = later), the pushes (commanded, arrows) and the true and estimated CoM. A method
+    that keeps no region (qp-uniform, pushnet: result.record is None) is drawn with its pushes
+    and points only. result: a pipeline.SingleEstimate."""
+    spec, grid, record = result.spec, result.grid, result.record
     draw_outline(ax, spec)
     shades = plt.cm.Greens(np.linspace(0.25, 0.9, len(result.regions)))
     for shade, a_com in zip(shades, result.regions, strict=True):
@@ -1345,16 +1357,21 @@ def plot_estimate(result, path: Path) -> None:
     )
     ax.set_title(f"{spec.name}: {result.method}, {summary['n_pushes']} pushes")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
+
+
+def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions: int = 12) -> None:
+    """`draw_translation` as a figure file (.png, .svg or .pdf by the suffix)."""
+    fig, ax = plt.subplots(figsize=(6, 5.5))
+    draw_translation(ax, spec, stable, plan, max_directions)
     fig.tight_layout()
     _savefig(fig, path)
     plt.close(fig)
 
 
-def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions: int = 12) -> None:
-    """Like Fig. 16: the object, the CoM region, up to `max_directions` stable directions (at
-    the region's centroid) with their configurations' contacts in the same colour, and the plan
-    (black arrows, numbered) towards the target (dashed)."""
-    fig, ax = plt.subplots(figsize=(6, 5.5))
+def draw_translation(ax, spec: ObjectSpec, stable, plan, max_directions: int = 12) -> None:
+    """Like Fig. 16, on `ax` (mm in O): the object, the CoM region, up to `max_directions`
+    stable directions (at the region's centroid) with their configurations' contacts in the
+    same colour, and the plan (black arrows, numbered) towards the target (dashed)."""
     draw_outline(ax, spec)
     region = np.vstack([stable.region.vertices, stable.region.vertices[:1]]) * 1e3
     ax.fill(region[:, 0], region[:, 1], color="tab:green", alpha=0.4, lw=0, label="CoM region")
@@ -1385,9 +1402,6 @@ def plot_translation(spec: ObjectSpec, stable, plan, path: Path, max_directions:
         f"spans R^2: {stable.spans_plane}"
     )
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), ncol=2)
-    fig.tight_layout()
-    _savefig(fig, path)
-    plt.close(fig)
 
 
 def plot_training_curve(curve: dict, path: Path) -> None:
