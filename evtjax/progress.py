@@ -2,8 +2,9 @@
 chunk.
 
 The study runner listens around each chunk (`counting_pushes`); the push layer reports every
-batch of pushes it finishes (`pushes_done`: native MuJoCo in sub-batches, MJX and the
-quasi-static engine per call). A context variable rather than a callback argument: every
+batch of pushes it finishes and the seconds its engine spent on them (`pushes_done`: native
+MuJoCo in sub-batches, MJX and the quasi-static engine per call; `evtjax bench study` sets the
+engine's time against the study's). A context variable rather than a callback argument: every
 experiment reaches the physics through its own helpers, and none of them needs to know that
 anyone is counting. Nothing here prints, and nothing changes what a push computes.
 """
@@ -14,12 +15,13 @@ import contextlib
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 
-_LISTENER: ContextVar[Callable[[int], None] | None] = ContextVar("evtjax_pushes_done", default=None)
+_LISTENER: ContextVar[Callable[[int, float], None] | None] = ContextVar("evtjax_pushes_done", default=None)
 
 
 @contextlib.contextmanager
-def counting_pushes(listener: Callable[[int], None]) -> Iterator[None]:
-    """Within the block, listener(n) hears each batch of n pushes the push layer finishes."""
+def counting_pushes(listener: Callable[[int, float], None]) -> Iterator[None]:
+    """Within the block, listener(n, seconds) hears each batch of n pushes the push layer
+    finishes and the engine's wall time for them (compiles included)."""
     token = _LISTENER.set(listener)
     try:
         yield
@@ -32,8 +34,8 @@ def listening() -> bool:
     return _LISTENER.get() is not None
 
 
-def pushes_done(n: int) -> None:
-    """Reports n finished pushes to the listener, if there is one."""
+def pushes_done(n: int, seconds: float) -> None:
+    """Reports n finished pushes and their engine seconds to the listener, if there is one."""
     listener = _LISTENER.get()
     if listener is not None:
-        listener(n)
+        listener(n, seconds)

@@ -57,7 +57,7 @@ STAGES = {
         "friction_condition",
         "registry",
     ),
-    "study": ("store", "loading", "runner", "cluster"),
+    "study": ("store", "loading", "runner", "cluster", "throughput"),
     "estimate": (
         "contacts",
         "algorithm1",

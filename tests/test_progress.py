@@ -24,7 +24,7 @@ def test_native_sub_batches_report_and_change_nothing():
     pushes = finger_pushes(contact, [0.2, 1.0], distance=0.01)
     whole = push(scene, params, pushes, engine="mujoco")
     heard: list[int] = []
-    with progress.counting_pushes(heard.append):
+    with progress.counting_pushes(lambda n, seconds: heard.append(n)):
         parts = push(scene, params, pushes, engine="mujoco")
     assert sum(heard) == n and len(heard) > 1  # several sub-batches, every push once
     assert not progress.listening()
@@ -49,11 +49,11 @@ def test_chunk_progress_moves_inside_a_chunk_and_stops_short(monkeypatch):
         lambda *a: calls.append(a), _FakeStudy(), 1, 40, 120, expected=80
     )
     for _ in range(12):
-        inside(10)  # 120 pushes of an expected 80
+        inside(10, 0.1)  # 120 pushes of an expected 80
     done = [c[0] for c in calls]
     assert done == sorted(done) and done[0] == 45 and done[-1] == 40 + int(0.99 * 40)
     assert all(c[1] == 120 for c in calls)
     assert calls[-1][2] == "chunk 2/3 rectangle: 120 pushes"
     unknown = []
-    runner._ChunkProgress(lambda *a: unknown.append(a), _FakeStudy(), 0, 0, 120, None)(5)
+    runner._ChunkProgress(lambda *a: unknown.append(a), _FakeStudy(), 0, 0, 120, None)(5, 0.1)
     assert unknown == [(0, 120, "chunk 1/3 rectangle: 5 pushes")]  # the label moves

@@ -325,6 +325,8 @@ def test_cli_push_json(capsys):
     ):
         assert key in row
     assert row["initial_sense"] == 1 and row["dtheta_deg"] > 0 and not row["broken"]
+    # The contact fractions studies record, here too: a clean 20 mm push keeps both loaded.
+    assert 0.9 <= row["ground_contact_frac"] <= 1.0 and 0.5 <= row["finger_contact_frac"] <= 1.0
 
 
 @pytest.mark.parametrize(

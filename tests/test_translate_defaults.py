@@ -144,7 +144,7 @@ def test_assumed_friction_is_sound_at_or_above_it(library):
 
 def test_translate_estimates_with_c_p_under_the_assumed_friction():
     """`evtjax translate` picks Algorithm 1's variant from the friction the plan asserts: C_p
-    (evt1) where alpha_a >= delta - theta_e at every valid candidate (DESIGN.md's soundness
+    (evt1) where alpha_a >= delta - theta_e at every valid candidate (docs/theory.md's soundness
     bound for pushes along the perceived normal), which the nominal friction always meets, else
     +C_n (evt); with no assertion (estimate) +C_n."""
     from evtjax.pipeline import estimation_method

@@ -1,5 +1,5 @@
 """The vote and the update rules: closed-form MVT cases, and the soundness and tightness
-properties of DESIGN.md ("The CoM region").
+properties of docs/theory.md ("The CoM region").
 
 Soundness (pure geometry, no physics): draw the friction half angle alpha, a true normal within
 delta of the estimate, an actual contact within d_e of the commanded one and a push within theta_e
@@ -182,7 +182,7 @@ def soundness(variant, seed, delta_max, alpha_range, worst_normal=False):
 @pytest.mark.parametrize("variant", ["band", "evt1"])
 def test_exact_rules_are_sound_ahead_and_behind_the_contact(variant, capsys):
     """Zero cuts for both variants and all three cases, over the range where each is provable:
-    +C_n for any friction, C_p for alpha >= delta - theta_e (DESIGN.md); the old two-line band
+    +C_n for any friction, C_p for alpha >= delta - theta_e (docs/theory.md); the old two-line band
     cuts CoMs behind the contact in the same samples."""
     delta_max = math.radians(8)
     lo = (lambda d: jnp.maximum(d - THETA_E, 0.0)) if variant == "evt1" else 0.0

@@ -142,6 +142,10 @@ def _finger_row(args, spec, com, engine: str) -> dict:
         "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
         "broken": bool(out.broken[0]),
         "at_rest": bool(out.at_rest[0]),
+        # The shares of the push's steps with a loaded ground and finger contact (as studies
+        # record them; docs/physics.md, "Outcome of a push").
+        "ground_contact_frac": round(float(out.ground_contact_frac[0]), 4),
+        "finger_contact_frac": round(float(out.finger_contact_frac[0]), 4),
     }
 
 

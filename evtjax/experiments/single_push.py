@@ -447,7 +447,7 @@ def _rule_columns(params: dict, d: _Draws, actual_contact, actual_direction, sen
         mvt_sense=np.asarray(predicted),
         kept_band=np.asarray(kept_band),
         kept_evt1=np.asarray(kept_evt1),
-        # C_p stays sound down to alpha >= delta - theta_e (DESIGN.md "The CoM region"), for a
+        # C_p stays sound down to alpha >= delta - theta_e (docs/theory.md, "The CoM region"), for a
         # push along the estimated normal; one commanded phi off it is within |phi| + delta of
         # the true normal, so both bounds grow by |phi|.
         evt1_provable=d.alpha > np.abs(d.push_angle) + d.delta + d.theta_e,

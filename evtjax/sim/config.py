@@ -16,7 +16,7 @@ MU_G = 0.4  # object-ground
 
 @dataclasses.dataclass(frozen=True)
 class OutcomeThresholds:
-    """The outcome definitions' numbers (DESIGN.md "Physics"), in one place. SI units.
+    """The outcome definitions' numbers (docs/physics.md, "Outcome of a push"), in one place. SI units.
 
     sense_travel: finger travel after first contact over which the initial sense is read.
     sense_min: smallest rotation that counts as a sense (below it initial_sense is 0).

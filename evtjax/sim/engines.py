@@ -23,6 +23,7 @@ import contextlib
 import math
 import os
 import sys
+import time
 import weakref
 
 import jax
@@ -150,12 +151,13 @@ def _simulate_native(scene, models, qpos0, qvel0, controls, config) -> np.ndarra
     step = step if progress.listening() else config.native_chunk
     for lo in range(0, len(models), step):
         hi = min(lo + step, len(models))
+        t0 = time.perf_counter()
         state, sensors = rollout.rollout(models[lo:hi], datas, state0[lo:hi], controls[lo:hi])
         out[lo:hi] = state[..., 1 : 1 + m0.nq]  # FULLPHYSICS: time, qpos, qvel, ...
         # |.|: a sensor may report the force on either body of the pair.
         loads[lo:hi, :, 0] = np.abs(sensors[..., scene.ground_load_slots]).sum(-1)
         loads[lo:hi, :, 1] = np.abs(sensors[..., scene.finger_load_slots]).sum(-1)
-        progress.pushes_done(hi - lo)
+        progress.pushes_done(hi - lo, time.perf_counter() - t0)
     return out, loads
 
 
@@ -237,10 +239,11 @@ def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
             qvel0[idx].astype(dtype),
             controls[idx].astype(dtype),
         )
+        t0 = time.perf_counter()
         args = jax.device_put(args, sharded)
         qpos, load = compiled_call(executables, "mjx_rollout", rollout_batch, {}, args)
         keep = min(chunk, batch - lo)
         out.append(np.asarray(qpos)[:keep])
         loads.append(np.asarray(load)[:keep])
-        progress.pushes_done(keep)
+        progress.pushes_done(keep, time.perf_counter() - t0)
     return np.concatenate(out), np.concatenate(loads)

@@ -1,5 +1,5 @@
 """Outcome reductions: from qpos trajectories (B, T, nq) and contact loads (B, T, 2) to what a push
-did (DESIGN.md "Physics"), on the device, one trial at a time under lax.map."""
+did (docs/physics.md, "Outcome of a push"), on the device, one trial at a time under lax.map."""
 
 from __future__ import annotations
 
@@ -163,7 +163,7 @@ def reduce_finger(
     th,
 ):
     """Outcome of single-finger pushes from their qpos trajectories (B, T, nq) and contact loads
-    (B, T, 2) N (DESIGN.md "Physics"); weight: (B,) N, the sliders' weights. lax.map over trials
+    (B, T, 2) N (docs/physics.md, "Outcome of a push"); weight: (B,) N, the sliders' weights. lax.map over trials
     bounds the (T, V) distance tables' memory."""
     TRACE_COUNTS["reduce_finger"] += 1
 

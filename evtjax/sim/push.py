@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -313,8 +315,10 @@ def push(
     )
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
+        t0 = time.perf_counter()
         qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
-        progress.pushes_done(batch)
+        jax.block_until_ready(qs)  # the engine's time, not its dispatch
+        progress.pushes_done(batch, time.perf_counter() - t0)
         return PushOutcome(**actual, **qs)
     pose0 = np.zeros((batch, 3))
     qpos, loads, steps = _run(scene, host, motion, None, pose0, engine, config, n_steps)
@@ -462,8 +466,10 @@ def push_jaw(
     motion = _jaw_motion(start, direction, host["speed"], gap, distance, asynchrony, config)
     if engine == "quasistatic":
         jaw = (pose0, start, direction, finger_offsets, motion.travel)
+        t0 = time.perf_counter()
         fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
-        progress.pushes_done(batch)
+        jax.block_until_ready(fields)
+        progress.pushes_done(batch, time.perf_counter() - t0)
     else:
         fields = _simulate_jaw(
             scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames

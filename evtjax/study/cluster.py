@@ -2,7 +2,7 @@
 (`evtjax run --workers N`) or on an existing Dask scheduler (`--scheduler ADDRESS`).
 
 Each pending chunk is one task. A worker computes the chunk exactly as the in-process runner does
-(evtjax.study.runner._run_chunk) and returns its table as Arrow IPC bytes; the client alone
+(evtjax.study.runner.chunk_columns) and returns its table as Arrow IPC bytes; the client alone
 writes: the chunk file and its manifest record, atomically, as results arrive, and results.parquet
 from the manifest's chunks in chunk order at the end. So resume, --chunks, merge and the store's
 checks mean what they mean for an in-process run, and the bytes do not depend on the worker count
@@ -33,7 +33,7 @@ from evtjax.errors import EvtjaxError
 from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
 from evtjax.schema import Study
-from evtjax.study.runner import _run_chunk, chunk_label, open_for_run, record_chunk
+from evtjax.study.runner import chunk_columns, chunk_label, open_for_run, record_chunk
 from evtjax.study.store import (
     MANIFEST,
     _finish_results,
@@ -119,7 +119,7 @@ def compute_chunk(study: Study, chunk: int) -> tuple[bytes, dict]:
     # EVTJAX_CACHE_DIR=off); a remote one uses its own user's cache. Before the first compile.
     compile_cache.enable(compile_cache.settings())
     spec = _library()[study.chunk_object(chunk)]
-    columns = _run_chunk(study, EXPERIMENTS[study.experiment], spec, chunk)
+    columns = chunk_columns(study, EXPERIMENTS[study.experiment], spec, chunk)
     table = chunk_table(study.text_hash, chunk, columns)
     sink = pa.BufferOutputStream()
     with pa.ipc.new_stream(sink, table.schema) as writer:

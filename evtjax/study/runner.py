@@ -141,7 +141,7 @@ def run_study(
                 )
                 with counting_pushes(inside):
                     spec = library[study.chunk_object(chunk)]
-                    columns = _run_chunk(study, experiment, spec, chunk)
+                    columns = chunk_columns(study, experiment, spec, chunk)
                 pushes_per_chunk = inside.pushes or None
                 record = _write_chunk(out_dir, study.text_hash, chunk, columns)
                 record_chunk(out_dir, manifest, chunk, record)
@@ -169,7 +169,7 @@ class _ChunkProgress:
         self.label = chunk_label(study, chunk)
         self.pushes, self.last = 0, time.monotonic()
 
-    def __call__(self, n: int) -> None:
+    def __call__(self, n: int, seconds: float = 0.0) -> None:
         self.pushes += n
         if self.progress_fn is None or time.monotonic() - self.last < PROGRESS_SECONDS:
             return
@@ -217,7 +217,7 @@ def chunk_label(study: Study, chunk: int) -> str:
     return f"chunk {chunk + 1}/{study.n_chunks} {study.chunk_object(chunk)}"
 
 
-def _run_chunk(study: Study, experiment, spec, chunk: int) -> dict[str, np.ndarray]:
+def chunk_columns(study: Study, experiment, spec, chunk: int) -> dict[str, np.ndarray]:
     """One chunk's rows (padding dropped): ids, every sampled parameter, every outcome."""
     params = sample_params(study, chunk)
     key = param_key(chunk_key(study, chunk), "experiment")
