@@ -835,6 +835,10 @@ CASES += [
     ("cache-unknown-action", lambda c: ["cache", "wipe"], "wipe"),
     ("cache-info-extra", lambda c: ["cache", "info", "--stale"], "--stale"),
     ("cache-clear-value", lambda c: ["cache", "clear", "--stale=yes"], "--stale"),
+    # --- bench study
+    ("bench-study-chunks-0", lambda c: ["bench", "study", "--chunks", "0"], "--chunks"),
+    ("bench-study-no-file", lambda c: ["bench", "study", c.path("none.toml")], "none.toml"),
+    ("bench-study-object", lambda c: ["bench", "study", c.study(TINY), "--object", "hexagon"], "hexagon"),
 ]
 
 

@@ -57,3 +57,23 @@ def test_chunk_progress_moves_inside_a_chunk_and_stops_short(monkeypatch):
     unknown = []
     runner._ChunkProgress(lambda *a: unknown.append(a), _FakeStudy(), 0, 0, 120, None)(5, 0.1)
     assert unknown == [(0, 120, "chunk 1/3 rectangle: 5 pushes")]  # the label moves
+
+
+def test_study_throughput_counts_the_engines_pushes(tmp_path):
+    """bench study's measurement on a small quasi-static single_push study: one push per trial,
+    every timed chunk's pushes heard with the engine's seconds, which lie inside the study's."""
+    from evtjax.study.loading import load_studies
+    from evtjax.study.throughput import study_throughput
+
+    path = tmp_path / "qs.toml"
+    path.write_text(
+        'name = "qs"\nexperiment = "single_push"\nobjects = ["rectangle"]\ntrials = 64\n'
+        'chunk_size = 32\nseed = 4\n[physics]\nengine = "quasistatic"\n'
+    )
+    (study,) = load_studies(path)
+    out = study_throughput(study, chunks=2)
+    row = out["objects"]["rectangle"]
+    assert row["trials"] == 64 and row["pushes"] == 64
+    assert 0 < row["engine_s"] <= row["study_s"]
+    assert 0 < row["ratio_study_vs_engine"] <= 1
+    assert out["all"]["pushes"] == 64
