@@ -289,8 +289,8 @@ def push(obj: ObjectLike, contact, direction=None, **options) -> Push:
     (True, True)
     """
     directions = None if direction is None else [direction]
-    if options.get("coms") is not None or "com" in options:
-        options["coms"] = options.pop("com", None)
+    if "com" in options:
+        options["coms"] = options.pop("com")
     return push_batch(obj, [contact], directions, **options)[0]
 
 

@@ -10,11 +10,13 @@ import subprocess
 import sys
 
 import matplotlib
+import pytest
 
 matplotlib.use("Agg")
 
 import evtjax  # noqa: E402
 from evtjax import api  # noqa: E402
+from evtjax.errors import EvtjaxError  # noqa: E402
 
 HEAVY = ("jax", "mujoco", "matplotlib", "pyarrow", "scipy")
 
@@ -68,3 +70,22 @@ def test_push_results_are_plain_and_plot():
     assert isinstance(row, evtjax.Push) and isinstance(row.dtheta, float)
     assert json.loads(json.dumps(out.to_dict()))["com"] == [[0.005, 0.0], [0.005, 0.0]]
     assert out.plot() is not None and row.plot() is not None
+    one = evtjax.push("rectangle", (0.06, -0.01), engine="quasistatic", com=(0.005, 0.0))
+    assert one.dtheta == row.dtheta and one.com.tolist() == [0.005, 0.0]
+
+
+def test_a_suite_runs_from_a_dict(tmp_path):
+    suite = {
+        "name": "pair",
+        "objects": ["rectangle"],
+        "trials": 2,
+        "parts": [
+            {"name": "a", "experiment": "single_push", "physics": {"engine": "mvt"}},
+            {"name": "b", "experiment": "single_push", "physics": {"engine": "mvt"}, "seed": 1},
+        ],
+    }
+    run = evtjax.run_study(suite, tmp_path / "pair")
+    assert run.suite and run.parts == ("a", "b") and run.complete
+    assert run.results("b").num_rows == 2
+    with pytest.raises(EvtjaxError, match="one of the suite's parts a, b"):
+        evtjax.load_results(tmp_path / "pair")

@@ -192,8 +192,8 @@ def test_estimated_regions_intersect_or_contradict():
     an edge, or none, contradict the assumptions and are refused."""
     from shapely.geometry import box
 
-    from evtjax.pipeline import intersect_regions
     from evtjax.errors import EvtjaxError
+    from evtjax.pipeline import intersect_regions
 
     squares = [box(0.0, 0.0, 0.02, 0.02), box(0.01, 0.005, 0.03, 0.025), box(0.0, 0.01, 0.02, 0.03)]
     region = intersect_regions(squares, "square")
