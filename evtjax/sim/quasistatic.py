@@ -1,6 +1,7 @@
 """Quasi-static planar pushing in JAX: at every step the ground friction of the slider's motion (its
 limit surface) balances the finger's force, which lies inside the finger's friction cone while the
-contact sticks and on its edge while it slides (DESIGN.md "Physics").
+contact sticks and on its edge while it slides (docs/physics.md, "Requirements" and "The
+quasi-static engine").
 
 The slider rests on support points (the scene's pads, the outline's corners, or a uniform grid) with
 the least-norm non-negative loads that put the centre of pressure at the trial's CoM. Quasi-static
@@ -923,7 +924,8 @@ def _untouched() -> dict:
 
 def _track(st, rec, s, moving, pose, pose_new, th) -> dict:
     """The contact history after a step at finger travel s (m) that moved the slider from pose to
-    pose_new, with the step's contact record (the outcome definitions of DESIGN.md "Physics")."""
+    pose_new, with the step's contact record (the outcome definitions of docs/physics.md,
+    "Outcome of a push")."""
     contact = rec["gap"] <= th.touch_tol
     first = contact & ~st["touched"]
     touched = st["touched"] | contact
@@ -1062,13 +1064,12 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
     (both stick, or one slides without slip), else one finger pushing while the other falls
     behind, else both sliding (on the sides the translation's force leans to)."""
     t_dir = geometry.left_normal(n)
-    # Each finger alone, and below the four both-sliding tries, vmapped rather than written
-    # out: one copy of each solve in the compiled program instead of two and four.
-    singles, solved, _ = jax.vmap(
-        lambda ck, nk, t, slide: finger_twist(
-            slider, ck, nk, v_p, mu, dict(t=t, slide=slide), iterations
-        )
-    )(c, n, warm["t"], warm["slide"])
+    singles, warms = [], []
+    for k in range(2):
+        own = dict(t=warm["t"][k], slide=warm["slide"][k])
+        xi, solved, _ = finger_twist(slider, c[k], n[k], v_p, mu, own, iterations)
+        singles.append(xi)
+        warms.append(solved)
     rows = jnp.stack([n[k] @ _point_jacobian(c[k]) for k in range(2)])
     approach = n @ v_p
     # One finger pushing, the other falling behind; a single twist without scale (its contact
@@ -1086,19 +1087,15 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
     # whose slips the friction forces oppose (a finger in a concave corner, where the lean
     # can be wrong on one wall), and never with a twist that has no scale.
     lean = jnp.where(jnp.sum(t_dir * g[:2], -1) >= 0, 1.0, -1.0)
-
-    def both_sliding(flip):
-        sides = lean * flip
+    xi_both, both_slide = jnp.zeros(3), jnp.zeros((), bool)
+    for flip in ((-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)):
+        sides = lean * jnp.array(flip)
         e = jnp.stack([_edge(n[k], t_dir[k], mu, sides[k]) for k in range(2)])
         xi_k, ok = both_slide_twist(slider, c, n, e, v_p, iterations)
         slip = jnp.stack([t_dir[k] @ (v_p - _point_jacobian(c[k]) @ xi_k) for k in range(2)])
-        return xi_k, ok & jnp.all(sides * slip > 0) & jnp.all(jnp.abs(xi_k) < _NO_SCALE)
-
-    flips = jnp.array([(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)])
-    xi_tries, ok_tries = jax.vmap(both_sliding)(flips)
-    both_slide = jnp.any(ok_tries)
-    last_ok = len(flips) - 1 - jnp.argmax(ok_tries[::-1])  # the last try that holds wins
-    xi_both = jnp.where(both_slide, xi_tries[last_ok], jnp.zeros(3))
+        ok = ok & jnp.all(sides * slip > 0) & jnp.all(jnp.abs(xi_k) < _NO_SCALE)
+        xi_both = jnp.where(ok, xi_k, xi_both)
+        both_slide = both_slide | ok
     deeper = jnp.where(approach[0] >= approach[1], singles[0], singles[1])
     xi_two = jnp.where(
         _in_cone(g, generators),
@@ -1110,7 +1107,8 @@ def jaw_twist(slider, c, n, v_p, mu, over, warm, iterations):
         ),
     )
     xi = jnp.where(over[0] & over[1], xi_two, jnp.where(over[0], singles[0], singles[1]))
-    return xi, rows @ xi, solved
+    warm = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *warms)
+    return xi, rows @ xi, warm
 
 
 def _jaw_stage(slider, outline, com, size, mu, pose, fingers_w, u_w, warm, radius, qs, th):
