@@ -17,7 +17,7 @@ from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
 from evtjax.progress import counting_pushes
 from evtjax.schema import Study
-from evtjax.study.runner import chunk_columns
+from evtjax.study import runner
 
 
 def study_throughput(
@@ -50,7 +50,7 @@ def study_throughput(
 
             t0 = time.perf_counter()
             with counting_pushes(hear):
-                columns = chunk_columns(study, experiment, library[name], chunk)
+                columns = runner.chunk_columns(study, experiment, library[name], chunk)
             if count == 0:
                 continue  # the warm-up
             row["study_s"] += time.perf_counter() - t0
