@@ -35,8 +35,10 @@ OFF = ("off", "0", "no", "false", "none")
 # Compiles below this are not worth a file (JAX's default is 1 s, which would leave out most of
 # a push's many small programs: region updates, outcome reductions).
 MIN_COMPILE_SECONDS = 0.0
-# A compile that has not finished after this long gets its one-line notice (see slow_compile).
-NOTICE_AFTER_SECONDS = 2.0
+# A compile that has not finished after this long gets its one-line notice (see slow_compile):
+# above the tracing and lowering a cache hit still costs (the quasi-static engine's: 2-4 s on 2
+# cores), below its compile (10-20 s).
+NOTICE_AFTER_SECONDS = 6.0
 _KEYED_PACKAGES = ("jax", "jaxlib", "mujoco-mjx", "evtjax")
 
 
