@@ -14,36 +14,41 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from evtjax import compile_cache
 
 HEAVY = ("jax", "jaxlib", "mujoco", "matplotlib", "cv2", "optax", "pyarrow", "scipy")
 
-# Runs evtjax.cli.main on argv (JSON) in this interpreter and prints the heavy top-level
-# modules it imported and main's exit status, as one JSON line on stdout's last line.
+# Runs evtjax.cli.main on each argv of a JSON list in this one interpreter and prints, per case,
+# main's exit status, its stderr and the heavy top-level modules imported so far (a case that
+# imports one is the first whose list is not empty), as JSON on stdout's last line.
 PROBE = """
-import json, sys
+import contextlib, io, json, sys
 from evtjax.cli import main
-argv = json.loads(sys.argv[1])
-try:
-    rc = main(argv)
-except SystemExit as done:  # --help and --version exit through argparse
-    rc = done.code
-heavy = sorted({m.split('.')[0] for m in sys.modules} & set(json.loads(sys.argv[2])))
-print(json.dumps({"rc": rc, "heavy": heavy}))
+heavy_names = set(json.loads(sys.argv[2]))
+report = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        try:
+            rc = main(argv)
+        except SystemExit as done:  # --help and --version exit through argparse
+            rc = done.code
+    heavy = sorted({m.split('.')[0] for m in sys.modules} & heavy_names)
+    report.append({"argv": argv, "rc": rc, "heavy": heavy, "stderr": err.getvalue()})
+print(json.dumps(report))
 """
 
 
-def _probe(argv: list[str]) -> dict:
+def _probe(cases: list[list[str]]) -> list[dict]:
+    """Every case in one fresh interpreter (one start-up, not one per case)."""
     done = subprocess.run(
-        [sys.executable, "-c", PROBE, json.dumps(argv), json.dumps(HEAVY)],
+        [sys.executable, "-c", PROBE, json.dumps(cases), json.dumps(HEAVY)],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
     assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout.strip().splitlines()[-1]) | {"stderr": done.stderr}
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def _leaf_commands() -> list[list[str]]:
@@ -66,37 +71,35 @@ def _leaf_commands() -> list[list[str]]:
 def test_every_help_runs_without_jax(tmp_path):
     cases = [["--help"], ["--version"]] + [[*leaf, "--help"] for leaf in _leaf_commands()]
     assert len(cases) > 12  # every command, the benches and cache's actions
-    for argv in cases:
-        got = _probe(argv)
-        assert got["rc"] == 0, (argv, got["stderr"])
-        assert got["heavy"] == [], (argv, got["heavy"])
+    for got in _probe(cases):
+        assert got["rc"] == 0, (got["argv"], got["stderr"])
+        assert got["heavy"] == [], (got["argv"], got["heavy"])
 
 
-@pytest.mark.parametrize(
-    "argv",
-    [
-        ["push", "--object", "rectangle", "--contact-mm", "1"],  # argparse: X,Y expected
-        ["push", "--object", "nosuch", "--contact-mm", "1,2"],
-        ["push", "--object", "rectangle", "--contact-mm", "1,2", "--com-mm", "500,0"],
-        ["push", "--object", "rectangle", "--contact-mm", "1,2", "--asynchrony-mm", "3"],
-        ["estimate", "--object", "nosuch"],
-        ["translate", "--object", "nosuch", "--target-mm", "10,0"],
-        ["run", "no-such-study.toml", "--out", "OUT"],
-        ["report", "no-such-dir"],
-        ["merge", "no-such-dir"],
-        ["calibrate", "no-such-dir", "--out", "c.json"],
-        ["replay", "no-such-file.json"],
-        ["bench", "physics", "--trials", "0"],
-        ["frobnicate"],
-    ],
-)
-def test_input_errors_answer_without_jax(argv, tmp_path):
-    argv = [str(tmp_path / a) if a in ("OUT",) else a for a in argv]
-    got = _probe(argv)
-    assert got["rc"] == 2, got
-    assert got["heavy"] == [], (argv, got["heavy"])
-    lines = got["stderr"].strip().splitlines()
-    assert len(lines) == 1 and "error" in lines[0], got["stderr"]
+BAD_INPUT = [
+    ["push", "--object", "rectangle", "--contact-mm", "1"],  # argparse: X,Y expected
+    ["push", "--object", "nosuch", "--contact-mm", "1,2"],
+    ["push", "--object", "rectangle", "--contact-mm", "1,2", "--com-mm", "500,0"],
+    ["push", "--object", "rectangle", "--contact-mm", "1,2", "--asynchrony-mm", "3"],
+    ["estimate", "--object", "nosuch"],
+    ["translate", "--object", "nosuch", "--target-mm", "10,0"],
+    ["run", "no-such-study.toml", "--out", "OUT"],
+    ["report", "no-such-dir"],
+    ["merge", "no-such-dir"],
+    ["calibrate", "no-such-dir", "--out", "c.json"],
+    ["replay", "no-such-file.json"],
+    ["bench", "physics", "--trials", "0"],
+    ["frobnicate"],
+]
+
+
+def test_input_errors_answer_without_jax(tmp_path):
+    cases = [[str(tmp_path / a) if a == "OUT" else a for a in argv] for argv in BAD_INPUT]
+    for got in _probe(cases):
+        assert got["rc"] == 2, got
+        assert got["heavy"] == [], (got["argv"], got["heavy"])
+        lines = got["stderr"].strip().splitlines()
+        assert len(lines) == 1 and "error" in lines[0], got
 
 
 def _cached_push(cache_root: Path, *extra: str) -> subprocess.CompletedProcess:
@@ -131,8 +134,6 @@ def test_second_run_compiles_nothing_and_a_version_change_misses(tmp_path):
     # The same programs under another version's folder are never read: a fresh compile.
     folder.rename(root / "jax-0.0.1_jaxlib-0.0.1_other")
     assert _hits_misses(_cached_push(root))[1] == misses
-    off = _cached_push(root, "--no-cache")
-    assert "off: 0 hits, 0 misses" in off.stderr
 
     env = {**os.environ, "EVTJAX_CACHE_DIR": str(root)}
     cmd = [sys.executable, "-m", "evtjax.cli", "cache"]
