@@ -129,7 +129,7 @@ def run_study(
         total, trials_done = sum(len(study.chunk_trials(c)) for c in todo), 0
         if progress_fn is not None:
             progress_fn(0, total, "")
-        # For the bar inside a chunk: the experiment's guess, then what the last chunk took.
+        # For the bar inside a chunk: the experiment's guess, or what the last chunk took.
         per_trial = experiment.pushes_per_trial
         pushes_per_chunk = per_trial(study) * study.chunk_size if per_trial else None
         try:
@@ -142,7 +142,8 @@ def run_study(
                 with counting_pushes(inside):
                     spec = library[study.chunk_object(chunk)]
                     columns = chunk_columns(study, experiment, spec, chunk)
-                pushes_per_chunk = inside.pushes or None
+                if per_trial is None:
+                    pushes_per_chunk = inside.pushes or None
                 record = _write_chunk(out_dir, study.text_hash, chunk, columns)
                 record_chunk(out_dir, manifest, chunk, record)
                 trials_done += record["rows"]
