@@ -33,6 +33,7 @@ def _use_all_host_cores() -> None:
 
 _use_all_host_cores()
 
+import evtjax  # noqa: E402
 from evtjax.commands import COMMANDS  # noqa: E402 - after XLA is told the device count
 from evtjax.errors import EvtjaxError  # noqa: E402
 
@@ -71,21 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
         prog="evtjax",
         description="How often do the Extended Voting Theorems and the modified ZMTEP hold?",
     )
-    parser.add_argument("--version", action="version", version=f"evtjax {_version()}")
+    parser.add_argument("--version", action="version", version=f"evtjax {evtjax.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"evtjax.commands.{name}").add(sub)
     _add_cache_flags(parser)
     return parser
-
-
-def _version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("evtjax")
-    except metadata.PackageNotFoundError:
-        return "unknown (not installed)"
 
 
 def _add_cache_flags(parser: argparse.ArgumentParser) -> None:

@@ -104,3 +104,13 @@ def load_json(
         ) from None
     check_depth(value, path, what, max_depth)
     return value
+
+
+def check_existing_dir(path: str | Path, what: str = "results directory") -> Path:
+    """`path` if it names an existing directory; EvtjaxError naming it otherwise."""
+    path = Path(path)
+    if not path.exists():
+        raise EvtjaxError(f"{path}: not a {what} (no such directory)")
+    if not path.is_dir():
+        raise EvtjaxError(f"{path}: not a {what} (it is a file)")
+    return path

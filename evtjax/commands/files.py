@@ -25,11 +25,10 @@ def readable_file(path: Path, what: str = "file") -> Path:
 def existing_dirs(paths, what: str = "study directory") -> None:
     """Each path an existing directory (the store's own first check, made here before the store
     imports JAX, so a mistyped directory is one quick line)."""
+    from evtjax.user_files import check_existing_dir
+
     for path in paths:
-        if not path.exists():
-            raise EvtjaxError(f"{path}: not a {what} (no such directory)")
-        if not path.is_dir():
-            raise EvtjaxError(f"{path}: not a {what} (it is a file)")
+        check_existing_dir(path, what)
 
 
 FIGURE_SUFFIXES = (".png", ".svg", ".pdf")

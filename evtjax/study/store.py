@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.schema import Study
+from evtjax.user_files import check_existing_dir
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
@@ -193,15 +194,6 @@ def check_writable(path: Path) -> None:
         os.unlink(probe)
     except OSError as err:
         raise EvtjaxError(f"{path}: not writable ({_os_problem(err)})") from None
-
-
-def check_existing_dir(path: Path, what: str = "results directory") -> Path:
-    path = Path(path)
-    if not path.exists():
-        raise EvtjaxError(f"{path}: not a {what} (no such directory)")
-    if not path.is_dir():
-        raise EvtjaxError(f"{path}: not a {what} (it is a file)")
-    return path
 
 
 _HELD: dict[str, list] = {}  # resolved directory -> [fd, depth]: the locks this process holds
