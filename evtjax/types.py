@@ -186,6 +186,10 @@ class PushOutcome:
         finger's first load to its stop in which the slider's ground contacts carry at least 1%
         of its weight, and the finger at least 1% of the push's mean finger normal force
         (sim.outcome.contact_fractions; 1 on the quasi-static engine, which holds both).
+    The trajectory, kept only when sim.push.push is asked for n_frames = K > 0 (else None):
+    poses: (K, 3) [x m, y m, θ rad] of the object frame in the world (= O at the start pose;
+    θ unwrapped), the first the start pose, the last the final one. fingers: (K, 2) m, the
+    finger centre. times: (K,) s since the start.
     """
 
     dtheta: jax.Array
@@ -204,6 +208,9 @@ class PushOutcome:
     finger_contacts: jax.Array
     ground_contact_frac: jax.Array
     finger_contact_frac: jax.Array
+    poses: jax.Array | None = None
+    fingers: jax.Array | None = None
+    times: jax.Array | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -214,6 +221,8 @@ class JawOutcome:
     pose_start, pose_end: (3,) [x m, y m, θ rad] of the object frame (θ unwrapped).
     poses: (K, 3) the pose at K evenly spaced instants (the last is pose_end).
     travel: (K,) m, the pusher's travel along n_d at those instants (0 at the start).
+    fingers: (K, 2, 2) m, the two finger centres at those instants. times: (K,) s, when they
+        are (on the quasi-static engine, when the commanded motion has travelled that far).
     dtheta: () rad. displacement: (2,) m, world frame.
     touched: (2,) bool per finger. touch_travel: (2,) m, pusher travel at each finger's first
         contact (0 where never touched): their difference is the asynchrony that happened.
@@ -236,6 +245,8 @@ class JawOutcome:
     at_rest: jax.Array
     slid: jax.Array
     contact_lost: jax.Array
+    fingers: jax.Array
+    times: jax.Array
 
 
 # --- voting ----------------------------------------------------------------------------------

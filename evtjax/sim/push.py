@@ -41,6 +41,11 @@ from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParam
 _REDUCERS: dict = {}  # compiled outcome reductions, by static arguments and input signature
 # Every physics engine: the MuJoCo rollouts (native, MJX) and the quasi-static model.
 ENGINES = (*engines.ENGINES, "quasistatic")
+# Why push(n_frames > 0) refuses the quasi-static engine (its rollout keeps no poses yet).
+NO_QUASISTATIC_TRAJECTORY = (
+    "push: n_frames: the quasi-static engine keeps no single-finger trajectory yet; expected "
+    "engine 'mujoco' or 'mjx'"
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -273,6 +278,7 @@ def push(
     engine: str | None = None,
     config: PushConfig | None = None,
     n_steps: int | None = None,
+    n_frames: int = 0,
 ) -> PushOutcome:
     """Runs B single-finger pushes from the canonical pose and returns their outcomes.
 
@@ -284,6 +290,9 @@ def push(
     engine: "mujoco", "mjx" or "quasistatic" (default `default_engine()`). n_steps: fix the
     MuJoCo rollout length (default: enough for the slowest trial, rounded up to
     `config.step_bucket`); the quasi-static engine steps `config.quasistatic.step` of travel.
+    n_frames: with K > 0 the outcome also keeps the push's trajectory at K instants spread over
+    the rollout (`poses`, `fingers`, `times`; fewer where the rollout has fewer steps), the
+    first at t = 0; with 0 (the default) those fields are None and nothing else changes.
     """
     if scene.config.pusher != "finger":
         raise EvtjaxError("push: expected a single-finger scene (SceneConfig(pusher='finger'))")
@@ -315,6 +324,8 @@ def push(
     )
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
+        if n_frames > 0:
+            raise EvtjaxError(NO_QUASISTATIC_TRAJECTORY)
         t0 = time.perf_counter()
         qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
         jax.block_until_ready(qs)  # the engine's time, not its dispatch
@@ -338,7 +349,27 @@ def push(
         th=config.thresholds,
     )
     reduced = _reduce("reduce_finger", reduce_finger, static, trials, outline_geometry(scene))
+    if n_frames > 0:
+        reduced |= _finger_trajectory(scene, qpos, pose0, motion.start, n_frames)
     return PushOutcome(**actual, **reduced)
+
+
+def _finger_trajectory(scene, qpos, pose0, start, n_frames) -> dict:
+    """The PushOutcome trajectory fields from a MuJoCo rollout's qpos (B, T, nq) (host numpy):
+    K instants evenly spread over the T steps, instant 0 the initial state (pose0 (B, 3), the
+    finger at start (B, 2)), instant i > 0 the state after step i."""
+    batch, steps = qpos.shape[:2]
+    index = np.unique(np.linspace(0, steps, n_frames).round().astype(int))
+    q = qpos[:, np.maximum(index - 1, 0)]
+    a = scene.slider_qpos
+    w, x, y, z = (q[..., a + 3 + k] for k in range(4))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))  # tilt ignored, as outcome
+    poses = np.concatenate([q[..., a : a + 2], yaw[..., None]], axis=-1)
+    fingers = q[..., np.asarray(scene.pusher_qpos)]
+    poses[:, index == 0], fingers[:, index == 0] = pose0[:, None], start[:, None]
+    poses[..., 2] = np.unwrap(poses[..., 2], axis=1)
+    times = np.broadcast_to(index * scene.config.solver.timestep, (batch, len(index)))
+    return dict(poses=poses, fingers=fingers, times=times.copy())
 
 
 def _reduce(name, fn, static, trials, geom) -> dict:
@@ -428,7 +459,8 @@ def push_jaw(
     outside), finger 1 is rigidly offset so that it touches after `asynchrony` more travel, and
     the pair moves along n_d (in O at the initial pose) for gap + distance. The jaw opening
     (finger offset across n_d) must not exceed `scene.config.max_stroke`.
-    n_frames: how many poses over time the outcome keeps (K). engine: as for `push`.
+    n_frames: at how many instants the outcome keeps the object's pose, the pusher's travel
+    and the finger centres (K). engine: as for `push`.
     """
     if scene.config.pusher != "jaw":
         raise EvtjaxError("push_jaw: expected a parallel-jaw scene (SceneConfig(pusher='jaw'))")
@@ -470,6 +502,12 @@ def push_jaw(
         fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
         jax.block_until_ready(fields)
         progress.pushes_done(batch, time.perf_counter() - t0)
+        travel = np.asarray(fields["travel"], dtype=float)
+        body = start[:, None] + travel[..., None] * direction[:, None]  # it follows its line
+        fields |= dict(
+            fingers=body[:, :, None] + finger_offsets[:, None],
+            times=_travel_times(motion, travel),
+        )
     else:
         fields = _simulate_jaw(
             scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames
@@ -501,4 +539,19 @@ def _simulate_jaw(scene, host, motion, finger_offsets, pose0, engine, config, n_
         th=config.thresholds,
     )
     trials = (qpos, pose0, start, direction, finger_offsets)
-    return _reduce("reduce_jaw", reduce_jaw, static, trials, outline_geometry(scene))
+    fields = _reduce("reduce_jaw", reduce_jaw, static, trials, outline_geometry(scene))
+    body = qpos[:, frames][..., np.asarray(scene.pusher_qpos)]
+    return fields | dict(
+        fingers=body[:, :, None] + finger_offsets[:, None],
+        times=np.broadcast_to(
+            (frames + 1) * scene.config.solver.timestep, (len(qpos), len(frames))
+        ),
+    )
+
+
+def _travel_times(motion: _Motion, travel: np.ndarray, samples: int = 512) -> np.ndarray:
+    """(B, K) s: when the commanded motion has gone `travel` (B, K) m (the quasi-static engine
+    keeps travel, not time: the profile inverted by interpolation, per trial)."""
+    t = np.linspace(0.0, 1.0, samples)[None] * motion.stop_time[:, None]
+    s, _, _ = motion.profile(t)
+    return np.stack([np.interp(d, s_i, t_i) for d, s_i, t_i in zip(travel, s, t, strict=True)])
