@@ -39,9 +39,9 @@ from evtjax.objects import ObjectSpec, get_object, true_com
 from evtjax.perception import Camera, perceive
 from evtjax.sim.config import MU_G, MU_P, PushConfig, QuasistaticConfig
 from evtjax.sim.engines import default_engine
-from evtjax.sim.push import make_params
-from evtjax.sim.scene import SceneConfig, build_scene
-from evtjax.types import Contacts, PushParams, RegionGrid
+from evtjax.sim.push import finger_pushes, make_params, push, push_jaw, snap_to_outline
+from evtjax.sim.scene import Scene, SceneConfig, build_scene
+from evtjax.types import Contacts, JawOutcome, JawPush, PushOutcome, PushParams, RegionGrid
 from evtjax.zmtep.execute import TranslationResult, execute_plans
 from evtjax.zmtep.planner import (
     Plan,
@@ -257,6 +257,92 @@ def run_method(
         return MethodRun(record)
     stacked = history.stacked(config.pushes)
     return MethodRun(record, baselines.qp_evt(record, stacked, grid, spec, com, key_qp, qp_config))
+
+
+# ---------------------------------------------------------------------------------------------
+# Pushes of one trial's object, as `evtjax push` runs them
+
+
+def run_pushes(
+    trial: Trial, com, contacts, directions=None, *, distance: float = 0.05, n_frames: int = 0
+) -> tuple[Scene, PushOutcome]:
+    """B single-finger pushes from the canonical pose (`evtjax push`: B = 1) and their scene.
+
+    com: (2,) m, the true CoM (trial.blocks gives the mass and inertia only). contacts: (B, 2)
+    m, each within 5 mm of the outline, snapped onto it. directions: (B, 2) (None: the inward
+    normal there). distance: m of travel after the touch. n_frames: keep the trajectory at
+    that many instants (sim.push.push)."""
+    spec = trial_object(trial)
+    scene = build_scene(spec, SceneConfig(pressure=trial.pressure))
+    snapped = [snap_to_outline(scene, c) for c in np.atleast_2d(contacts)]
+    if directions is None:
+        directions = np.array([normal for _, normal in snapped])
+    pushes = finger_pushes(np.array([p for p, _ in snapped]), directions, distance=distance)
+    com = np.broadcast_to(np.asarray(com, dtype=float), (len(snapped), 2))
+    params = trial_params(spec, trial, trial.blocks, com)
+    engine = trial.engine or default_engine()
+    out = push(scene, params, pushes, engine=engine, config=trial.push_config(), n_frames=n_frames)
+    return scene, out
+
+
+def run_jaw_push(
+    trial: Trial, com, pushes: JawPush, config: TranslateConfig, *, n_frames: int = 50
+) -> tuple[Scene, JawOutcome]:
+    """B two-finger pushes (JawPush, (B,) batched) as a plan's are executed: the fingers start
+    config.approach behind their contacts, the opening within config.max_stroke. com: (2,) m,
+    the true CoM (trial.blocks: the mass and inertia); engine "mvt" or None: the default
+    simulator. n_frames: the instants the outcome keeps."""
+    spec = trial_object(trial)
+    scene = build_scene(
+        spec, SceneConfig(pusher="jaw", pressure=trial.pressure, max_stroke=config.max_stroke)
+    )
+    batch = int(np.shape(pushes.contacts)[0])
+    com = np.broadcast_to(np.asarray(com, dtype=float), (batch, 2))
+    params = trial_params(spec, trial, trial.blocks, com)
+    engine = default_engine() if trial.engine in (None, "mvt") else trial.engine
+    push_config = PushConfig(gap=config.approach, quasistatic=trial.push_config().quasistatic)
+    out = push_jaw(scene, params, pushes, engine=engine, config=push_config, n_frames=n_frames)
+    return scene, out
+
+
+def push_outcome_json(out: PushOutcome) -> dict:
+    """What trial 0 of a single-finger push did, as `evtjax push --json` prints it after the
+    push's own keys (mm, degrees; the keys are an interface)."""
+    return {
+        "dtheta_deg": round(math.degrees(float(out.dtheta[0])), 3),
+        "dx_mm": round(float(out.displacement[0, 0]) * 1e3, 3),
+        "dy_mm": round(float(out.displacement[0, 1]) * 1e3, 3),
+        "initial_sense": int(out.initial_sense[0]),
+        "slid_mm": round(float(out.slid[0]) * 1e3, 3),
+        "touched": bool(out.touched[0]),
+        "contact_lost": bool(out.contact_lost[0]),
+        "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
+        "broken": bool(out.broken[0]),
+        "at_rest": bool(out.at_rest[0]),
+        # The shares of the push's steps with a loaded ground and finger contact (as studies
+        # record them; docs/physics.md, "Outcome of a push").
+        "ground_contact_frac": round(float(out.ground_contact_frac[0]), 4),
+        "finger_contact_frac": round(float(out.finger_contact_frac[0]), 4),
+    }
+
+
+def jaw_outcome_json(out: JawOutcome) -> dict:
+    """What trial 0 of a two-finger push did, as `evtjax push --json` prints it after the
+    push's own keys (mm, degrees; per finger where a list)."""
+    touched, travel = np.asarray(out.touched[0], bool), np.asarray(out.touch_travel[0])
+    mm = lambda v: [round(float(x) * 1e3, 3) for x in np.ravel(v)]  # noqa: E731
+    return {
+        "dtheta_deg": round(math.degrees(float(out.dtheta[0])), 3),
+        "dx_mm": round(float(out.displacement[0, 0]) * 1e3, 3),
+        "dy_mm": round(float(out.displacement[0, 1]) * 1e3, 3),
+        "touched": touched.tolist(),
+        "touch_asynchrony_mm": mm(travel[1] - travel[0])[0] if touched.all() else None,
+        "slid_mm": mm(out.slid[0]),
+        "contact_lost": np.asarray(out.contact_lost[0], bool).tolist(),
+        "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
+        "broken": bool(out.broken[0]),
+        "at_rest": bool(out.at_rest[0]),
+    }
 
 
 # ---------------------------------------------------------------------------------------------

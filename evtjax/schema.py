@@ -84,3 +84,19 @@ def param_key(chunk_key: jax.Array, name: str) -> jax.Array:
 
 def chunk_key(study: Study, chunk: int) -> jax.Array:
     return jax.random.fold_in(jax.random.key(study.seed), chunk)
+
+
+# The formats a figure can be written in, named by its file's suffix.
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+# The [report] section, which every experiment takes: how the study's report is written, not
+# what it runs (so it changes no result).
+REPORT_FIELDS = {
+    "report.format": Field(
+        "choices",
+        "png",
+        "the format(s) of the report's figures, each written as NAME.<format>: png (raster), "
+        "svg (vector, for web pages) or pdf (vector, for print); report.md links the first",
+        choices=FIGURE_FORMATS,
+    ),
+}

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from evtjax.experiments.registry import EXPERIMENTS
-from evtjax.schema import Field
+from evtjax.schema import REPORT_FIELDS, Field
 from evtjax.study.loading import TOP_LEVEL
 
 # A field's unit is the suffix of its name (the project's rule: units at the edges, in the name).
@@ -129,12 +129,19 @@ def render() -> str:
         "",
         "A file may also hold several `[[parts]]`, each a study table of its own (with its own "
         "`name` and `experiment`, and these top-level keys inherited where it leaves them "
-        "out: `objects`, `trials`, `chunk_size`, `seed`); each part runs into `DIR/<part>/`.",
+        "out: `objects`, `trials`, `chunk_size`, `seed`, `[report]`); each part runs into "
+        "`DIR/<part>/`.",
         "",
         *_table(
             dict(TOP_LEVEL),
             required={k for k, f in TOP_LEVEL.items() if f.default is None},
         ),
+        "## `[report]` (every experiment)",
+        "",
+        "How the study's report is written (`evtjax run` at the end, `evtjax report` again); "
+        "it changes no result.",
+        "",
+        *_table(dict(REPORT_FIELDS)),
     ]
     for name, experiment in EXPERIMENTS.items():
         about = _cell(experiment.description)

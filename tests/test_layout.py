@@ -28,7 +28,7 @@ LAYERS = (
     ("experiments",),
     ("study",),
     ("calibration",),
-    ("report", "study_fields_doc"),
+    ("report", "study_fields_doc", "animation"),
     ("api",),
     ("commands",),
     ("cli",),

@@ -13,6 +13,7 @@ import pytest
 import evtjax.report as report
 from evtjax.cli import main
 from evtjax.errors import EvtjaxError
+from evtjax.report import figures as report_figures
 
 SUITE = """\
 # Two parts on the ideal MVT engine: a report of each experiment that needs no physics.
@@ -47,13 +48,13 @@ grid = 64
 def saved(monkeypatch):
     """Every figure a report saves, by file name, kept after it is written and closed."""
     figures: dict[str, object] = {}
-    original = report._savefig
+    original = report_figures.savefig
 
     def keep(fig, path, dpi=report.PNG_DPI):
         figures[Path(path).name] = fig
         original(fig, path, dpi)
 
-    monkeypatch.setattr(report, "_savefig", keep)
+    monkeypatch.setattr(report_figures, "savefig", keep)
     return figures
 
 
@@ -79,7 +80,8 @@ def test_report_of_a_tiny_run_opens_with_its_guarantees_and_describes_its_figure
     study.write_text(SUITE)
     out = tmp_path / "run"
     assert main(["run", str(study), "--out", str(out), "--quiet"]) == 0
-    assert {"failure_vs_delta_minus_alpha.png", "error_vs_pushes.png", "regions.png"} <= set(saved)
+    drawn = {"failure_vs_delta_minus_alpha.png", "error_vs_pushes.png", "regions.png"}
+    assert drawn | {"final_error_per_category.png"} <= set(saved)
     for name, fig in saved.items():
         assert_described(name, fig)
     labels = [t.get_text() for t in saved["error_vs_pushes.png"].axes[0].get_legend().get_texts()]
@@ -115,7 +117,9 @@ def test_translation_figures_draw_their_goals_and_condition(tmp_path, saved):
         "translation_error_mm": rng.uniform(0, 3, n),
         "rotation_error_deg": rng.uniform(0, 2, n),
     }
-    report._translation_joint(r, np.ones(n, bool), tmp_path / "translation_joint.png")
+    assert report.translation_joint(r, np.ones(n, bool), report.FigureDir(tmp_path)) == (
+        "translation_joint.png"
+    )
     fig = saved["translation_joint.png"]
     assert_described("translation_joint", fig)
     ax = fig.axes[0]
@@ -127,7 +131,7 @@ def test_translation_figures_draw_their_goals_and_condition(tmp_path, saved):
         "alpha_over_delta": np.linspace(0.5, 4, n),
         "translated": np.arange(n) > 2,
     }
-    report.friction_condition_section(results, np.ones(n, bool), tmp_path)
+    report.friction_condition_section(results, np.ones(n, bool), report.FigureDir(tmp_path))
     fig = saved["translation_vs_alpha_over_delta.png"]
     assert_described("translation_vs_alpha_over_delta", fig)
     assert f"N = {n}" in fig.axes[0].get_title()
@@ -142,7 +146,7 @@ def test_plot_writes_the_format_its_suffix_names(tmp_path, suffix):
     path = png_path(tmp_path / f"figure{suffix}", "--plot")
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1])
-    report._savefig(fig, path)
+    report.savefig(fig, path)
     head = path.read_bytes()[:8]
     assert {".png": b"\x89PNG", ".svg": b"<?xml", ".pdf": b"%PDF"}[suffix] in head
 

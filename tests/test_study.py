@@ -329,7 +329,7 @@ def _write_events(study, tmp_path, monkeypatch) -> list[tuple[str, str]]:
     import evtjax.study.store as st
 
     events = []
-    for name in ("_write_table", "_atomic_write_bytes"):
+    for name in ("write_table", "atomic_write_bytes"):
         original = getattr(st, name)
 
         def spy(path, data, original=original, name=name):
@@ -350,7 +350,7 @@ def _kill_at(monkeypatch, index: int, mode: str) -> None:
     import evtjax.study.store as st
 
     calls = [0]
-    for name in ("_write_table", "_atomic_write_bytes"):
+    for name in ("write_table", "atomic_write_bytes"):
         original = getattr(st, name)
 
         def faulty(path, data, original=original, name=name):
@@ -361,7 +361,7 @@ def _kill_at(monkeypatch, index: int, mode: str) -> None:
                 raise Killed
             if mode == "during":
                 tmp = st._tmp_name(Path(path))
-                if name == "_write_table":
+                if name == "write_table":
                     pq.write_table(data, tmp)
                     tmp.write_bytes(tmp.read_bytes()[: tmp.stat().st_size // 2])
                 else:
@@ -393,7 +393,7 @@ def test_kill_at_every_write_point_then_resume_equals_clean_run(fault_study, tmp
     study, clean = fault_study
     events = _write_events(study, tmp_path, monkeypatch)
     # 4 chunks, their 4 manifest updates, the first manifest, results.parquet and its record.
-    assert len(events) == 11 and ("_write_table", RESULTS) in events
+    assert len(events) == 11 and ("write_table", RESULTS) in events
     scenarios = 0
     for index, (_, name) in enumerate(events):
         for mode in ("before", "during", "after"):
@@ -674,7 +674,7 @@ def test_every_failure_gets_its_cause_and_unexplained_ones_a_command():
 
     from evtjax.cli import build_parser, join_negative_values
     from evtjax.experiments.single_push import failure_causes
-    from evtjax.report import _why_it_failed_lines
+    from evtjax.report import why_it_failed_lines as _why_it_failed_lines
 
     n = 13
     c = _constructed_trials(n)

@@ -94,7 +94,7 @@ max_stroke_mm = 200.0
 
 
 def test_quasistatic_study_fills_the_columns_and_push_reruns_a_push(tmp_path, capsys):
-    from evtjax.report import _jaw_push_command
+    from evtjax.report import jaw_push_command as _jaw_push_command
 
     path = tmp_path / "fc.toml"
     path.write_text(STUDY)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 
+from evtjax.commands.animate import add_animate_flags, animate_path, check_engine, write
 from evtjax.commands.flags import (
     add_asynchrony_flag,
     add_engine_flags,
     angle_deg,
     distance_mm,
-    engine_push_config,
     friction,
     point_mm,
     print_json,
@@ -73,6 +73,7 @@ def add(sub) -> None:
     )
     add_asynchrony_flag(p, "with --jaw-contact-mm, ")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
+    add_animate_flags(p, "the push, top-down")
     p.set_defaults(run=run)
 
 
@@ -83,125 +84,91 @@ def run(args) -> None:
     true_com(spec, None, args.config, flag="--config")  # refuses a configuration it lacks
     # The CoM is --com-mm or the origin; --config gives the mass and inertia only.
     com, _ = true_com(spec, args.com_mm, None, default=None)
-    if args.jaw_contact_mm is None and args.asynchrony_mm:
+    jaw = args.jaw_contact_mm is not None
+    if not jaw and args.asynchrony_mm:
         raise input_error("command line", "--asynchrony-mm", "--jaw-contact-mm beside it")
-    if args.jaw_contact_mm is not None and args.direction_deg is None:
+    if jaw and args.direction_deg is None:
         raise input_error("command line", "--direction-deg", "a direction with --jaw-contact-mm")
+    animate = animate_path(args)
 
-    from evtjax.sim.engines import default_engine  # JAX and MuJoCo: only once the input is good
+    from evtjax.pipeline import Trial  # JAX and MuJoCo: only once the input is good
+    from evtjax.sim.engines import default_engine
 
     engine = args.engine or default_engine()
-    if args.jaw_contact_mm is not None:
-        _print(args, _jaw_row(args, spec, com, engine))
-        return
-    _print(args, _finger_row(args, spec, com, engine))
-
-
-def _params(args, spec, com):
-    from evtjax.sim.push import make_params
-
-    return make_params(
+    check_engine(animate, engine, jaw=jaw)
+    trial = Trial(
         spec,
-        1,
-        config=args.config,
-        com=com,
+        blocks=args.config,
         mu_p=args.mu_p,
         mu_g=args.mu_g,
         speed=args.speed_mm_s * 1e-3,
+        engine=engine,
+        pressure=args.pressure,
+        limit_surface=args.limit_surface,
     )
+    limit_surface = args.limit_surface if engine == "quasistatic" else None
+    head = {"object": spec.name, "engine": engine, "limit_surface": limit_surface}
+    row, picture = (_jaw_row if jaw else _finger_row)(args, trial, com, animate is not None)
+    _print(args, head | {"pressure": args.pressure} | row)
+    if animate is not None:
+        write(animate, picture)
 
 
-def _finger_row(args, spec, com, engine: str) -> dict:
+def _finger_row(args, trial, com, animate: bool) -> tuple[dict, tuple | None]:
+    """One single-finger push: its row and, when animated, its picture (stage, clips)."""
     import numpy as np
 
-    from evtjax.sim.push import finger_pushes, push, snap_to_outline
-    from evtjax.sim.scene import SceneConfig, build_scene
+    from evtjax import animation
+    from evtjax.pipeline import push_outcome_json, run_pushes
 
-    scene = build_scene(spec, SceneConfig(pressure=args.pressure))
-    contact, normal = snap_to_outline(scene, args.contact_mm)
-    if args.direction_deg is None:
-        direction = normal
-    else:
+    direction = None
+    if args.direction_deg is not None:
         a = math.radians(args.direction_deg)
-        direction = np.array([math.cos(a), math.sin(a)])
-    pushes = finger_pushes(contact[None], direction[None], distance=args.distance_mm * 1e-3)
-    params = _params(args, spec, com)
-    out = push(scene, params, pushes, engine=engine, config=engine_push_config(args))
-    return {
-        **_head(args, spec, com, engine),
+        direction = np.array([[math.cos(a), math.sin(a)]])
+    frames = args.animate_frames if animate else 0
+    scene, out = run_pushes(
+        trial, com, args.contact_mm, direction, distance=args.distance_mm * 1e-3, n_frames=frames
+    )
+    row = {
         "contact_mm": [round(float(v) * 1e3, 3) for v in np.asarray(out.contact)[0]],
         "direction_deg": round(math.degrees(math.atan2(*np.asarray(out.direction)[0][::-1])), 3),
         "com_mm": [round(float(v) * 1e3, 3) for v in com],
-        "dtheta_deg": round(math.degrees(float(out.dtheta[0])), 3),
-        "dx_mm": round(float(out.displacement[0, 0]) * 1e3, 3),
-        "dy_mm": round(float(out.displacement[0, 1]) * 1e3, 3),
-        "initial_sense": int(out.initial_sense[0]),
-        "slid_mm": round(float(out.slid[0]) * 1e3, 3),
-        "touched": bool(out.touched[0]),
-        "contact_lost": bool(out.contact_lost[0]),
-        "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
-        "broken": bool(out.broken[0]),
-        "at_rest": bool(out.at_rest[0]),
-        # The shares of the push's steps with a loaded ground and finger contact (as studies
-        # record them; docs/physics.md, "Outcome of a push").
-        "ground_contact_frac": round(float(out.ground_contact_frac[0]), 4),
-        "finger_contact_frac": round(float(out.finger_contact_frac[0]), 4),
+        **push_outcome_json(out),
     }
+    return row, animation.push_picture(trial, scene, com, out) if animate else None
 
 
-def _head(args, spec, com, engine: str) -> dict:
-    return {
-        "object": spec.name,
-        "engine": engine,
-        "limit_surface": args.limit_surface if engine == "quasistatic" else None,
-        "pressure": args.pressure,
-    }
-
-
-def _jaw_row(args, spec, com, engine: str) -> dict:
+def _jaw_row(args, trial, com, animate: bool) -> tuple[dict, tuple | None]:
     """One two-finger push as execute_plans runs a planned one (the fingers start the planner's
-    approach behind their contacts), and its outcome."""
+    approach behind their contacts): its row and, when animated, its picture."""
     import numpy as np
 
-    from evtjax.sim.config import PushConfig
-    from evtjax.sim.push import push_jaw
-    from evtjax.sim.scene import SceneConfig, build_scene
+    from evtjax import animation
+    from evtjax.pipeline import jaw_outcome_json, run_jaw_push
     from evtjax.types import JawPush
     from evtjax.zmtep.planner import TranslateConfig
 
     a = math.radians(args.direction_deg)
-    # The widest opening the flags allow: the scene's stroke only bounds the opening.
-    scene = build_scene(spec, SceneConfig(pusher="jaw", pressure=args.pressure, max_stroke=0.5))
+    direction = np.array([[math.cos(a), math.sin(a)]])
     pushes = JawPush(
         contacts=np.array([[args.contact_mm, args.jaw_contact_mm]]),
-        direction=np.array([[math.cos(a), math.sin(a)]]),
+        direction=direction,
         distance=np.array([args.distance_mm * 1e-3]),
         asynchrony=np.array([args.asynchrony_mm * 1e-3]),
         pose=np.zeros((1, 3)),
     )
-    config = PushConfig(
-        gap=TranslateConfig().approach, quasistatic=engine_push_config(args).quasistatic
-    )
-    out = push_jaw(scene, _params(args, spec, com), pushes, engine=engine, config=config)
-    touched, travel = np.asarray(out.touched[0], bool), np.asarray(out.touch_travel[0])
+    # The widest opening the flags allow: the scene's stroke only bounds the opening.
+    scene, out = run_jaw_push(trial, com, pushes, TranslateConfig(max_stroke=0.5))
     mm = lambda v: [round(float(x) * 1e3, 3) for x in np.ravel(v)]  # noqa: E731
-    return {
-        **_head(args, spec, com, engine),
+    row = {
         "contacts_mm": [mm(args.contact_mm), mm(args.jaw_contact_mm)],
         "direction_deg": args.direction_deg,
         "com_mm": mm(com),
         "asynchrony_mm": args.asynchrony_mm,
-        "dtheta_deg": round(math.degrees(float(out.dtheta[0])), 3),
-        "dx_mm": round(float(out.displacement[0, 0]) * 1e3, 3),
-        "dy_mm": round(float(out.displacement[0, 1]) * 1e3, 3),
-        "touched": touched.tolist(),
-        "touch_asynchrony_mm": mm(travel[1] - travel[0])[0] if touched.all() else None,
-        "slid_mm": mm(out.slid[0]),
-        "contact_lost": np.asarray(out.contact_lost[0], bool).tolist(),
-        "max_penetration_mm": round(float(out.max_penetration[0]) * 1e3, 4),
-        "broken": bool(out.broken[0]),
-        "at_rest": bool(out.at_rest[0]),
+        **jaw_outcome_json(out),
     }
+    keep = args.animate_frames
+    return row, animation.push_picture(trial, scene, com, out, pushes, keep) if animate else None
 
 
 def _print(args, row: dict) -> None:

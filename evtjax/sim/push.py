@@ -324,13 +324,7 @@ def push(
     )
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
     if engine == "quasistatic":
-        if n_frames > 0:
-            raise EvtjaxError(NO_QUASISTATIC_TRAJECTORY)
-        t0 = time.perf_counter()
-        qs = quasistatic.run_finger(scene, host, motion.start, direction, motion.travel, config)
-        jax.block_until_ready(qs)  # the engine's time, not its dispatch
-        progress.pushes_done(batch, time.perf_counter() - t0)
-        return PushOutcome(**actual, **qs)
+        return PushOutcome(**actual, **_quasistatic_finger(scene, host, motion, config, n_frames))
     pose0 = np.zeros((batch, 3))
     qpos, loads, steps = _run(scene, host, motion, None, pose0, engine, config, n_steps)
     dt = scene.config.solver.timestep
@@ -352,6 +346,17 @@ def push(
     if n_frames > 0:
         reduced |= _finger_trajectory(scene, qpos, pose0, motion.start, n_frames)
     return PushOutcome(**actual, **reduced)
+
+
+def _quasistatic_finger(scene, host, motion, config, n_frames) -> dict:
+    """The PushOutcome fields of the quasi-static engine's single-finger rollout."""
+    if n_frames > 0:
+        raise EvtjaxError(NO_QUASISTATIC_TRAJECTORY)
+    t0 = time.perf_counter()
+    qs = quasistatic.run_finger(scene, host, motion.start, motion.direction, motion.travel, config)
+    jax.block_until_ready(qs)  # the engine's time, not its dispatch
+    progress.pushes_done(len(motion.start), time.perf_counter() - t0)
+    return qs
 
 
 def _finger_trajectory(scene, qpos, pose0, start, n_frames) -> dict:
@@ -502,12 +507,7 @@ def push_jaw(
         fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
         jax.block_until_ready(fields)
         progress.pushes_done(batch, time.perf_counter() - t0)
-        travel = np.asarray(fields["travel"], dtype=float)
-        body = start[:, None] + travel[..., None] * direction[:, None]  # it follows its line
-        fields |= dict(
-            fingers=body[:, :, None] + finger_offsets[:, None],
-            times=_travel_times(motion, travel),
-        )
+        fields |= _on_line(motion, np.asarray(fields["travel"], dtype=float), finger_offsets)
     else:
         fields = _simulate_jaw(
             scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames
@@ -547,6 +547,15 @@ def _simulate_jaw(scene, host, motion, finger_offsets, pose0, engine, config, n_
             (frames + 1) * scene.config.solver.timestep, (len(qpos), len(frames))
         ),
     )
+
+
+def _on_line(motion: _Motion, travel: np.ndarray, offsets=None) -> dict:
+    """The trajectory fields of a quasi-static rollout, which keeps the pusher's travel (B, K)
+    m: the finger centres on the commanded line (plus the jaw's offsets (B, 2, 2) m) and when
+    the commanded motion got there."""
+    body = motion.start[:, None] + travel[..., None] * motion.direction[:, None]
+    fingers = body if offsets is None else body[:, :, None] + offsets[:, None]
+    return dict(fingers=fingers, times=_travel_times(motion, travel))
 
 
 def _travel_times(motion: _Motion, travel: np.ndarray, samples: int = 512) -> np.ndarray:

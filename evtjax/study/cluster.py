@@ -36,12 +36,12 @@ from evtjax.schema import Study
 from evtjax.study.runner import chunk_columns, chunk_label, open_for_run, record_chunk
 from evtjax.study.store import (
     MANIFEST,
-    _finish_results,
-    _write_json,
-    _write_table,
     chunk_file,
     chunk_table,
+    finish_results,
     locked,
+    write_json,
+    write_table,
 )
 
 # The environment of each local worker process: one XLA CPU device (the client's other XLA flags
@@ -141,7 +141,7 @@ def compute_chunk(study: Study, chunk: int) -> tuple[bytes, dict]:
 def _write_arrived(out_dir: Path, manifest: dict, chunk: int, payload: bytes, info: dict) -> int:
     """Writes a chunk that came back from a worker and records it; returns its row count."""
     table = pa.ipc.open_stream(payload).read_all()
-    record = _write_table(chunk_file(out_dir, chunk), table) | info
+    record = write_table(chunk_file(out_dir, chunk), table) | info
     record_chunk(out_dir, manifest, chunk, record)
     return record["rows"]
 
@@ -201,14 +201,14 @@ def run_study_on_cluster(
         finally:
             client.cancel(list(futures))
             _note_failures(out_dir, manifest, failed)
-            _finish_results(out_dir, manifest)  # also on Ctrl-C: the finished chunks are usable
+            finish_results(out_dir, manifest)  # also on Ctrl-C: the finished chunks are usable
     return manifest
 
 
 def _note_failures(out_dir: Path, manifest: dict, failed: dict[str, str]) -> None:
     if failed:
         manifest["chunks_failed"] = {**manifest.get("chunks_failed", {}), **failed}
-        _write_json(out_dir / MANIFEST, manifest)
+        write_json(out_dir / MANIFEST, manifest)
 
 
 def _cluster_label(client, count: int, todo: int, last: str) -> str:

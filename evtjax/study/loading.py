@@ -12,7 +12,7 @@ from typing import Any
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.experiments.registry import EXPERIMENTS
 from evtjax.objects import load_library
-from evtjax.schema import Field, Study
+from evtjax.schema import REPORT_FIELDS, Field, Study
 from evtjax.study.store import PART_NAME
 from evtjax.user_files import MAX_DEPTH, check_depth, read_bytes
 
@@ -53,7 +53,7 @@ def load_studies(path: str | Path) -> list[Study]:
     parts = raw["parts"]
     if not isinstance(parts, list) or not parts or not all(isinstance(p, dict) for p in parts):
         raise input_error(path, "parts", "an array of tables [[parts]]")
-    inherited = ("objects", "trials", "chunk_size", "seed")
+    inherited = ("objects", "trials", "chunk_size", "seed", "report")
     for key in raw:
         if key not in ("name", "description", "parts", *inherited):
             raise input_error(
@@ -122,7 +122,7 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
     if len(set(objects)) != len(objects):
         raise input_error(path, prefix + "objects", "each object once", objects)
 
-    fields = experiment.fields
+    fields = {**experiment.fields, **REPORT_FIELDS}
     known_sections = {name.split(".")[0] for name in fields}
     values: dict[str, Any] = {}
     for section, table in sections.items():

@@ -28,13 +28,13 @@ from evtjax.schema import Study, chunk_key, column_name, param_key
 from evtjax.study.store import (
     CHUNK_DIR,
     MANIFEST,
-    _check_chunks,
-    _check_unlisted,
-    _finish_results,
-    _open_run,
-    _write_chunk,
-    _write_json,
+    check_chunks,
+    check_unlisted,
+    finish_results,
     locked,
+    open_run,
+    write_chunk,
+    write_json,
 )
 
 # The bar inside a chunk hears of its pushes at most this often (s).
@@ -144,7 +144,7 @@ def run_study(
                     columns = chunk_columns(study, experiment, spec, chunk)
                 if per_trial is None:
                     pushes_per_chunk = inside.pushes or None
-                record = _write_chunk(out_dir, study.text_hash, chunk, columns)
+                record = write_chunk(out_dir, study.text_hash, chunk, columns)
                 record_chunk(out_dir, manifest, chunk, record)
                 trials_done += record["rows"]
                 if progress_fn is not None:
@@ -152,9 +152,9 @@ def run_study(
                 if on_chunk is not None:
                     on_chunk(chunk)
         except KeyboardInterrupt:
-            _finish_results(out_dir, manifest)  # Ctrl-C: the finished chunks are all usable
+            finish_results(out_dir, manifest)  # Ctrl-C: the finished chunks are all usable
             raise
-        _finish_results(out_dir, manifest)
+        finish_results(out_dir, manifest)
     return manifest
 
 
@@ -190,13 +190,13 @@ def open_for_run(
     on_repair: Callable[[str], None] | None,
 ) -> tuple[dict, list[int]]:
     """The checked (and repaired) manifest of a locked out_dir and the chunks still to run."""
-    manifest = _open_run(study, out_dir)
-    for line in _check_chunks(out_dir, manifest, repair=True):
+    manifest = open_run(study, out_dir)
+    for line in check_chunks(out_dir, manifest, repair=True):
         if on_repair is not None:
             on_repair(f"{out_dir / CHUNK_DIR}: recomputing {line}")
-    _check_unlisted(out_dir, manifest)
+    check_unlisted(out_dir, manifest)
     if not (out_dir / MANIFEST).exists():
-        _write_json(out_dir / MANIFEST, manifest)
+        write_json(out_dir / MANIFEST, manifest)
     selected = chunks if chunks is not None else range(study.n_chunks)
     done = set(manifest["chunks_done"])
     return manifest, [c for c in selected if c not in done]
@@ -211,7 +211,7 @@ def record_chunk(out_dir: Path, manifest: dict, chunk: int, record: dict) -> Non
     if not failed:
         manifest.pop("chunks_failed", None)
     manifest["updated"] = datetime.now(UTC).isoformat(timespec="seconds")
-    _write_json(out_dir / MANIFEST, manifest)
+    write_json(out_dir / MANIFEST, manifest)
 
 
 def chunk_label(study: Study, chunk: int) -> str:

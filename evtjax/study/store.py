@@ -78,7 +78,8 @@ def _tidy(out_dir: Path) -> None:
                     (folder / name).unlink()
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Writes data to path through a temporary file and a rename, so no reader sees half a file."""
     tmp = _tmp_name(path)
     try:
         tmp.write_bytes(data)
@@ -88,8 +89,9 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise EvtjaxError(f"{path}: cannot write ({_os_problem(err)})") from None
 
 
-def _write_json(path: Path, payload: dict) -> None:
-    _atomic_write_bytes(path, (json.dumps(payload, indent=2, sort_keys=True) + "\n").encode())
+def write_json(path: Path, payload: dict) -> None:
+    """payload as indented, key-sorted JSON, written atomically (the manifest, the suite index)."""
+    atomic_write_bytes(path, (json.dumps(payload, indent=2, sort_keys=True) + "\n").encode())
 
 
 def _sha256(path: Path) -> str:
@@ -100,7 +102,7 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _write_table(path: Path, table) -> dict:
+def write_table(path: Path, table) -> dict:
     """Writes a pyarrow table atomically; returns its manifest record (file, rows, sha256)."""
     tmp = _tmp_name(path)
     try:
@@ -120,8 +122,9 @@ def chunk_table(study_hash: str, chunk: int, columns: Mapping) -> pa.Table:
     return table.replace_schema_metadata({META_STUDY: study_hash, META_CHUNK: str(chunk)})
 
 
-def _write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -> dict:
-    return _write_table(chunk_file(out_dir, chunk), chunk_table(study_hash, chunk, columns))
+def write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -> dict:
+    """A chunk's columns into its file, atomically; returns its manifest record."""
+    return write_table(chunk_file(out_dir, chunk), chunk_table(study_hash, chunk, columns))
 
 
 def _write_results(out_dir: Path, manifest: dict) -> dict | None:
@@ -135,7 +138,7 @@ def _write_results(out_dir: Path, manifest: dict) -> dict | None:
     tables = [pq.read_table(chunk_file(out_dir, c)).replace_schema_metadata(None) for c in done]
     table = pa.concat_tables(tables)
     table = table.replace_schema_metadata({META_STUDY: manifest["study_sha256"]})
-    return _write_table(path, table) | {"chunks": list(done)}
+    return write_table(path, table) | {"chunks": list(done)}
 
 
 def read_results(out_dir: Path) -> dict[str, np.ndarray]:
@@ -385,7 +388,7 @@ def _new_manifest(study: Study, out_dir: Path) -> dict:
     }
 
 
-def _open_run(study: Study, out_dir: Path) -> dict:
+def open_run(study: Study, out_dir: Path) -> dict:
     """The run's manifest: new for a new directory, checked against the study for a resumed one."""
     ensure_dir(out_dir / CHUNK_DIR, "chunk directory")
     check_writable(out_dir / CHUNK_DIR)
@@ -436,7 +439,7 @@ def write_suite_index(out_dir: Path, studies: list[Study]) -> None:
     """DIR/suite.json: the parts of a suite file in file order (their directories are DIR/<name>)."""
     out_dir = ensure_dir(out_dir)
     study_file = str(Path(studies[0].path).resolve())
-    _write_json(out_dir / SUITE, {"study_file": study_file, "parts": [s.name for s in studies]})
+    write_json(out_dir / SUITE, {"study_file": study_file, "parts": [s.name for s in studies]})
 
 
 def read_suite_index(out_dir: Path) -> list[str]:
@@ -572,7 +575,7 @@ def _foreign_text(owner: tuple, study_hash: str, chunk: int) -> str:
     return f"chunk {owner[1]} of this study under the name of chunk {chunk}"
 
 
-def _check_chunks(out_dir: Path, manifest: dict, repair: bool, delete: bool = True) -> list[str]:
+def check_chunks(out_dir: Path, manifest: dict, repair: bool, delete: bool = True) -> list[str]:
     """Checks every chunk the manifest lists. repair (run): a damaged chunk's file is removed and
     the chunk dropped from the manifest, to be recomputed; else (report, merge) any problem is
     refused. A foreign chunk is always refused: it is someone else's data, not ours to
@@ -612,7 +615,7 @@ def _check_chunks(out_dir: Path, manifest: dict, repair: bool, delete: bool = Tr
     return dropped
 
 
-def _check_unlisted(out_dir: Path, manifest: dict) -> None:
+def check_unlisted(out_dir: Path, manifest: dict) -> None:
     """Chunk files the manifest does not list: left by a run killed between writing a chunk and
     the manifest (ours: recomputed and overwritten), or by another study, e.g. after manifest.json
     was deleted (refused, never mixed in). Stale temporary files are removed: this process holds
@@ -677,7 +680,7 @@ def _results_hold_chunks(path: Path, manifest: dict) -> bool:
     )
 
 
-def _finish_results(out_dir: Path, manifest: dict) -> None:
+def finish_results(out_dir: Path, manifest: dict) -> None:
     """Rebuilds results.parquet when it is not the one the manifest records for its chunks, then
     records it. Kill-safe in either order: a new file with an old record is stale, and rebuilt."""
     if _results_current(out_dir, manifest):
@@ -688,7 +691,7 @@ def _finish_results(out_dir: Path, manifest: dict) -> None:
     else:
         manifest["results"] = record
     manifest["updated"] = datetime.now(UTC).isoformat(timespec="seconds")
-    _write_json(out_dir / MANIFEST, manifest)
+    write_json(out_dir / MANIFEST, manifest)
 
 
 def verify_store(out_dir: str | Path, results: bool = True) -> dict:
@@ -708,13 +711,13 @@ def verify_store(out_dir: str | Path, results: bool = True) -> dict:
             f"`evtjax run` on the study with --out {out_dir} checks and repairs it"
         )
     manifest.setdefault("chunks", {})
-    _check_chunks(out_dir, manifest, repair=False)
+    check_chunks(out_dir, manifest, repair=False)
     if results and not _results_current(out_dir, manifest):
         with locked(out_dir, create=False):
             manifest = read_manifest(out_dir)  # as it is now that no one else writes
             manifest.setdefault("chunks", {})
-            _check_chunks(out_dir, manifest, repair=False)
-            _finish_results(out_dir, manifest)
+            check_chunks(out_dir, manifest, repair=False)
+            finish_results(out_dir, manifest)
     return manifest
 
 
@@ -730,9 +733,9 @@ def check_run_dir(study: Study, out_dir: str | Path) -> None:
     """Refuses, before any work or output, a directory `run_study` would refuse: not writable,
     a manifest of the wrong content or of another study, chunk files that are not this study's."""
     with locked(out_dir) as out_dir:
-        manifest = _open_run(study, out_dir)
-        _check_chunks(out_dir, copy.deepcopy(manifest), repair=True, delete=False)
-        _check_unlisted(out_dir, manifest)
+        manifest = open_run(study, out_dir)
+        check_chunks(out_dir, copy.deepcopy(manifest), repair=True, delete=False)
+        check_unlisted(out_dir, manifest)
         results = out_dir / RESULTS
         if results.exists() and not results.is_file():
             raise EvtjaxError(f"{results}: not a regular file, expected the results table")
@@ -766,7 +769,7 @@ def merge_runs(dirs: list[Path], out_dir: Path) -> dict:
         else:
             merged = {k: v for k, v in first.items() if k != "results"}
             merged |= {"chunks_done": [], "chunks": {}}
-            _check_unlisted(out_dir, merged)
+            check_unlisted(out_dir, merged)
         for d, m in manifests:
             for chunk in m["chunks_done"]:
                 if chunk in merged["chunks_done"]:
@@ -788,6 +791,6 @@ def merge_runs(dirs: list[Path], out_dir: Path) -> dict:
                 merged["chunks_done"] = sorted(set(merged["chunks_done"]) | {chunk})
         merged["merged_from"] = [str(d) for d, _ in manifests]
         merged["updated"] = datetime.now(UTC).isoformat(timespec="seconds")
-        _write_json(out_dir / MANIFEST, merged)
-        _finish_results(out_dir, merged)
+        write_json(out_dir / MANIFEST, merged)
+        finish_results(out_dir, merged)
     return merged

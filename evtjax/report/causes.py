@@ -1,0 +1,109 @@
+"""Why trials failed, and the commands that rerun them: the cause tables shared by the
+experiments' sections, ZMTEP's failure causes, and the `evtjax push` / `evtjax run` command of a
+trial."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evtjax.experiments.single_push import SLIP_MM
+from evtjax.experiments.zmtep import ASYNCHRONY_MM, JAW_BOUNCE_MM, ZMTEP_CAUSES
+from evtjax.report.markdown import markdown_table, rate_cell
+
+
+def cause_rows(causes: tuple[str, ...], columns: list[np.ndarray]) -> list[list[str]]:
+    """One row per cause: its share of each column's failures (the entries other than ''), as
+    k/n with the 95% interval."""
+    return [[cause, *(rate_cell(c[c != ""] == cause) for c in columns)] for cause in causes]
+
+
+def listed_lines(title: str, commands: list[str], total: int, listed: int) -> list[str]:
+    """'title (total; up to `listed` listed):' and one command a line; nothing for none."""
+    if not total:
+        return [""]
+    return (
+        ["", f"{title} ({total}; up to {listed} listed):", ""]
+        + [f"- `{c}`" for c in commands]
+        + [""]
+    )
+
+
+def push_command(r: dict, i: int) -> str:
+    """The `evtjax push` command that reruns trial i of a single_push table."""
+    return " ".join(
+        [
+            f"evtjax push --object {r['object'][i]}",
+            f"--contact-mm={r['actual_contact_x_mm'][i]:.3f},{r['actual_contact_y_mm'][i]:.3f}",
+            f"--direction-deg={r['actual_direction_deg'][i]:.3f}",
+            true_flags(r, i),
+        ]
+    )
+
+
+def true_flags(r: dict, i: int) -> str:
+    """The flags of trial i's true quantities and physics, as `evtjax push` takes them."""
+    engine = str(r["physics_engine"][i])
+    # The ideal engine simulates nothing: the quasi-static one is its physics.
+    engine = "quasistatic" if engine == "mvt" else engine
+    parts = [
+        f"--com-mm={r['com_x_mm'][i]:.4f},{r['com_y_mm'][i]:.4f}",
+        *([f"--config {r['block_config'][i]}"] if r["block_config"][i] else []),
+        f"--mu-p {r['true_mu_p'][i]:.6f} --mu-g {r['true_mu_g'][i]:.6f}",
+        f"--speed-mm-s {r['physics_speed_mm_s'][i]:g} --distance-mm {r['physics_distance_mm'][i]:g}",
+        f"--pressure {r['physics_pressure'][i]}",
+        f"--engine {engine}",
+    ]
+    if engine == "quasistatic" and "physics_limit_surface" in r:
+        parts.append(f"--limit-surface {r['physics_limit_surface'][i]}")
+    return " ".join(parts)
+
+
+def jaw_push_command(r: dict, i: int) -> str:
+    """The `evtjax push --jaw-contact-mm` command that reruns trial i of a friction_condition
+    table (its planned configuration push, on the study's engine)."""
+    return " ".join(
+        [
+            f"evtjax push --object {r['object'][i]}",
+            f"--contact-mm={r['contact_0_x_mm'][i]:.4f},{r['contact_0_y_mm'][i]:.4f}",
+            f"--jaw-contact-mm={r['contact_1_x_mm'][i]:.4f},{r['contact_1_y_mm'][i]:.4f}",
+            f"--direction-deg={r['direction_deg'][i]:.4f}",
+            f"--asynchrony-mm={r['planner_asynchrony_mm'][i]:g}",
+            true_flags(r, i),
+        ]
+    )
+
+
+def zmtep_why_lines(r: dict, what: str, commands, listed: int = 20) -> list[str]:
+    """Why each ZMTEP failure happened (experiments.zmtep.failure_causes; `what` says what
+    failed): each cause's share of the failures (broken rollouts included), the share no
+    mechanism explains (physics_unnamed or unexplained), and up to `listed` of those with
+    commands(i), the command that reruns failure i."""
+    if "cause" not in r:
+        return []
+    cause = r["cause"]
+    lines = [f"## Why it failed (each {what}, by cause)", ""]
+    if not (cause != "").any():
+        return lines + ["No such failure.", ""]
+    lines += markdown_table(["cause", "failures"], cause_rows(ZMTEP_CAUSES, [cause]))
+    open_ = np.isin(cause, ("physics_unnamed", "unexplained"))
+    lines += [
+        f"Unexplained (physics_unnamed or unexplained): {rate_cell(open_[cause != ''])}. "
+        f"asynchrony_beyond: the fingers' touches more than {ASYNCHRONY_MM:g} mm of travel "
+        "apart (the planner assumes 0); after it, the same plan rerun on the quasi-static "
+        "engine translated and MuJoCo departed from it: jaw_bounce, touch asynchrony more than "
+        f"{JAW_BOUNCE_MM:g} mm off the quasi-static one; contact_lost, a finger left its edge "
+        f"mid-push; finger_slip, the contacts slid more than {SLIP_MM:g} mm further along their "
+        "edges; physics_unnamed, none of these. unexplained: the quasi-static rerun rotated too.",
+    ]
+    index = np.flatnonzero(open_)
+    return lines + listed_lines(
+        "Unexplained failures", [commands(i) for i in index[:listed]], index.size, listed
+    )
+
+
+def chunk_command(r: dict, i: int) -> str:
+    """The `evtjax run` command that reruns the chunk of trial i (a plan of two pushes has no
+    one-push command: its second starts where the first left the object)."""
+    c = int(r["chunk"][i])
+    where = f"{r['object'][i]}, trial {r['trial'][i]}"
+    return f"evtjax run STUDY.toml --chunks {c}:{c + 1} --out DIR  # {where}"
