@@ -69,6 +69,19 @@ STAGES = {
     ),
     "zmtep": ("planner", "execute"),
     "replay": ("dataset", "analysis", "report", "sim_to_real"),
+    "report": (
+        "markdown",
+        "settings",
+        "figures",
+        "causes",
+        "single_push",
+        "com_estimation",
+        "translation",
+        "friction_condition",
+        "sections",
+        "study",
+        "suite",
+    ),
 }
 
 
@@ -168,6 +181,16 @@ def test_no_import_cycles():
         if m not in state:
             visit(m)
     assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_every_experiment_has_a_report_section_and_its_guarantees():
+    """A study of any experiment gets its own section and headline rows: the report registry
+    names exactly the experiments the study registry does."""
+    from evtjax.experiments.registry import EXPERIMENTS
+    from evtjax.report.sections import GUARANTEES, REPORT_SECTIONS
+
+    assert list(REPORT_SECTIONS) == list(EXPERIMENTS), "evtjax/report/sections.py: REPORT_SECTIONS"
+    assert list(GUARANTEES) == list(EXPERIMENTS), "evtjax/report/sections.py: GUARANTEES"
 
 
 # Names the copies of each operation had (and the one definition has) across the package.
