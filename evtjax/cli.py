@@ -148,6 +148,11 @@ def main(argv: list[str] | None = None) -> int:
     except EvtjaxError as err:
         print(f"evtjax {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader left (`evtjax push ... | head`): nothing more to say, as cat and grep do.
+        # stdout goes to /dev/null so that the interpreter's last flush does not fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as err:
         print(f"evtjax {args.command}: error: {_os_error_line(err)}", file=sys.stderr)
         return 2

@@ -9,10 +9,12 @@ import math
 import zlib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import jax
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax
 
 
 @dataclasses.dataclass(frozen=True)
@@ -22,8 +24,8 @@ class Field:
     kind: "dist" (a number, {uniform = [lo, hi]} or {grid = [v, ...]}, drawn per trial),
     "number", "int", "choice" (one of `choices`), "choices" (a list of them), "bool", "path" (a
     file, relative to the study file or absolute; parsed to the absolute path as a string).
-    lo/hi bound every number the field can take (inclusive). A default of None makes the field
-    optional: left out, its value is None.
+    lo/hi bound every number the field can take (inclusive; lo exclusive with lo_open). A default
+    of None makes the field optional: left out, its value is None.
     """
 
     kind: str
@@ -32,6 +34,15 @@ class Field:
     lo: float = -math.inf
     hi: float = math.inf
     choices: tuple = ()
+    lo_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        return (self.lo < value if self.lo_open else self.lo <= value) and value <= self.hi
+
+    @property
+    def range_text(self) -> str:
+        """'[0, 50]', '(0, 1000]'."""
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,10 +90,14 @@ def column_name(field: str) -> str:
 
 def param_key(chunk_key: jax.Array, name: str) -> jax.Array:
     """A key of its own for every drawn quantity, stable across runs and Python versions."""
+    import jax  # here, not above: the command line reads the fields without JAX
+
     return jax.random.fold_in(chunk_key, zlib.crc32(name.encode()))
 
 
 def chunk_key(study: Study, chunk: int) -> jax.Array:
+    import jax
+
     return jax.random.fold_in(jax.random.key(study.seed), chunk)
 
 

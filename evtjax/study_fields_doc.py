@@ -52,10 +52,10 @@ def value_range(field: Field) -> str:
     if math.isinf(lo) and math.isinf(hi):
         return "any"
     if math.isinf(hi):
-        return f"≥ {_number(lo)}"
+        return f"{'>' if field.lo_open else '≥'} {_number(lo)}"
     if math.isinf(lo):
         return f"≤ {_number(hi)}"
-    return f"[{_number(lo)}, {_number(hi)}]"
+    return f"{'(' if field.lo_open else '['}{_number(lo)}, {_number(hi)}]"
 
 
 def toml_value(value) -> str:

@@ -17,7 +17,16 @@ ROOT = PACKAGE.parent
 
 # Bottom to top: a module may import its own layer (without a circle) and the layers below.
 LAYERS = (
-    ("errors", "types", "geometry", "schema", "compile_cache", "user_files", "progress"),
+    (
+        "errors",
+        "types",
+        "geometry",
+        "schema",
+        "quantities",
+        "compile_cache",
+        "user_files",
+        "progress",
+    ),
     ("objects", "stats", "procedural"),
     ("region", "perception", "scene"),
     ("voting", "sim"),

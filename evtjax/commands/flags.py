@@ -9,6 +9,7 @@ import argparse
 import json
 import math
 
+from evtjax import quantities
 from evtjax.commands.files import (  # noqa: F401  (the commands import them from here)
     FIGURE_SUFFIXES,
     existing_dirs,
@@ -22,10 +23,8 @@ from evtjax.sim.config import (
     QuasistaticConfig,
 )
 
-# Ranges of the command line's numbers (README, "Commands"); the studies' fields use the same.
-FRICTION_RANGE = (0.0, 5.0)  # (lo, hi]: a friction coefficient
-SPEED_RANGE_MM_S = (1.0, 1000.0)
-DISTANCE_RANGE_MM = (0.0, 1000.0)  # (lo, hi]: push lengths up to 1 m
+# Ranges of the command line's numbers that no study field shares (those are evtjax.quantities).
+FRICTION_RANGE = (quantities.MU_P.lo, quantities.MU_P.hi)
 POINT_LIMIT_MM = 1000.0  # |x|, |y| of a point in O
 TARGET_LIMIT_MM = 2000.0  # length of a translation target
 ANGLE_LIMIT_DEG = 360.0
@@ -55,6 +54,7 @@ def number(what: str, lo: float, hi: float, unit: str = "", lo_open: bool = Fals
         return value
 
     convert.__name__ = what  # argparse names the type in some messages
+    convert.bounds = (lo, hi, lo_open, unit)  # tests/test_quantities.py reads them
     return convert
 
 
@@ -72,6 +72,7 @@ def count(what: str, lo: int, hi: int):
         return value
 
     convert.__name__ = what
+    convert.bounds = (lo, hi, False, "")
     return convert
 
 
@@ -114,15 +115,37 @@ def point_mm(limit_mm: float = POINT_LIMIT_MM, length: bool = False):
     return convert
 
 
-friction = number("a friction coefficient", *FRICTION_RANGE, lo_open=True)
-speed_mm_s = number("a speed", *SPEED_RANGE_MM_S, unit="mm/s")
-distance_mm = number("a push distance", *DISTANCE_RANGE_MM, unit="mm", lo_open=True)
+def quantity_type(q: quantities.Quantity):
+    """The converter of a quantity's flag: its range and unit, in the message too."""
+    if q.integer:
+        return count(q.what, int(q.lo), int(q.hi))
+    return number(q.what, q.lo, q.hi, unit=q.unit, lo_open=q.lo_open)
+
+
+def quantity_flag(p, q: quantities.Quantity, help: str, **kwargs) -> None:
+    """The flag of a quantity (evtjax.quantities): its converter and default, its range and
+    default at the end of the help; kwargs go to add_argument (metavar, a default of the
+    command's own where one says why)."""
+    default = kwargs.pop("default", q.default)
+    shown = "" if default is None else f" (default {default:g})"
+    p.add_argument(
+        q.flag,
+        type=quantity_type(q),
+        default=default,
+        help=f"{help}, {q.range_text}{shown}",
+        **kwargs,
+    )
+
+
+friction = quantity_type(quantities.MU_P)
+speed_mm_s = quantity_type(quantities.SPEED)
+distance_mm = quantity_type(quantities.DISTANCE)
 angle_deg = number("an angle", -ANGLE_LIMIT_DEG, ANGLE_LIMIT_DEG, unit="deg")
 seed = count("a seed", *SEED_RANGE)
-d_e_mm = number("a contact error bound", 0.0, 50.0, unit="mm")
-theta_e_deg = number("a direction error bound", 0.0, 45.0, unit="deg")
-delta_deg = number("a normal error bound", 0.0, 45.0, unit="deg")
-px_per_mm = number("a camera scale", 0.25, 20.0, unit="px/mm")
+d_e_mm = quantity_type(quantities.D_E)
+theta_e_deg = quantity_type(quantities.THETA_E)
+delta_deg = quantity_type(quantities.DELTA)
+px_per_mm = quantity_type(quantities.PX_PER_MM)
 
 
 # A negative first coordinate ("-60,0") or a number argparse does not take for one ("-1e3") reads
@@ -164,12 +187,8 @@ def add_engine_flags(p, engines: tuple[str, ...]) -> None:
 
 def add_asynchrony_flag(p, when: str = "") -> None:
     """--asynchrony-mm of the two-finger pushes (`translate`, `push --jaw-contact-mm`)."""
-    p.add_argument(
-        "--asynchrony-mm",
-        type=number("a finger asynchrony", -20.0, 20.0, unit="mm"),
-        default=0.0,
-        help=f"{when}finger 1 touches this much finger travel after finger 0, [-20, 20] "
-        "(default 0)",
+    quantity_flag(
+        p, quantities.ASYNCHRONY, f"{when}finger 1 touches this much finger travel after finger 0"
     )
 
 

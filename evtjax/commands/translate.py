@@ -6,15 +6,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from evtjax import quantities
 from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
     add_asynchrony_flag,
     count,
-    friction,
     number,
     png_path,
     point_mm,
     print_json,
+    quantity_type,
     readable_file,
     true_com,
 )
@@ -75,7 +76,7 @@ def add(sub) -> None:
     )
     p.add_argument(
         "--assumed-mu-p",
-        type=friction,
+        type=quantity_type(quantities.ASSUMED_MU_P),
         default=None,
         help="a lower bound on the pusher friction that you assert (e.g. a high-friction "
         "wrap), (0, 5]; the planner uses it, never --mu-p (default: the nominal friction, "

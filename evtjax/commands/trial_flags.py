@@ -8,21 +8,17 @@ import argparse
 import math
 from pathlib import Path
 
+from evtjax import quantities
 from evtjax.commands.flags import (
     add_engine_flags,
-    count,
-    d_e_mm,
-    friction,
     number,
     point_mm,
-    px_per_mm,
+    quantity_flag,
     readable_file,
     seed,
-    speed_mm_s,
-    theta_e_deg,
 )
 from evtjax.errors import EvtjaxError
-from evtjax.sim.config import MU_G, MU_P, PRESSURE_MODELS
+from evtjax.sim.config import PRESSURE_MODELS
 
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 REGIONLESS_METHODS = ("qp-uniform", "pushnet")  # they estimate a point, keep no CoM region
@@ -45,30 +41,11 @@ def add_estimate_flags(p, method_help: str = "") -> None:
         "baselines; pushnet: the learned estimator (shipped checkpoint) on random pushes "
         + (method_help or "(default evt)"),
     )
-    p.add_argument(
-        "--mu-p",
-        type=friction,
-        default=MU_P,
-        help=f"true pusher-object friction, (0, 5] ({MU_P:g})",
-    )
-    p.add_argument(
-        "--mu-g",
-        type=friction,
-        default=MU_G,
-        help=f"true object-ground friction, (0, 5] ({MU_G:g})",
-    )
-    p.add_argument(
-        "--d-e-mm", type=d_e_mm, default=2.0, help="assumed contact error bound, [0, 50] mm"
-    )
-    p.add_argument(
-        "--theta-e-deg",
-        type=theta_e_deg,
-        default=3.0,
-        help="assumed direction error bound, [0, 45] deg",
-    )
-    p.add_argument(
-        "--pushes", type=count("pushes", 1, 64), default=8, help="most pushes (T of Alg. 1), 1-64"
-    )
+    quantity_flag(p, quantities.MU_P, "true pusher-object friction")
+    quantity_flag(p, quantities.MU_G, "true object-ground friction")
+    quantity_flag(p, quantities.D_E, "assumed contact error bound")
+    quantity_flag(p, quantities.THETA_E, "assumed direction error bound")
+    quantity_flag(p, quantities.PUSHES, "most pushes (T of Alg. 1)")
     p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
     add_engine_flags(p, ("mujoco", "mjx", "quasistatic", "mvt"))
     p.add_argument(
@@ -77,10 +54,8 @@ def add_estimate_flags(p, method_help: str = "") -> None:
         default="pads",
         help="ground pressure model ('uniform': the quasi-static engine only)",
     )
-    p.add_argument("--speed-mm-s", type=speed_mm_s, default=50.0, help="push speed, [1, 1000] mm/s")
-    p.add_argument(
-        "--px-per-mm", type=px_per_mm, default=2.0, help="camera scale for perception, [0.25, 20]"
-    )
+    quantity_flag(p, quantities.SPEED, "push speed")
+    quantity_flag(p, quantities.PX_PER_MM, "camera scale for perception")
     p.add_argument(
         "--exact-normals",
         action="store_true",

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evtjax import quantities
 from evtjax.calibrated import load_calibration
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec, reaches_second_contact, sample_in_convex_polygon
@@ -138,10 +139,12 @@ def physics_fields(
             "the quasi-static engine's limit surface: from the supports, or its ellipsoid",
             choices=LIMIT_SURFACES,
         ),
-        "physics.speed_mm_s": Field("dist", 50.0, "finger speed", lo=1.0, hi=500.0),
-        "physics.distance_mm": Field("number", distance_mm, "push length", lo=1.0, hi=300.0),
-        "true.mu_p": Field("dist", mu_p, "true pusher-object friction", lo=0.0, hi=5.0),
-        "true.mu_g": Field("dist", 0.4, "true object-ground friction", lo=0.0, hi=5.0),
+        "physics.speed_mm_s": quantities.SPEED.field("finger speed", kind="dist"),
+        "physics.distance_mm": quantities.DISTANCE.field("push length", default=distance_mm),
+        "true.mu_p": quantities.MU_P.field(
+            "true pusher-object friction", kind="dist", default=mu_p
+        ),
+        "true.mu_g": quantities.MU_G.field("true object-ground friction", kind="dist"),
         "true.com_margin_mm": Field(
             "number", 3.0, "CoMs drawn in the hull keep this far from its rim", lo=0.0, hi=50.0
         ),
@@ -155,10 +158,8 @@ def physics_fields(
 
 
 ERROR_FIELDS = {
-    "assumed.d_e_mm": Field("number", 2.0, "assumed contact position error bound", lo=0.0, hi=50.0),
-    "assumed.theta_e_deg": Field(
-        "number", 3.0, "assumed push direction error bound", lo=0.0, hi=45.0
-    ),
+    "assumed.d_e_mm": quantities.D_E.field("assumed contact position error bound"),
+    "assumed.theta_e_deg": quantities.THETA_E.field("assumed push direction error bound"),
     "assumed.theta_pt_deg": Field("number", 1.0, "pure-translation threshold", lo=0.0, hi=45.0),
     "assumed.applied_scale": Field(
         "number",

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import geometry, region
+from evtjax import geometry, quantities, region
 from evtjax.calibrated import estimate_schedule, predicted_containment
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.estimate import baselines, pushnet
@@ -60,7 +60,7 @@ def fields() -> dict[str, Field]:
             "shipped checkpoint) on random pushes; every method runs on the same trials",
             choices=ESTIMATE_METHODS,
         ),
-        "algorithm.pushes": Field("int", 8, "most pushes per trial (T)", lo=1, hi=64),
+        "algorithm.pushes": quantities.PUSHES.field("most pushes per trial (T)"),
         "algorithm.candidates": Field(
             "int", 64, "candidate contacts scored per push", lo=4, hi=512
         ),
@@ -95,10 +95,10 @@ def fields() -> dict[str, Field]:
             "per chunk at a random pose; exact: true normals with bound delta_deg",
             choices=("perception", "exact"),
         ),
-        "normals.px_per_mm": Field("number", 2.0, "camera scale", lo=0.25, hi=20.0),
+        "normals.px_per_mm": quantities.PX_PER_MM.field("camera scale"),
         # Exact normals have no error: their bound is only a margin (the ZMTEP experiments'
         # 3 deg is the size of the error they draw).
-        "normals.delta_deg": Field("number", 0.5, "bound given to exact normals", lo=0.0, hi=30.0),
+        "normals.delta_deg": quantities.DELTA.field("bound given to exact normals", default=0.5),
     }
 
 

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import geometry, voting
+from evtjax import geometry, quantities, voting
 from evtjax.errors import input_error
 from evtjax.experiments.base import (
     ERROR_FIELDS,
@@ -41,8 +41,8 @@ def fields() -> dict[str, Field]:
             engine_choices(), mu_p={"uniform": [0.05, 1.0]}, com="hull", distance_mm=50.0
         ),
         **ERROR_FIELDS,
-        "assumed.delta_deg": Field(
-            "dist", 3.0, "perceived contact normal error bound (half angle)", lo=0.0, hi=45.0
+        "assumed.delta_deg": quantities.DELTA.field(
+            "perceived contact normal error bound (half angle)", kind="dist", default=3.0
         ),
         "physics.push_angle_deg": Field(
             "dist",

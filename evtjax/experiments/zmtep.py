@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evtjax import geometry
+from evtjax import geometry, quantities
 from evtjax.errors import EvtjaxError
 from evtjax.estimate.contacts import outline_contacts
 from evtjax.experiments.base import (
@@ -54,8 +54,8 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
         ),
         # The size of the error synthetic normals are drawn with (com_estimation's 0.5 deg is
         # only a margin on exact normals).
-        "normals.delta_deg": Field("number", 3.0, "synthetic normal bound", lo=0.0, hi=30.0),
-        "normals.px_per_mm": Field("number", 2.0, "camera scale (perception)", lo=0.25, hi=20.0),
+        "normals.delta_deg": quantities.DELTA.field("synthetic normal bound", default=3.0),
+        "normals.px_per_mm": quantities.PX_PER_MM.field("camera scale (perception)"),
         "planner.limits": Field(
             "choice",
             "friction",
@@ -63,41 +63,25 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
             "the normal bounds (the paper)",
             choices=("friction", "normal"),
         ),
-        "planner.assumed_mu_p": Field(
-            "number",
-            0.0,
-            "the pusher friction the planner assumes (a lower bound on the true one); 0: the "
-            "nominal friction, tan(2 delta) for the largest perceived delta (Eq. 5)",
-            lo=0.0,
-            hi=5.0,
+        "planner.assumed_mu_p": quantities.ASSUMED_MU_P.field(
+            "the pusher friction the planner assumes (a lower bound on the true one); left "
+            "out: the nominal friction, tan(2 delta) for the largest perceived delta (Eq. 5)"
         ),
-        "planner.max_stroke_mm": Field("number", 85.0, "widest jaw opening", lo=10.0, hi=500.0),
-        "planner.tolerance_mm": Field(
-            "number",
-            1.0,
+        "planner.max_stroke_mm": quantities.MAX_STROKE.field("widest jaw opening"),
+        "planner.tolerance_mm": quantities.TOLERANCE.field(
             "one push only when its direction error cannot take the object more than this off "
-            "the target; else two (Eq. 6)",
-            lo=0.0,
-            hi=50.0,
+            "the target; else two (Eq. 6)"
         ),
-        "planner.cosine_threshold": Field(
-            "number",
-            -1.0,
+        "planner.cosine_threshold": quantities.COSINE_THRESHOLD.field(
             "the first version's one-push rule instead of tolerance_mm: one push when a stable "
-            "direction is this close (1 - cos) to the target; negative: off",
-            lo=-1.0,
-            hi=1.0,
+            "direction is this close (1 - cos) to the target; left out: off"
         ),
-        "planner.max_detour": Field(
-            "number",
-            3.0,
+        "planner.max_detour": quantities.MAX_DETOUR.field(
             "two pushes should travel at most this many times the target distance; beyond "
-            "it for every pair, the pair with the least detour is planned",
-            lo=1.0,
-            hi=100.0,
+            "it for every pair, the pair with the least detour is planned"
         ),
-        "planner.asynchrony_mm": Field(
-            "dist", 0.0, "finger 1 touches this much later than finger 0", lo=-20.0, hi=20.0
+        "planner.asynchrony_mm": quantities.ASYNCHRONY.field(
+            "finger 1 touches this much later than finger 0", kind="dist"
         ),
     }
 
@@ -135,10 +119,8 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
         limits=v["planner.limits"],
         max_stroke=v["planner.max_stroke_mm"] * 1e-3,
         tolerance=v["planner.tolerance_mm"] * 1e-3,
-        cosine_threshold=v["planner.cosine_threshold"]
-        if v["planner.cosine_threshold"] >= 0
-        else None,
-        assumed_mu_p=v["planner.assumed_mu_p"] or None,
+        cosine_threshold=v["planner.cosine_threshold"],
+        assumed_mu_p=v["planner.assumed_mu_p"],
         max_detour=v["planner.max_detour"],
     )
     octagon = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], 1)

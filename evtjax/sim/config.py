@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from evtjax import quantities
 from evtjax.errors import EvtjaxError
 
 # The true frictions of a push where its caller names none: sim.push.make_params and the --mu-p
 # and --mu-g flags of `evtjax estimate`, `translate` and `push`. (`evtjax replay` assumes a mu_p
 # of its own for the MIT data; the studies' experiments declare theirs with their fields.)
-MU_P = 0.4  # pusher-object
-MU_G = 0.4  # object-ground
+MU_P = quantities.MU_P.default  # pusher-object
+MU_G = quantities.MU_G.default  # object-ground
 
 
 @dataclasses.dataclass(frozen=True)

@@ -168,15 +168,15 @@ def _parse_value(field: Field, value, path: Path, name: str):
             raise input_error(path, where, "a number", v)
         if isinstance(v, int) and abs(v) > 1e300 or isinstance(v, float) and not math.isfinite(v):
             raise input_error(path, where, "a finite number", v)  # TOML ints are unbounded
-        if not field.lo <= v <= field.hi:
-            raise input_error(path, where, f"a number in [{field.lo:g}, {field.hi:g}]", v)
+        if not field.contains(v):
+            raise input_error(path, where, f"a number in {field.range_text}", v)
         return float(v)
 
     if field.kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise input_error(path, name, "an integer", value)
-        if not field.lo <= value <= field.hi:
-            raise input_error(path, name, f"an integer in [{field.lo:g}, {field.hi:g}]", value)
+        if not field.contains(value):
+            raise input_error(path, name, f"an integer in {field.range_text}", value)
         return value
     if field.kind == "number":
         return number(value)
