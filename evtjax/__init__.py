@@ -23,6 +23,7 @@ _API = (
     "plan_translation",
     "push",
     "push_batch",
+    "replay_metrics",
     "run_study",
     "translate",
 )

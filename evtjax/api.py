@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # the heavy types, for the signatures only
     import pyarrow
 
     from evtjax.pipeline import SingleEstimate, SingleTranslation
+    from evtjax.replay.heldout import HeldOut
     from evtjax.zmtep.planner import Plan, StableSet, TranslateConfig
 
 __all__ = [
@@ -52,6 +53,7 @@ __all__ = [
     "plan_translation",
     "push",
     "push_batch",
+    "replay_metrics",
     "run_study",
     "translate",
 ]
@@ -796,3 +798,25 @@ def calibrate(
         path = Path(out)
         write_calibration(path, data)
     return Calibration(data, path)
+
+
+def replay_metrics(
+    paths: Sequence[str | os.PathLike],
+    *,
+    split: float = 0.5,
+    seed: int = 0,
+    engine: str | None = None,
+) -> HeldOut:
+    """Real pushes (MIT endpoint files, raw recordings, `<name>.pushes.json` recordings) scored
+    as `evtjax replay PATH... --metrics` does: the non-corner pushes split at random (numpy
+    `seed`, the fraction `split` held out), the quasi-static engine's pressure model, mu_p and
+    per-object pressure offsets fitted on the training part, and every model (the mean, the
+    engine with its defaults and fitted, `engine` ("mujoco", "mjx") beside it, kNN, a GP and
+    the hybrid where scikit-learn is installed) scored on the rest by NMSE per output, in the
+    object and contact frames, with bootstrap 95% intervals. `.to_dict()`: the report;
+    `.predictions`: each model's (N, 3) [dx m, dy m, dtheta rad] on `.test`;
+    `evtjax.replay.plots.residual_figure(result)` draws the scatters and residuals.
+    """
+    from evtjax.replay.heldout import heldout_metrics
+
+    return heldout_metrics([Path(p) for p in paths], test_fraction=split, seed=seed, engine=engine)

@@ -68,6 +68,34 @@ def add(sub) -> None:
         help="simulate up to N non-corner pushes per file on a grid of pressure models "
         "and frictions (default 100; 0 skips the simulation)",
     )
+    p.add_argument(
+        "--metrics",
+        action="store_true",
+        help="instead of the vote report: fit the simulator on a training part of the non-corner "
+        "pushes and score it, kNN and a GP (with the [learn] extra) on the rest by NMSE per "
+        "output, in the object and contact frames, with bootstrap 95%% intervals; --engine "
+        "mujoco or mjx adds that engine beside the quasi-static one",
+    )
+    p.add_argument(
+        "--split",
+        type=number("the held-out fraction", 0.0, 0.95, lo_open=True),
+        default=0.5,
+        metavar="F",
+        help="with --metrics: the fraction of pushes held out for the test, (0, 0.95] (default 0.5)",
+    )
+    p.add_argument(
+        "--seed",
+        type=count("the split's seed", 0, 2**31 - 1),
+        default=0,
+        help="with --metrics: numpy seed of the split and the bootstrap (default 0)",
+    )
+    p.add_argument(
+        "--plot",
+        type=Path,
+        metavar="PNG",
+        help="with --metrics: write predicted-vs-real scatters and residuals against push angle "
+        "and contact position to this image",
+    )
     add_engine_flags(p, ("mujoco", "mjx", "quasistatic"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
@@ -76,6 +104,9 @@ def add(sub) -> None:
 def run(args) -> None:
     for path in args.paths:
         readable_file(path, "replay file")
+    if args.metrics:
+        run_metrics(args)
+        return
 
     from evtjax.replay.dataset import unique_paths
     from evtjax.replay.report import format_report, replay_report
@@ -120,3 +151,26 @@ def run(args) -> None:
             from evtjax.replay.sim_to_real import format_sim_report
 
             print(format_sim_report(report["sim_to_real"]))
+
+
+def run_metrics(args) -> None:
+    """`replay --metrics`: the held-out comparison (evtjax.replay.heldout) and its figure."""
+    from evtjax.replay.heldout import format_metrics, heldout_metrics
+
+    result = heldout_metrics(
+        args.paths,
+        test_fraction=args.split,
+        seed=args.seed,
+        engine=args.engine,
+        config=engine_push_config(args),
+    )
+    if args.plot is not None:
+        from evtjax.replay.plots import save_residual_figure
+
+        save_residual_figure(result, args.plot)
+    if args.json:
+        print_json(result.report)
+    else:
+        print(format_metrics(result.report))
+        if args.plot is not None:
+            print(f"figure: {args.plot}")

@@ -3,7 +3,9 @@
 Readers for the kit in ../shared/data/mit_push/ (its README gives the formats and frames): raw
 recordings (`motion_surface=..._shape=..._....json`, three timestamped streams) and endpoint
 files (`real_push_endpoints_<surface>_<shape>_v<speed>.json`, start and end poses of many
-pushes). Every push becomes a `RealPushes` entry in the object frame O at push start. This is the
+pushes), and a user's own recordings (`<name>.pushes.json`, docs/validation.md "Recording your
+own pushes"), whose records the endpoint files' records share one reader with. Every push
+becomes a `RealPushes` entry in the object frame O at push start. This is the
 one module that converts from the dataset's object frame (the Vicon frame, whose origin is not the
 centroid for the triangles) into O. Host-side numpy.
 """
@@ -11,6 +13,7 @@ centroid for the triangles) into O. Host-side numpy.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -21,7 +24,7 @@ import shapely
 
 from evtjax import geometry
 from evtjax.errors import input_error
-from evtjax.objects import CORNER_TURN_RAD, ObjectSpec, load_library
+from evtjax.objects import CORNER_TURN_RAD, ObjectSpec, load_library, parse_object
 from evtjax.types import RealPushes
 from evtjax.user_files import load_json
 
@@ -125,14 +128,16 @@ def unique_paths(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
 def read_file(path: str | Path) -> ReplayFile:
     """Reads a raw recording or an endpoint file by its name; EvtjaxError on bad input."""
     path = Path(path)
+    if path.name.endswith(PUSH_FILE_SUFFIX):
+        return read_push_file(path)
     raw_name = _RAW_NAME.fullmatch(path.name)
     endpoint_name = _ENDPOINT_NAME.fullmatch(path.name)
     if raw_name is None and endpoint_name is None:
         raise input_error(
             path,
             "file name",
-            "motion_surface=S_shape=O_a=A_v=V_i=I_s=P_t=T.json or "
-            "real_push_endpoints_<surface>_<shape>_v<speed>.json",
+            "motion_surface=S_shape=O_a=A_v=V_i=I_s=P_t=T.json, "
+            f"real_push_endpoints_<surface>_<shape>_v<speed>.json or <name>{PUSH_FILE_SUFFIX}",
             path.name,
         )
     match = raw_name or endpoint_name
@@ -259,29 +264,130 @@ def _endpoint_pushes(spec: ObjectSpec, path: Path, data: dict, shape: str) -> Re
     records = data.get("records")
     if not isinstance(records, list) or not records:
         raise input_error(path, "records", "a non-empty list of push records")
-    fields = {name: [] for name in _RECORD_FIELDS}
+    return push_records(spec, path, records, "records", speed_mm_s * 1e-3)
+
+
+def push_records(
+    spec: ObjectSpec, path: Path, records: list, field: str, speed: float | None
+) -> RealPushes:
+    """The push records of an endpoint file or a push file (`field` names the list in errors):
+    world-frame start and end poses of the object, and either the tip's world start and end or
+    the contact, direction and travel in O at push start; each record's `speed_mm_s` (else
+    `speed`, m/s) and, optionally, the object's `trajectory` [[t s, x m, y m, yaw rad], ...],
+    which unwraps the rotation (more than half a turn). dtheta is otherwise the yaw change
+    wrapped to (-pi, pi]."""
+    columns = {name: [] for name in (*_RECORD_FIELDS, "dtheta", "speed")}
     for i, record in enumerate(records):
+        where = f"{field}[{i}]"
         if not isinstance(record, dict):
-            raise input_error(path, f"records[{i}]", "an object", type(record).__name__)
-        for name, size in _RECORD_FIELDS.items():
-            if name not in record:
-                raise input_error(path, f"records[{i}].{name}", f"{size} numbers (key missing)")
-            fields[name].append(_numeric(record[name], path, f"records[{i}].{name}", (size,)))
-    init_pose, final_pose = (
-        np.array(fields["init_object_pose"]),
-        np.array(fields["final_object_pose"]),
-    )
-    dtheta = _wrap(final_pose[:, 2] - init_pose[:, 2])
-    speed = np.full(len(records), speed_mm_s * 1e-3)
+            raise input_error(path, where, "an object", type(record).__name__)
+        for name, value in _record(spec, path, record, where, speed).items():
+            columns[name].append(value)
     return pushes_in_object_frame(
         spec,
-        init_pose,
-        final_pose,
-        np.array(fields["init_tip_xy"]),
-        np.array(fields["final_tip_xy"]),
-        dtheta,
-        speed,
+        np.array(columns["init_object_pose"]),
+        np.array(columns["final_object_pose"]),
+        np.array(columns["init_tip_xy"]),
+        np.array(columns["final_tip_xy"]),
+        np.array(columns["dtheta"]),
+        np.array(columns["speed"]),
     )
+
+
+def _record(spec: ObjectSpec, path: Path, record: dict, where: str, speed: float | None) -> dict:
+    """One push record's fields (push_records), checked, with its dtheta and speed (m/s)."""
+
+    def field(name: str, size: int) -> np.ndarray:
+        if name not in record:
+            raise input_error(path, f"{where}.{name}", f"{size} numbers (key missing)")
+        return _numeric(record[name], path, f"{where}.{name}", (size,))
+
+    out = {name: field(name, 3) for name in ("init_object_pose", "final_object_pose")}
+    if "contact_mm" in record:
+        contact = field("contact_mm", 2) * 1e-3
+        direction = field("direction", 2)
+        travel = float(_positive_number(record.get("travel_mm"), path, f"{where}.travel_mm")) * 1e-3
+        if np.linalg.norm(direction) < 1e-9:
+            raise input_error(path, f"{where}.direction", "a non-zero vector")
+        _, inward, _ = spec.boundary.at(spec.boundary.project(contact[None])[0])
+        tip = contact - TIP_RADIUS_M * inward[0]
+        ends = np.stack([tip, tip + travel * direction / np.linalg.norm(direction)])
+        world = object_to_world(spec, np.tile(out["init_object_pose"], (2, 1)), ends)
+        out["init_tip_xy"], out["final_tip_xy"] = world
+    else:
+        out |= {name: field(name, 2) for name in ("init_tip_xy", "final_tip_xy")}
+    out["dtheta"] = float(_wrap(out["final_object_pose"][2] - out["init_object_pose"][2]))
+    if "trajectory" in record:
+        rows = _numeric(record["trajectory"], path, f"{where}.trajectory", (None, 4))
+        out["dtheta"] = float(np.unwrap(rows[:, 3])[-1] - rows[0, 3])
+    if "speed_mm_s" in record:
+        speed = _positive_number(record["speed_mm_s"], path, f"{where}.speed_mm_s") * 1e-3
+    if speed is None:
+        raise input_error(path, f"{where}.speed_mm_s", "the push speed (key missing)")
+    if speed > MAX_SPEED_MM_S * 1e-3:
+        raise input_error(path, f"{where}.speed_mm_s", f"at most {MAX_SPEED_MM_S:g}", speed * 1e3)
+    out["speed"] = speed
+    return out
+
+
+def _positive_number(value, path: Path, field: str) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if not (ok and math.isfinite(value) and value > 0):
+        raise input_error(path, field, "a number > 0", value)
+    return float(value)
+
+
+# ---------------------------------------------------------------------------------------------
+# A user's own recordings
+
+PUSH_FILE_SUFFIX = ".pushes.json"
+PUSH_FORMAT = "evtjax-pushes/1"
+_PUSH_FILE_KEYS = {"format", "object", "outline_mm", "thickness_mm", "mass_g", "surface", "pushes"}
+
+
+def read_push_file(path: Path) -> ReplayFile:
+    """A `<name>.pushes.json` recording (docs/validation.md "Recording your own pushes"): the
+    object by library name or as an outline, and its push records (push_records)."""
+    data = _load_json(path)
+    if data.get("format") != PUSH_FORMAT:
+        raise input_error(path, "format", repr(PUSH_FORMAT), data.get("format"))
+    unknown = sorted(set(data) - _PUSH_FILE_KEYS)
+    if unknown:
+        raise input_error(path, unknown[0], f"one of {sorted(_PUSH_FILE_KEYS)}")
+    spec = _push_file_object(path, data)
+    surface = data.get("surface", "unknown")
+    if not isinstance(surface, str):
+        raise input_error(path, "surface", "a string", surface)
+    pushes = data.get("pushes")
+    if not isinstance(pushes, list) or not pushes:
+        raise input_error(path, "pushes", "a non-empty list of push records")
+    real = push_records(spec, path, pushes, "pushes", None)
+    return ReplayFile(path, "pushes", surface, spec.name, spec, real, None)
+
+
+def _push_file_object(path: Path, data: dict) -> ObjectSpec:
+    """The push file's object: `object` (a library name) or `outline_mm` (counter-clockwise
+    vertices in the frame the poses track) with `thickness_mm` and `mass_g`."""
+    if ("object" in data) == ("outline_mm" in data):
+        raise input_error(path, "object", "either a library name (object) or outline_mm")
+    if "object" in data:
+        library = load_library()
+        name = data["object"]
+        if not isinstance(name, str) or name not in library:
+            raise input_error(path, "object", "an object of `evtjax objects`", name)
+        return library[name]
+    vertices = _numeric(data["outline_mm"], path, "outline_mm", (None, 2))
+    polygon = shapely.Polygon(vertices)
+    convex = polygon.convex_hull.area <= polygon.area * (1 + 1e-9)
+    raw = {
+        "name": path.name.removesuffix(PUSH_FILE_SUFFIX),
+        "category": "convex_polygonal" if convex else "concave_polygonal",
+        "thickness_mm": data.get("thickness_mm"),
+        "shell_mass_g": data.get("mass_g"),
+        "dataset_origin_mm": [0.0, 0.0],
+        "edges": [{"kind": "line", "from_mm": v.tolist()} for v in vertices],
+    }
+    return parse_object(raw, path)
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -307,6 +413,11 @@ def world_to_object(spec: ObjectSpec, pose: np.ndarray, world: np.ndarray) -> np
     """
     p_dataset = np.einsum("nji,nj->ni", _rot(pose[:, 2]), world - pose[:, :2])
     return p_dataset + _dataset_origin(spec)
+
+
+def object_to_world(spec: ObjectSpec, pose: np.ndarray, p_o: np.ndarray) -> np.ndarray:
+    """(N, 2) points in O → the world, for dataset-frame poses (N, 3): world_to_object's inverse."""
+    return pose[:, :2] + np.einsum("nij,nj->ni", _rot(pose[:, 2]), p_o - _dataset_origin(spec))
 
 
 def object_origin_in_world(spec: ObjectSpec, pose: np.ndarray) -> np.ndarray:

@@ -3,10 +3,12 @@ frictions and ground pressure models, the simulated sense against the real one."
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
+from evtjax import geometry
 from evtjax.errors import input_error
 from evtjax.replay.dataset import TIP_RADIUS_M, ReplayFile, read_file, unique_paths
 
@@ -19,6 +21,9 @@ from evtjax.replay.dataset import TIP_RADIUS_M, ReplayFile, read_file, unique_pa
 SIM_MU_P = (0.15, 0.25, 0.4)
 SIM_MU_G = (0.2, 0.3, 0.4)
 SIM_PRESSURES = ("pads", "corners")
+# Pushes per engine call (simulate_settings): one batch shape, so one compile per engine.
+CHUNK_ROWS = 512
+SMALL_CHUNK_ROWS = 64
 
 
 def sim_sample(replay: ReplayFile, n: int, key: np.random.Generator) -> np.ndarray:
@@ -46,39 +51,108 @@ def simulate_real(
     ((G, K, 2) m, in O) of the simulation, `broken`, and the real `dtheta_real` (K,) and
     `displacement_real` (K, 2).
     """
+    grid = [(a, b) for a in mu_p for b in mu_g]
+    settings = Settings(
+        mu_p=np.array([g[0] for g in grid]),
+        mu_g=np.array([g[1] for g in grid]),
+        com=np.zeros((len(grid), 2)),
+    )
+    p = replay.pushes
+    return {
+        "grid": grid,
+        **simulate_settings(replay, index, pressure, settings, engine, config),
+        "dtheta_real": np.asarray(p.dtheta, dtype=float)[index],
+        "displacement_real": np.asarray(p.displacement, dtype=float)[index],
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """G simulator settings: pusher friction mu_p (G,), ground friction mu_g (G,) and the CoM,
+    where the ground pressure centres, (G, 2) m in O."""
+
+    mu_p: np.ndarray
+    mu_g: np.ndarray
+    com: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.mu_p)
+
+
+def simulate_settings(
+    replay: ReplayFile,
+    index: np.ndarray,
+    pressure: str,
+    settings: Settings,
+    engine: str | None = None,
+    config=None,
+) -> dict:
+    """The K pushes `index` of a file (measured contact, direction, speed and travel) under each
+    of G settings: `dtheta` (G, K) rad, `displacement` (G, K, 2) m in O, `broken` (G, K).
+
+    The G * K pushes run in chunks of CHUNK_ROWS (SMALL_CHUNK_ROWS where that holds them all),
+    the last padded by repeating its final push
+    except on native MuJoCo (which compiles nothing), so that a search over settings and files
+    compiles each jitted engine once."""
     from evtjax.sim.push import finger_pushes, make_params, push
     from evtjax.sim.scene import SceneConfig, build_scene
 
     p = replay.pushes
     scene = build_scene(replay.spec, SceneConfig(pressure=pressure, finger_radius=TIP_RADIUS_M))
-    grid = [(a, b) for a in mu_p for b in mu_g]
-    k = len(index)
+    g, k = len(settings), len(index)
     contact = np.asarray(p.contact, dtype=float)[index]
     direction = np.asarray(p.direction, dtype=float)[index]
     # The real tip starts (gap - r) short of the touch; the simulated finger travels this far past it.
     gap = np.asarray(p.gap, dtype=float)[index]
     distance = np.asarray(p.travel, dtype=float)[index] - np.maximum(gap - TIP_RADIUS_M, 0.0)
     speed = np.asarray(p.speed, dtype=float)[index]
-    tile = lambda x: np.concatenate([x] * len(grid))  # noqa: E731
-    params = make_params(
-        replay.spec,
-        k * len(grid),
-        com=np.zeros(2),
-        mu_p=np.repeat([g[0] for g in grid], k),
-        mu_g=np.repeat([g[1] for g in grid], k),
-        speed=tile(speed),
-    )
-    pushes = finger_pushes(tile(contact), tile(direction), distance=tile(distance))
-    out = push(scene, params, pushes, engine=engine, config=config)
-    shape = (len(grid), k)
-    return {
-        "grid": grid,
-        "dtheta": np.asarray(out.dtheta, dtype=float).reshape(shape),
-        "displacement": np.asarray(out.displacement, dtype=float).reshape(*shape, 2),
-        "broken": np.asarray(out.broken).reshape(shape),
-        "dtheta_real": np.asarray(p.dtheta, dtype=float)[index],
-        "displacement_real": np.asarray(p.displacement, dtype=float)[index],
+    rows = {
+        "contact": np.tile(contact, (g, 1)),
+        "direction": np.tile(direction, (g, 1)),
+        "distance": np.tile(distance, g),
+        "speed": np.tile(speed, g),
+        "mu_p": np.repeat(settings.mu_p, k),
+        "mu_g": np.repeat(settings.mu_g, k),
+        "com": np.repeat(settings.com, k, axis=0),
     }
+    pad = (engine or default_engine_name()) != "mujoco"
+    # A few pushes (a test's subset) run in one small chunk instead of a mostly repeated one.
+    size = SMALL_CHUNK_ROWS if g * k <= SMALL_CHUNK_ROWS else CHUNK_ROWS
+    outs = []
+    for start in range(0, g * k, size):
+        chunk = {name: x[start : start + size] for name, x in rows.items()}
+        n = len(chunk["speed"])
+        if pad:
+            chunk = {name: geometry.repeat_last(x, size) for name, x in chunk.items()}
+        params = make_params(
+            replay.spec,
+            len(chunk["speed"]),
+            com=chunk["com"],
+            mu_p=chunk["mu_p"],
+            mu_g=chunk["mu_g"],
+            speed=chunk["speed"],
+        )
+        pushes = finger_pushes(chunk["contact"], chunk["direction"], distance=chunk["distance"])
+        out = push(scene, params, pushes, engine=engine, config=config)
+        outs.append(
+            (
+                np.asarray(out.dtheta, dtype=float)[:n],
+                np.asarray(out.displacement, dtype=float)[:n],
+                np.asarray(out.broken)[:n],
+            )
+        )
+    dtheta, displacement, broken = (np.concatenate(parts) for parts in zip(*outs, strict=True))
+    return {
+        "dtheta": dtheta.reshape(g, k),
+        "displacement": displacement.reshape(g, k, 2),
+        "broken": broken.reshape(g, k),
+    }
+
+
+def default_engine_name() -> str:
+    from evtjax.sim.engines import default_engine
+
+    return default_engine()
 
 
 def sim_to_real_report(
