@@ -308,8 +308,8 @@ def write_animation(path: Path, stage: Stage, clips: list[Clip], *, fps: int = F
     frames = _frames(clips)
     fig, ax = plt.subplots(figsize=FIGSIZE)
     picture = _Picture(ax, stage, clips, OutcomeThresholds().touch_tol)
+    ax.legend(fontsize=7, loc="upper right")  # before any artist is hidden
     picture.show(*frames[0])  # a title of two lines before the layout makes room for it
-    ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     gif = Path(path).suffix.lower() == ".gif"
     writer = animation.PillowWriter(fps=fps) if gif else animation.FFMpegWriter(fps=fps)

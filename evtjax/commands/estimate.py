@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from evtjax.commands.animate import add_animate_flags, animate_path, check_engine, write
 from evtjax.commands.flags import png_path, print_json, true_com
 from evtjax.commands.trial_flags import add_estimate_flags, calibration_flags, trial_settings
 
@@ -32,6 +33,7 @@ def add(sub) -> None:
         metavar="FILE",
         help="draw the regions and pushes (.png, .svg or .pdf by the suffix; none: .png)",
     )
+    add_animate_flags(p, "each push, top-down, with the CoM region and estimate after it")
     show_defaults(p, {"blocks": _TRUE_COM})
     p.set_defaults(run=run)
 
@@ -65,15 +67,22 @@ def run(args) -> None:
     spec = get_object(args.object)  # a typo in the name is refused before perception starts
     calibration_flags(args, need_target=True)
     plot = None if args.plot is None else png_path(args.plot, "--plot")
+    animate = animate_path(args)
+    check_engine(animate, args.engine)
     true_com(spec, args.com_mm, args.blocks)
     from evtjax import pipeline
 
-    result = pipeline.run_estimate(*trial_settings(args))
+    trial, settings = trial_settings(args)
+    result = pipeline.run_estimate(trial, settings)
     if plot is not None:
         from evtjax.report import plot_estimate
 
         plot_estimate(result, plot)
         print(f"wrote {plot}", file=sys.stderr)
+    if animate is not None:
+        from evtjax.animation import estimate_clips
+
+        write(animate, estimate_clips(trial, result, args.animate_frames))
     summary = result.summary()
     if args.json:
         print_json(summary)

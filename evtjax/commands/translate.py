@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from evtjax import quantities
+from evtjax.commands.animate import add_animate_flags, animate_path, write
 from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
     add_asynchrony_flag,
@@ -105,6 +106,7 @@ def add(sub) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", type=Path, metavar="FILE", help="draw the directions and plan (PNG)")
+    add_animate_flags(p, "the executed jaw pushes, top-down, with the goal and its tolerance")
     p.set_defaults(run=run)
 
 
@@ -143,6 +145,7 @@ def run(args) -> None:
             "qp-evt (or a region with --region-from)"
         )
     plot = None if args.plot is None else png_path(args.plot, "--plot")
+    animate = animate_path(args)
     if not (args.target_mm[0] ** 2 + args.target_mm[1] ** 2) ** 0.5 > 1e-6:
         raise input_error("command line", "--target-mm", "a displacement of non-zero length")
     if not args.max_stroke_mm > 0:
@@ -153,13 +156,19 @@ def run(args) -> None:
     from evtjax import pipeline
     from evtjax.report import plot_translation
 
-    done = pipeline.run_translate(*trial_settings(args), translate_settings(args))
+    trial, settings = trial_settings(args)
+    translation = translate_settings(args)
+    done = pipeline.run_translate(trial, settings, translation)
     summary, plan = done.summary, done.plan
     if plan.note is not None:
         print(f"evtjax translate: {plan.note}", file=sys.stderr)
     if plot is not None:
         plot_translation(spec, done.stable, plan, plot)
         print(f"wrote {plot}", file=sys.stderr)
+    if animate is not None:
+        from evtjax.animation import translation_clips
+
+        write(animate, translation_clips(trial, translation, done, args.animate_frames))
     if args.json:
         print_json(summary)
         return
