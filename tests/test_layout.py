@@ -76,6 +76,18 @@ STAGES = {
         "pushnet",
         "pushnet_train",
     ),
+    "sim.quasistatic": (
+        "supports",
+        "limit_surface",
+        "twists",
+        "contact",
+        "motion",
+        "batching",
+        "history",
+        "finger_solve",
+        "finger",
+        "jaw",
+    ),
     "zmtep": ("planner", "execute"),
     "replay": (
         "dataset",
@@ -160,19 +172,27 @@ def test_no_upward_imports():
 def test_stage_packages_read_top_down():
     modules = _modules()
     for stage, order in STAGES.items():
-        found = {m.split(".")[2] for m in modules if m.startswith(f"evtjax.{stage}.")}
+        prefix = ["evtjax", *stage.split(".")]
+        depth = len(prefix)
+        found = {m.split(".")[depth] for m in modules if m.startswith(".".join(prefix) + ".")}
         assert found == set(order), f"{stage}: modules {sorted(found)}, listed {order}"
         rank = {name: i for i, name in enumerate(order)}
+        # A nested package's __init__ gathers its modules' names for its callers: it reads last.
+        top = len(order) if depth > 2 else -1
         upward = []
         for module, path in modules.items():
             parts = module.split(".")
-            if parts[:2] != ["evtjax", stage]:
+            if parts[:depth] != prefix:
                 continue
             for line, target in _imports(path, modules):
                 t = target.split(".")
-                if t[:2] != ["evtjax", stage] or (len(t) == 2 and len(parts) > 2):
+                if t[:depth] != prefix or (len(t) == depth and len(parts) > depth):
                     continue  # `from evtjax.<stage> import <module>` names the package too
-                if len(parts) == 2 or rank[t[2]] >= rank[parts[2]]:
+                own = rank[parts[depth]] if len(parts) > depth else top
+                nested = len(parts) > depth and max(len(t), len(parts)) > depth + 1
+                if nested and t[depth] == parts[depth]:
+                    continue  # inside a nested package, which its own entry checks
+                if own == -1 or rank[t[depth]] >= own:
                     upward.append(f"{path.relative_to(ROOT)}:{line} {module} -> {target}")
         assert not upward, "\n".join(upward)
 

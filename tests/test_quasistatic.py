@@ -443,7 +443,7 @@ def test_sticking_and_sliding_on_a_dense_grid(grid):
     # One call, and one compile for both grids: DENSE_TRIALS (the last case repeated) on
     # DENSE_ROWS (supports without load beyond the grid's).
     idx = np.minimum(np.arange(DENSE_TRIALS), 5 * k - 1)
-    xi, sticks = quasistatic._twist_on(
+    xi, sticks = quasistatic.twist_on(
         points,
         *(x[idx] for x in (*trials, np.concatenate(mus))),
         QuasistaticConfig(),

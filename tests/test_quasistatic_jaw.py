@@ -33,7 +33,7 @@ def _rectangle_slider(limit_surface="exact"):
     com = jnp.asarray(spec.mass_properties(None).com_xy, jnp.float32)
     size = float(np.max(np.linalg.norm(scene.pads - scene.pads.mean(0), axis=1)))
     qs = QuasistaticConfig(limit_surface=limit_surface)
-    slider, _ = quasistatic._slider(points, com, size, qs)
+    slider, _ = quasistatic.make_slider(points, com, size, qs)
     return spec, slider, np.asarray(com, dtype=float), size
 
 
