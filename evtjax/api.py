@@ -29,7 +29,7 @@ import numpy as np
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec, get_object
 from evtjax.objects import load_object as _load_asset
-from evtjax.sim.config import MU_G, MU_P
+from evtjax.sim.config import MU_G, MU_P, SIMULATORS
 
 if TYPE_CHECKING:  # the heavy types, for the signatures only
     import pyarrow
@@ -61,7 +61,7 @@ __all__ = [
 ObjectLike = str | os.PathLike | ObjectSpec
 Progress = Callable[[int, int, str], None]
 ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
-PUSH_ENGINES = ("mujoco", "mjx", "quasistatic")
+PUSH_ENGINES = SIMULATORS
 
 
 def _axes(ax):

@@ -310,6 +310,87 @@ def test_functions_are_short_enough_to_read_at_once():
     assert not stale, f"listed in LONG_FUNCTIONS but no longer over the limit: {stale}"
 
 
+MAX_PARAMETERS = 8
+# More allowed, "path:name" -> why. Settings that travel together belong in a dataclass.
+MANY_PARAMETERS: dict[str, str] = {
+    "evtjax/api.py:push_batch": "the public API: keyword options, each with a default and documented, so that one call sets up a batch (as numpy's and scipy's functions do)",
+    "evtjax/api.py:estimate_com": "the public API: keyword options, each with a default and documented, so that one call runs an estimate as `evtjax estimate` does",
+    "evtjax/api.py:translate": "the public API: keyword options, each with a default and documented, so that one call runs a translation as `evtjax translate` does",
+    "evtjax/estimate/algorithm1.py:apply_updates": "jitted: every per-trial array is a traced argument of its own (one compile per shape)",
+    "evtjax/experiments/single_push.py:_votes_and_rules": "jitted: every per-trial array is a traced argument of its own (one compile per shape)",
+    "evtjax/zmtep/planner.py:_configuration": "vmapped over contact pairs: each per-pair array is an axis of the vmap",
+    "evtjax/sim/outcome.py:reduce_finger": "compiled by compiled_call: the trials' arrays positional (each padded to the batch group), the settings keyword-only static arguments",
+    "evtjax/sim/outcome.py:reduce_jaw": "compiled by compiled_call: the trials' arrays positional (each padded to the batch group), the settings keyword-only static arguments",
+    "evtjax/perception.py:_starts": "one Eq. 1 window's search state (pixels, tangent, normal, sense, box) and the search's settings, inside a vmapped solve",
+    "evtjax/perception.py:_solve_window": "one Eq. 1 window's search state (pixels, normal, sense, box) and the search's settings, inside a vmapped solve",
+    "evtjax/sim/scene.py:_scene": "fills the Scene dataclass from the compiled model and its nine parts",
+    "evtjax/study/cluster.py:run_study_on_cluster": "run_study's own callbacks (progress, chunk, repair, failure) and chunk function, passed on as run_study takes them",
+    "evtjax/estimate/pushnet.py:run_pushnet": "Algorithm 1's push source and error bounds beside the checkpoint, as the other estimators take them (estimate.baselines)",
+    "evtjax/experiments/com_estimation.py:_calibrated_columns": "a chunk's draws (key, contacts, grid, CoMs, push function, friction) shared with the uncalibrated run it is compared with",
+    "evtjax/experiments/translation.py:_executed": "a chunk's draws (study, object, true parameters, CoMs, scene, plans) shared by the planned and the calibrated executions",
+    "evtjax/experiments/translation.py:_calibrated_columns": "a chunk's draws (study, object, true parameters, CoMs, scene, plans) shared by the planned and the calibrated executions",
+    "evtjax/experiments/zmtep.py:execute_planned": "a chunk's draws (study, object, true parameters, CoMs, scene, plans) and which trials to run",
+}
+
+
+def _parameters(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    a = node.args
+    names = [*a.posonlyargs, *a.args, *a.kwonlyargs, *filter(None, (a.vararg, a.kwarg))]
+    return len([n for n in names if n.arg not in ("self", "cls")])
+
+
+def test_functions_take_few_parameters():
+    many = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                if _parameters(node) > MAX_PARAMETERS:
+                    many[f"{rel}:{node.name}"] = _parameters(node)
+    unlisted = {name: n for name, n in many.items() if name not in MANY_PARAMETERS}
+    assert not unlisted, (
+        f"functions with over {MAX_PARAMETERS} parameters (bundle them, or list them in "
+        f"MANY_PARAMETERS with the reason): {unlisted}"
+    )
+    stale = sorted(set(MANY_PARAMETERS) - set(many))
+    assert not stale, f"listed in MANY_PARAMETERS but no longer over the limit: {stale}"
+
+
+def test_engines_come_from_one_registry():
+    """sim.config.ENGINES names every engine: the push layer's dispatch tables, every --engine
+    and every physics.engine field take their choices from it, and no other module spells a
+    list of engine names."""
+    from evtjax.cli import build_parser
+    from evtjax.experiments.registry import EXPERIMENTS
+    from evtjax.sim.config import ENGINES, PUSH_SOURCES, SIMULATORS
+    from evtjax.sim.push import FINGER_PUSHES, JAW_PUSHES
+
+    assert set(FINGER_PUSHES) == set(JAW_PUSHES) == set(SIMULATORS)
+    assert set(SIMULATORS) < set(PUSH_SOURCES) == set(ENGINES)
+    lists = (tuple(SIMULATORS), tuple(PUSH_SOURCES))
+    commands = [build_parser()]
+    while commands:
+        parser = commands.pop()
+        for action in parser._actions:
+            if action.choices and isinstance(action.choices, dict):
+                commands.extend(action.choices.values())  # subcommands
+            elif "--engine" in action.option_strings:
+                assert tuple(action.choices) in lists, (parser.prog, action.choices)
+    for name, experiment in EXPERIMENTS.items():
+        field = experiment.fields["physics.engine"]
+        assert field.choices in lists and field.default == field.choices[0], name
+    spelled = []
+    for module, path in _modules().items():
+        if module == "evtjax.sim.config":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Tuple | ast.List | ast.Set) and len(node.elts) > 1:
+                words = [e.value for e in node.elts if isinstance(e, ast.Constant)]
+                if len(words) == len(node.elts) and set(words) <= set(ENGINES):
+                    spelled.append(f"{path.relative_to(ROOT)}:{node.lineno} {words}")
+    assert not spelled, f"engine names listed outside sim.config.ENGINES: {spelled}"
+
+
 TINY_STUDY = """
 name = "tiny"
 experiment = "single_push"

@@ -17,7 +17,7 @@ from evtjax.commands.flags import (
     true_com,
 )
 from evtjax.errors import input_error
-from evtjax.sim.config import MU_G, MU_P, PRESSURE_MODELS
+from evtjax.sim.config import MU_G, MU_P, PRESSURE_MODELS, SIMULATORS
 
 
 def add(sub) -> None:
@@ -62,7 +62,7 @@ def add(sub) -> None:
         default="pads",
         help="ground pressure model (default pads; 'uniform': the quasi-static engine only)",
     )
-    add_engine_flags(p, ("mujoco", "mjx", "quasistatic"))
+    add_engine_flags(p, SIMULATORS)
     p.add_argument(
         "--jaw-contact-mm",
         type=point_mm(),

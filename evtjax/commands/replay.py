@@ -19,7 +19,7 @@ from evtjax.commands.flags import (
     theta_e_deg,
 )
 from evtjax.errors import EvtjaxError
-from evtjax.sim.config import MU_P
+from evtjax.sim.config import MU_P, SIMULATORS
 
 # The MIT data's pusher is a steel tip on steel objects: mu_p = 0.25 +- 0.1 (Zhou; see
 # docs/validation.md), not the simulator's default.
@@ -96,7 +96,7 @@ def add(sub) -> None:
         help="with --metrics: write predicted-vs-real scatters and residuals against push angle "
         "and contact position to this image",
     )
-    add_engine_flags(p, ("mujoco", "mjx", "quasistatic"))
+    add_engine_flags(p, SIMULATORS)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 

@@ -18,7 +18,7 @@ from evtjax.commands.flags import (
     seed,
 )
 from evtjax.errors import EvtjaxError
-from evtjax.sim.config import PRESSURE_MODELS
+from evtjax.sim.config import PRESSURE_MODELS, PUSH_SOURCES
 
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 REGIONLESS_METHODS = ("qp-uniform", "pushnet")  # they estimate a point, keep no CoM region
@@ -47,7 +47,7 @@ def add_estimate_flags(p, method_help: str = "") -> None:
     quantity_flag(p, quantities.THETA_E, "assumed direction error bound")
     quantity_flag(p, quantities.PUSHES, "most pushes (T of Alg. 1)")
     p.add_argument("--seed", type=seed, default=0, help="PRNG seed, 0 to 2^32-1")
-    add_engine_flags(p, ("mujoco", "mjx", "quasistatic", "mvt"))
+    add_engine_flags(p, PUSH_SOURCES)
     p.add_argument(
         "--pressure",
         choices=PRESSURE_MODELS,

@@ -20,8 +20,14 @@ from evtjax.calibrated import load_calibration
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec, reaches_second_contact, sample_in_convex_polygon
 from evtjax.schema import Field, Study
-from evtjax.sim.config import LIMIT_SURFACES, PRESSURE_MODELS, PushConfig, QuasistaticConfig
-from evtjax.sim.push import ENGINES, make_params
+from evtjax.sim.config import (
+    ENGINES,
+    LIMIT_SURFACES,
+    PRESSURE_MODELS,
+    PushConfig,
+    QuasistaticConfig,
+)
+from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
 
 
@@ -32,10 +38,8 @@ def validate_block_objects(study: Study, library) -> None:
     corners), so that a study which would fail in its first chunk is refused before DIR is
     written."""
     _validate_draws(study, library)
-    if study.values["physics.pressure"] == "uniform" and study.values["physics.engine"] in (
-        "mujoco",
-        "mjx",
-    ):
+    engine = ENGINES[study.values["physics.engine"]]
+    if study.values["physics.pressure"] not in engine.pressures and engine.simulates:
         raise input_error(
             study.path,
             "physics.pressure",
@@ -173,7 +177,8 @@ ERROR_FIELDS = {
 
 
 def engine_choices() -> tuple[str, ...]:
-    return ("mujoco", "mvt", *[e for e in ENGINES if e != "mujoco"])
+    """Every push source, native MuJoCo first (the studies' default)."""
+    return tuple(ENGINES)
 
 
 def rerun_columns(values: Mapping, n: int, limit_surface: bool = False) -> dict:

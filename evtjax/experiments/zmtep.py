@@ -25,6 +25,7 @@ from evtjax.experiments.single_push import SLIP_MM
 from evtjax.objects import ObjectSpec
 from evtjax.perception import Camera, perceive
 from evtjax.schema import Field, Study, param_key
+from evtjax.sim.config import SIMULATORS
 from evtjax.zmtep.execute import TranslationResult, execute_plans
 from evtjax.zmtep.planner import PlanningRegion, TranslateConfig, plan_configurations
 
@@ -33,9 +34,7 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
     """The fields both ZMTEP experiments take; each passes its own true friction and push
     length."""
     return {
-        **physics_fields(
-            ("mujoco", "mjx", "quasistatic"), mu_p=mu_p, com="blocks", distance_mm=distance_mm
-        ),
+        **physics_fields(SIMULATORS, mu_p=mu_p, com="blocks", distance_mm=distance_mm),
         "region.radius_mm": Field(
             "number",
             5.0,

@@ -12,6 +12,7 @@ from evtjax.report.causes import cause_rows, listed_lines, push_command
 from evtjax.report.figures import FigureDir
 from evtjax.report.markdown import ASSUMPTIONS, bin_floor, held_row, markdown_table, rate_cell
 from evtjax.report.settings import study_value
+from evtjax.sim.config import MUJOCO_ENGINES
 from evtjax.stats import rate
 
 
@@ -213,7 +214,7 @@ def _sense_against_mvt_lines(r: dict) -> list[str]:
     quasi-static engine do (single_push reruns a MuJoCo study's pushes there)."""
     decided = r["sense"] != 0
     inside = r["push_inside_cone"].astype(bool)
-    rerun = "qs_sense" in r and r["physics_engine"][0] in ("mujoco", "mjx")
+    rerun = "qs_sense" in r and r["physics_engine"][0] in MUJOCO_ENGINES
     rows = []
     for label, where in (("inside", inside), ("outside", ~inside)):
         m = decided & where

@@ -57,6 +57,42 @@ PRESSURE_MODELS = ("pads", "corners", "uniform")
 
 
 @dataclasses.dataclass(frozen=True)
+class Engine:
+    """A source of push outcomes. simulates: a physics engine with a single-finger and a jaw push
+    (sim.push dispatches on the name); otherwise the MVT's own vote, a push source of the
+    estimator only. pressures: the ground pressure models it stands the slider on. mujoco: it
+    steps a MuJoCo model (native or MJX), whose contacts report their loads."""
+
+    name: str
+    description: str
+    simulates: bool = True
+    pressures: tuple[str, ...] = ("pads", "corners")
+    mujoco: bool = False
+
+
+# Every engine, the one registry the command line's --engine, the studies' physics.engine and the
+# library's `engine=` take their choices from (tests/test_layout.py holds them to it). The first
+# is the studies' default; None elsewhere means sim.engines.default_engine(), resolved once at
+# the top (a command, the API, an experiment's chunk).
+ENGINES = {
+    "mujoco": Engine("mujoco", "native MuJoCo", mujoco=True),
+    "mvt": Engine("mvt", "the MVT itself (no simulation)", simulates=False),
+    "mjx": Engine("mjx", "MJX", mujoco=True),
+    "quasistatic": Engine("quasistatic", "the quasi-static engine", pressures=PRESSURE_MODELS),
+}
+SIMULATORS = tuple(name for name, e in ENGINES.items() if e.simulates)
+MUJOCO_ENGINES = tuple(name for name, e in ENGINES.items() if e.mujoco)
+PUSH_SOURCES = tuple(ENGINES)  # what Algorithm 1's pushes may come from
+
+
+def simulator(name: str, where: str = "engine") -> Engine:
+    """The simulator called `name`, or EvtjaxError naming `where` and the choices."""
+    if name not in SIMULATORS:
+        raise EvtjaxError(f"{where}: expected one of {', '.join(SIMULATORS)}, got {name!r}")
+    return ENGINES[name]
+
+
+@dataclasses.dataclass(frozen=True)
 class QuasistaticConfig:
     """How the quasi-static engine solves a push (sim.quasistatic).
 

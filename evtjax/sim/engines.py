@@ -34,10 +34,9 @@ import numpy as np
 from evtjax import progress
 from evtjax.errors import EvtjaxError
 from evtjax.sim.compiled import TRACE_COUNTS, compiled_call
-from evtjax.sim.config import PushConfig
+from evtjax.sim.config import MUJOCO_ENGINES, PushConfig
 from evtjax.sim.scene import Scene, without_load_sensors
 
-ENGINES = ("mjx", "mujoco")
 # Native MuJoCo's sub-batch while a progress bar listens: this many trials per thread (a 50 mm
 # push is 1-3 s of one core).
 PROGRESS_PUSHES_PER_THREAD = 4
@@ -126,7 +125,7 @@ def simulate(
         return _simulate_native(scene, models, qpos0, qvel0, controls, config)
     if engine == "mjx":
         return _simulate_mjx(scene, models, qpos0, qvel0, controls, config)
-    raise EvtjaxError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+    raise EvtjaxError(f"engine: expected one of {', '.join(MUJOCO_ENGINES)}, got {engine!r}")
 
 
 def _simulate_native(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:

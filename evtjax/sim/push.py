@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,17 +31,15 @@ import numpy as np
 from evtjax import geometry, progress
 from evtjax.errors import EvtjaxError
 from evtjax.objects import ObjectSpec
-from evtjax.sim import engines, outcome, quasistatic
+from evtjax.sim import outcome, quasistatic
 from evtjax.sim.compiled import compiled_call
-from evtjax.sim.config import MU_G, MU_P, PushConfig
+from evtjax.sim.config import MU_G, MU_P, PushConfig, simulator
 from evtjax.sim.engines import default_engine, ground_load_factor, simulate, trial_models
 from evtjax.sim.outcome import jaw_finger_tracks, outline_geometry, reduce_finger, reduce_jaw
 from evtjax.sim.scene import Scene
 from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
 
 _REDUCERS: dict = {}  # compiled outcome reductions, by static arguments and input signature
-# Every physics engine: the MuJoCo rollouts (native, MJX) and the quasi-static model.
-ENGINES = (*engines.ENGINES, "quasistatic")
 # Why push(n_frames > 0) refuses the quasi-static engine (its rollout keeps no poses yet).
 NO_QUASISTATIC_TRAJECTORY = (
     "push: n_frames: the quasi-static engine keeps no single-finger trajectory yet; expected "
@@ -297,7 +296,7 @@ def push(
     if scene.config.pusher != "finger":
         raise EvtjaxError("push: expected a single-finger scene (SceneConfig(pusher='finger'))")
     config = config or PushConfig()
-    engine = engine or default_engine()
+    engine = simulator(engine or default_engine()).name
     batch = int(np.shape(pushes.contact)[0])
     host = _check_params(params, batch)
     boundary = geometry.Outline(scene.outline)
@@ -323,8 +322,14 @@ def push(
         decel=config.decel_distance,
     )
     actual = dict(contact=jnp.asarray(contact), direction=jnp.asarray(direction))
-    if engine == "quasistatic":
-        return PushOutcome(**actual, **_quasistatic_finger(scene, host, motion, config, n_frames))
+    run = FINGER_PUSHES[engine]
+    return PushOutcome(**actual, **run(scene, host, motion, engine, config, n_steps, n_frames))
+
+
+def _mujoco_finger(scene, host, motion, engine, config, n_steps, n_frames) -> dict:
+    """The PushOutcome fields of a MuJoCo engine's single-finger rollout (reduce_finger)."""
+    batch = len(motion.start)
+    r = scene.config.finger_radius
     pose0 = np.zeros((batch, 3))
     qpos, loads, steps = _run(scene, host, motion, None, pose0, engine, config, n_steps)
     dt = scene.config.solver.timestep
@@ -345,11 +350,12 @@ def push(
     reduced = _reduce("reduce_finger", reduce_finger, static, trials, outline_geometry(scene))
     if n_frames > 0:
         reduced |= _finger_trajectory(scene, qpos, pose0, motion.start, n_frames)
-    return PushOutcome(**actual, **reduced)
+    return reduced
 
 
-def _quasistatic_finger(scene, host, motion, config, n_frames) -> dict:
-    """The PushOutcome fields of the quasi-static engine's single-finger rollout."""
+def _quasistatic_finger(scene, host, motion, engine, config, n_steps, n_frames) -> dict:
+    """The PushOutcome fields of the quasi-static engine's single-finger rollout (it steps
+    `config.quasistatic.step` of travel: n_steps is the MuJoCo engines')."""
     if n_frames > 0:
         raise EvtjaxError(NO_QUASISTATIC_TRAJECTORY)
     t0 = time.perf_counter()
@@ -470,7 +476,7 @@ def push_jaw(
     if scene.config.pusher != "jaw":
         raise EvtjaxError("push_jaw: expected a parallel-jaw scene (SceneConfig(pusher='jaw'))")
     config = config or PushConfig()
-    engine = engine or default_engine()
+    engine = simulator(engine or default_engine()).name
     batch = int(np.shape(pushes.contacts)[0])
     host = _check_params(params, batch)
     boundary = geometry.Outline(scene.outline)
@@ -501,17 +507,8 @@ def push_jaw(
     start = pose0[:, :2] + world(touch[:, 0] - gap[:, None] * d_obj)
     finger_offsets = np.stack([np.zeros((batch, 2)), world(offset)], axis=1)
     motion = _jaw_motion(start, direction, host["speed"], gap, distance, asynchrony, config)
-    if engine == "quasistatic":
-        jaw = (pose0, start, direction, finger_offsets, motion.travel)
-        t0 = time.perf_counter()
-        fields = quasistatic.run_jaw(scene, host, *jaw, n_frames, config)
-        jax.block_until_ready(fields)
-        progress.pushes_done(batch, time.perf_counter() - t0)
-        fields |= _on_line(motion, np.asarray(fields["travel"], dtype=float), finger_offsets)
-    else:
-        fields = _simulate_jaw(
-            scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames
-        )
+    jaw = _Jaw(motion, finger_offsets, pose0, n_frames)
+    fields = JAW_PUSHES[engine](scene, host, jaw, engine, config, n_steps)
     tracks = jaw_finger_tracks(
         scene.outline,
         fields["poses"],
@@ -525,8 +522,30 @@ def push_jaw(
     return JawOutcome(**fields, **tracks)
 
 
-def _simulate_jaw(scene, host, motion, finger_offsets, pose0, engine, config, n_steps, n_frames):
+class _Jaw(NamedTuple):
+    """A batch of jaw pushes as the engines take it: the motion of finger 0, the fingers'
+    offsets from it (B, 2, 2) m in the world, the start poses (B, 3) and the frames to keep."""
+
+    motion: _RampedMotion
+    finger_offsets: np.ndarray
+    pose0: np.ndarray
+    n_frames: int
+
+
+def _quasistatic_jaw(scene, host, jaw: _Jaw, engine, config, n_steps) -> dict:
+    """The JawOutcome fields of the quasi-static engine's jaw rollout."""
+    motion, finger_offsets = jaw.motion, jaw.finger_offsets
+    state = (jaw.pose0, motion.start, motion.direction, finger_offsets, motion.travel)
+    t0 = time.perf_counter()
+    fields = quasistatic.run_jaw(scene, host, *state, jaw.n_frames, config)
+    jax.block_until_ready(fields)
+    progress.pushes_done(len(motion.start), time.perf_counter() - t0)
+    return fields | _on_line(motion, np.asarray(fields["travel"], dtype=float), finger_offsets)
+
+
+def _mujoco_jaw(scene, host, jaw: _Jaw, engine, config, n_steps) -> dict:
     """The JawOutcome fields the MuJoCo engines' rollouts give (reduce_jaw)."""
+    motion, finger_offsets, pose0, n_frames = jaw
     start, direction = motion.start, motion.direction
     qpos, _, steps = _run(scene, host, motion, finger_offsets, pose0, engine, config, n_steps)
     frames = np.unique(np.linspace(0, steps - 1, n_frames).round().astype(int))
@@ -564,3 +583,13 @@ def _travel_times(motion: _Motion, travel: np.ndarray, samples: int = 512) -> np
     t = np.linspace(0.0, 1.0, samples)[None] * motion.stop_time[:, None]
     s, _, _ = motion.profile(t)
     return np.stack([np.interp(d, s_i, t_i) for d, s_i, t_i in zip(travel, s, t, strict=True)])
+
+
+# The physics engines' pushes, by name (sim.config.ENGINES; tests/test_layout.py holds the two
+# tables to SIMULATORS). The push layer resolves and checks the name once, in push and push_jaw.
+FINGER_PUSHES = {
+    "mujoco": _mujoco_finger,
+    "mjx": _mujoco_finger,
+    "quasistatic": _quasistatic_finger,
+}
+JAW_PUSHES = {"mujoco": _mujoco_jaw, "mjx": _mujoco_jaw, "quasistatic": _quasistatic_jaw}
