@@ -29,8 +29,7 @@ DPI = 100
 FPS = 15
 FIGSIZE = (5.0, 5.0)  # inches: 500 x 500 pixels at DPI
 CONE_LENGTH = 15e-3  # m, the drawn normal and friction-cone edges
-NO_QUASISTATIC = "--animate: the quasi-static engine keeps no trajectory yet; use --engine mujoco"
-NO_MVT = "--animate: the mvt engine simulates no push to draw; use --engine mujoco"
+NO_SIMULATION = "--animate: the {} engine simulates no push to draw; use --engine mujoco"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -61,13 +60,13 @@ def animation_path(path: Path, flag: str = "--animate") -> Path:
     return path
 
 
-def check_engine(engine: str | None, *, jaw: bool = False) -> None:
-    """Refuses, before the run, an engine whose pushes cannot be drawn: the MVT simulates none,
-    and the quasi-static engine's single-finger rollout keeps no trajectory."""
-    if engine == "mvt":
-        raise EvtjaxError(NO_MVT)
-    if engine == "quasistatic" and not jaw:
-        raise EvtjaxError(NO_QUASISTATIC)
+def check_engine(engine: str | None) -> None:
+    """Refuses, before the run, a push source that simulates nothing to draw (the MVT's votes;
+    every simulator keeps its trajectory). None: the default simulator."""
+    from evtjax.sim.config import ENGINES
+
+    if engine in ENGINES and not ENGINES[engine].simulates:
+        raise EvtjaxError(NO_SIMULATION.format(engine))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -175,14 +175,31 @@ def test_bad_animation_paths_are_refused_before_any_work(tmp_path, command):
         assert got["stderr"].count("\n") == 1 and got["heavy"] == [], got
 
 
-def test_engines_without_a_trajectory_are_refused(tmp_path, capsys):
-    gif = str(tmp_path / "x.gif")
-    argv = ["push", "--object", "rectangle", "--contact-mm", "60,10", "--animate", gif]
-    assert main([*argv, "--engine", "quasistatic"]) == 2
-    assert animation.NO_QUASISTATIC in capsys.readouterr().err
-    assert main(["estimate", "--object", "rectangle", "--engine", "mvt", "--animate", gif]) == 2
-    assert animation.NO_MVT in capsys.readouterr().err
-    assert not (tmp_path / "x.gif").exists()
+def test_a_push_source_that_simulates_nothing_is_refused(tmp_path, capsys):
+    gif = tmp_path / "x.gif"
+    assert (
+        main(["estimate", "--object", "rectangle", "--engine", "mvt", "--animate", str(gif)]) == 2
+    )
+    assert animation.NO_SIMULATION.format("mvt") in capsys.readouterr().err
+    assert not gif.exists()
+
+
+def test_quasistatic_trajectory_starts_at_the_start_and_ends_at_the_outcome():
+    spec = get_object("rectangle")
+    scene = build_scene(spec, SceneConfig())
+    contact, _ = snap_to_outline(scene, [0.06, 0.01])
+    pushes = finger_pushes(contact[None], [[-1.0, 0.0]], distance=DISTANCE)
+    out = push(scene, make_params(spec, 1), pushes, engine="quasistatic", n_frames=FRAMES)
+    poses, fingers = np.asarray(out.poses[0], dtype=float), np.asarray(out.fingers[0])
+    np.testing.assert_allclose(poses[0], 0.0, atol=1e-9)
+    end = [*np.asarray(out.displacement[0]), float(out.dtheta[0])]
+    np.testing.assert_allclose(poses[-1], end, atol=POSE_TOL)
+    # The quasi-static finger follows its line exactly, from the gap before the touch.
+    start = contact + (scene.config.finger_radius + PushConfig().gap) * np.array([1.0, 0.0])
+    np.testing.assert_allclose(fingers[0], start, atol=1e-9)
+    np.testing.assert_allclose(fingers[:, 1], contact[1], atol=1e-9)
+    times = np.asarray(out.times[0])
+    assert times[0] == 0.0 and np.all(np.diff(times) > 0)
 
 
 def test_push_animate_writes_frames_and_keeps_the_json(tmp_path, capsys):

@@ -38,12 +38,12 @@ def animate_path(args) -> Path | None:
     return animation_path(args.animate)
 
 
-def check_engine(path: Path | None, engine: str | None, *, jaw: bool = False) -> None:
+def check_engine(path: Path | None, engine: str | None) -> None:
     """With --animate, refuses (before the run) an engine whose pushes cannot be drawn."""
     if path is not None:
         from evtjax.animation import check_engine as check
 
-        check(engine, jaw=jaw)
+        check(engine)
 
 
 def write(path: Path, picture: tuple) -> None:

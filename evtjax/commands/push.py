@@ -95,7 +95,7 @@ def run(args) -> None:
     from evtjax.sim.engines import default_engine
 
     engine = args.engine or default_engine()
-    check_engine(animate, engine, jaw=jaw)
+    check_engine(animate, engine)
     trial = Trial(
         spec,
         blocks=args.config,

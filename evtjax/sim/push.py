@@ -40,11 +40,6 @@ from evtjax.sim.scene import Scene
 from evtjax.types import FingerPush, JawOutcome, JawPush, PushOutcome, PushParams
 
 _REDUCERS: dict = {}  # compiled outcome reductions, by static arguments and input signature
-# Why push(n_frames > 0) refuses the quasi-static engine (its rollout keeps no poses yet).
-NO_QUASISTATIC_TRAJECTORY = (
-    "push: n_frames: the quasi-static engine keeps no single-finger trajectory yet; expected "
-    "engine 'mujoco' or 'mjx'"
-)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -356,13 +351,16 @@ def _mujoco_finger(scene, host, motion, engine, config, n_steps, n_frames) -> di
 def _quasistatic_finger(scene, host, motion, engine, config, n_steps, n_frames) -> dict:
     """The PushOutcome fields of the quasi-static engine's single-finger rollout (it steps
     `config.quasistatic.step` of travel: n_steps is the MuJoCo engines')."""
-    if n_frames > 0:
-        raise EvtjaxError(NO_QUASISTATIC_TRAJECTORY)
     t0 = time.perf_counter()
-    qs = quasistatic.run_finger(scene, host, motion.start, motion.direction, motion.travel, config)
+    qs = quasistatic.run_finger(
+        scene, host, motion.start, motion.direction, motion.travel, config, n_frames
+    )
     jax.block_until_ready(qs)  # the engine's time, not its dispatch
     progress.pushes_done(len(motion.start), time.perf_counter() - t0)
-    return qs
+    if n_frames == 0:
+        return qs
+    travel = np.asarray(qs.pop("travel"), dtype=float)  # not a PushOutcome field
+    return qs | dict(poses=np.asarray(qs["poses"], dtype=float)) | _on_line(motion, travel)
 
 
 def _finger_trajectory(scene, qpos, pose0, start, n_frames) -> dict:
