@@ -292,6 +292,12 @@ def test_report_scores_every_model_in_both_frames(small_result):
             assert lo <= row["overall"]["nmse"] <= hi
     # the simulator on real pushes beats the mean by far (the full set: 0.08-0.11)
     assert report["nmse"]["object"]["quasi-static, fitted"]["overall"]["nmse"] < 0.5
+    if learned.available():
+        for frame, c in report["comparison"].items():
+            overall = {k: v["overall"]["nmse"] for k, v in report["nmse"][frame].items()}
+            fitted, gp = overall["quasi-static, fitted"], overall[learned.GP]
+            assert c["fitted_minus_gp"] == pytest.approx(fitted - gp, abs=1e-4)
+            assert c["hybrid_below_both"] == (overall[learned.HYBRID] < min(fitted, gp))
     test = small_result.test
     prediction = small_result.predictions["quasi-static, fitted"]
     by_hand = metrics.nmse(prediction, test.real())
@@ -355,3 +361,15 @@ def test_replay_metrics_command(small_files, tmp_path, capsys, monkeypatch):
     assert figure.stat().st_size > 10_000
     assert main(["replay", str(own), "--metrics", "--split", "1.5"]) == 2
     assert "held-out fraction" in capsys.readouterr().err
+
+
+def test_without_scikit_learn_the_engines_are_scored_alone(small_files, monkeypatch):
+    monkeypatch.setattr(learned, "available", lambda: False)
+    result = heldout.heldout_metrics(small_files, seed=4, grid=TINY_GRID, resamples=50)
+    assert not result.report["learned_baselines"] and result.report["comparison"] == {}
+    assert set(result.report["nmse"]["object"]) == {
+        "predict the mean",
+        "quasi-static, defaults",
+        "quasi-static, fitted",
+    }
+    assert "pip install 'evtjax[learn]'" in heldout.format_metrics(result.report)

@@ -20,6 +20,7 @@ from evtjax.replay import learned
 from evtjax.replay.analysis import vote_file
 from evtjax.replay.dataset import read_file, unique_paths
 from evtjax.replay.fit import FIT_ENGINE, Fit, FitGrid, fit
+from evtjax.replay.learned import GP, HYBRID
 from evtjax.replay.metrics import BOOTSTRAP_RESAMPLES, FRAMES, OUTPUTS, in_frame, score, split
 from evtjax.replay.pushset import PushSet, simulate
 from evtjax.sim.config import MU_G, MU_P
@@ -80,6 +81,7 @@ def heldout_metrics(
         "learned_baselines": baselines and learned.available(),
         "bootstrap_resamples": resamples,
         "nmse": scores,
+        "comparison": compare(scores),
         "vote": vote_agreement(test, fitted.mu_p),
     }
     return HeldOut(report, test, predictions)
@@ -103,6 +105,21 @@ def _scores(
         name: score(pred, real, np.random.default_rng(seed + 1), resamples)
         for name, pred in every.items()
     }
+
+
+def compare(scores: dict) -> dict:
+    """Per frame, the fitted quasi-static engine's overall NMSE minus the GP's (negative: the
+    engine is better) and whether the hybrid is below both; empty without the baselines."""
+    out = {}
+    for frame, table in scores.items():
+        if GP not in table:
+            continue
+        overall = {name: row["overall"]["nmse"] for name, row in table.items()}
+        out[frame] = {
+            "fitted_minus_gp": round(overall[FITTED] - overall[GP], 4),
+            "hybrid_below_both": bool(overall[HYBRID] < min(overall[FITTED], overall[GP])),
+        }
+    return out
 
 
 def _simulated(
@@ -178,6 +195,11 @@ def format_metrics(report: dict) -> str:
                 for c in (*OUTPUTS, "overall")
             ]
             out.append(f"  {name:<{width}}  " + "  ".join(f"{c:<20}" for c in cells))
+    for frame, c in report["comparison"].items():
+        out.append(
+            f"{frame} frame: fitted quasi-static minus GP {c['fitted_minus_gp']:+.4f} overall; "
+            f"the hybrid is {'below' if c['hybrid_below_both'] else 'not below'} both"
+        )
     out.append(f"MVT vote vs the observed sense on the test pushes (mu_p {f['mu_p']}):")
     for name, cones in report["vote"].items():
         cells = []

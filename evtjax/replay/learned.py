@@ -13,6 +13,8 @@ from evtjax.errors import EvtjaxError
 from evtjax.replay.pushset import PushSet
 
 KNN_K = 5
+GP = "Gaussian process"
+HYBRID = "hybrid: fitted quasi-static + GP on its residual"
 
 
 def available() -> bool:
@@ -86,9 +88,9 @@ def baselines(
         warnings.simplefilter("ignore", ConvergenceWarning)
         out = {
             f"k nearest neighbours, k = {KNN_K}": knn(train_x, train_y, test_x),
-            "Gaussian process": gp(train_x, train_y, test_x, seed),
+            GP: gp(train_x, train_y, test_x, seed),
         }
         if sim_train is not None and sim_test is not None:
             residual = gp(train_x, train_y - sim_train, test_x, seed)
-            out["hybrid: fitted quasi-static + GP on its residual"] = sim_test + residual
+            out[HYBRID] = sim_test + residual
     return out

@@ -11,10 +11,10 @@ import numpy as np
 
 from evtjax.errors import EvtjaxError
 from evtjax.replay.heldout import FITTED, HeldOut
+from evtjax.replay.learned import GP
 from evtjax.replay.metrics import OUTPUTS
 
 _SCALE = {"dx": (1e3, "mm"), "dy": (1e3, "mm"), "dtheta": (180 / math.pi, "deg")}
-LEARNED = "Gaussian process"
 
 
 def residual_figure(result: HeldOut):
@@ -29,7 +29,7 @@ def residual_figure(result: HeldOut):
     names = test.objects()
     fig = Figure(figsize=(13, 11), layout="constrained")
     axes = fig.subplots(3, 3)
-    models = [m for m in (FITTED, LEARNED) if m in result.predictions]
+    models = [m for m in (FITTED, GP) if m in result.predictions]
     for row, output in enumerate(OUTPUTS):
         scale, unit = _SCALE[output]
         y = real[:, row] * scale
