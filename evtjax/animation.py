@@ -5,10 +5,11 @@ at first contact, and a title with the engine, the rotation so far and the time.
 draws one push, `evtjax estimate` each push with the CoM region and estimate after it (one
 group of frames per push), `evtjax translate` the plan's jaw pushes with the goal tolerances.
 
-The pushes are simulated again with their trajectory kept (sim.push.push(n_frames=K)): the
-same inputs and engine as the command's, so the same outcome. GIF through matplotlib's
-PillowWriter; .mp4 where matplotlib finds ffmpeg. matplotlib is imported only when a file is
-written, and `animation_path` checks a name without it (or JAX) before anything runs.
+`push` keeps the trajectory of the push it runs (sim.push.push(n_frames=K)); `estimate` and
+`translate` simulate their pushes again with it kept, with the same inputs and engine, so the
+same outcomes. GIF through matplotlib's PillowWriter; .mp4 where matplotlib finds ffmpeg.
+matplotlib is imported only when a file is written, and `animation_path` checks a name without
+it (or JAX) before anything runs.
 """
 
 from __future__ import annotations
@@ -18,10 +19,14 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from evtjax.errors import EvtjaxError
+
+if TYPE_CHECKING:
+    from evtjax.objects import ObjectSpec
 
 SUFFIXES = (".gif", ".mp4")
 MAX_FRAMES = 60  # a push in 60 frames at 100 dpi: a GIF of a few hundred kB
@@ -47,7 +52,8 @@ def animation_path(path: Path, flag: str = "--animate") -> Path:
     folder = path.parent
     if not folder.is_dir():
         raise EvtjaxError(f"{flag}: {path}: no such folder {str(folder)!r} (create it first)")
-    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    writable = os.access(folder, os.W_OK | os.X_OK)
+    if not writable or (path.exists() and not os.access(path, os.W_OK)):
         raise EvtjaxError(f"{flag}: {path}: cannot write there (permission denied)")
     if path.suffix.lower() == ".mp4":
         from matplotlib import animation
@@ -80,7 +86,7 @@ class Stage:
     the simulator's name. target: (2,) m, where a translation should take O's origin, and
     tolerance: m around it (None: no goal)."""
 
-    spec: object
+    spec: ObjectSpec
     com: np.ndarray
     radius: float
     mu_p: float
