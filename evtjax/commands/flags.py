@@ -122,17 +122,17 @@ def quantity_type(q: quantities.Quantity):
     return number(q.what, q.lo, q.hi, unit=q.unit, lo_open=q.lo_open)
 
 
-def quantity_flag(p, q: quantities.Quantity, help: str, **kwargs) -> None:
+def quantity_flag(p, q: quantities.Quantity, help: str, default_text: str = "", **kwargs) -> None:
     """The flag of a quantity (evtjax.quantities): its converter and default, its range and
-    default at the end of the help; kwargs go to add_argument (metavar, a default of the
-    command's own where one says why)."""
+    default at the end of the help (default_text: what a default of None means); kwargs go to
+    add_argument (metavar, or a default of the command's own where one says why)."""
     default = kwargs.pop("default", q.default)
-    shown = "" if default is None else f" (default {default:g})"
+    shown = default_text or ("" if default is None else f"default {default:g}")
     p.add_argument(
         q.flag,
         type=quantity_type(q),
         default=default,
-        help=f"{help}, {q.range_text}{shown}",
+        help=f"{help}, {q.range_text}" + (f" ({shown})" if shown else ""),
         **kwargs,
     )
 

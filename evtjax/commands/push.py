@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import math
 
+from evtjax import quantities
 from evtjax.commands.animate import add_animate_flags, animate_path, check_engine, write
 from evtjax.commands.flags import (
     add_asynchrony_flag,
     add_engine_flags,
     angle_deg,
-    distance_mm,
-    friction,
     point_mm,
     print_json,
-    speed_mm_s,
+    quantity_flag,
     true_com,
 )
 from evtjax.errors import input_error
-from evtjax.sim.config import MU_G, MU_P, PRESSURE_MODELS, SIMULATORS
+from evtjax.sim.config import PRESSURE_MODELS, SIMULATORS
 
 
 def add(sub) -> None:
@@ -44,18 +43,10 @@ def add(sub) -> None:
     p.add_argument(
         "--config", help="lead-block configuration for mass and inertia (default: the shell alone)"
     )
-    p.add_argument(
-        "--mu-p", type=friction, default=MU_P, help=f"pusher-object friction, (0, 5] ({MU_P:g})"
-    )
-    p.add_argument(
-        "--mu-g", type=friction, default=MU_G, help=f"object-ground friction, (0, 5] ({MU_G:g})"
-    )
-    p.add_argument(
-        "--speed-mm-s", type=speed_mm_s, default=50.0, help="finger speed, [1, 1000] mm/s (50)"
-    )
-    p.add_argument(
-        "--distance-mm", type=distance_mm, default=50.0, help="push distance, (0, 1000] mm (50)"
-    )
+    quantity_flag(p, quantities.MU_P, "pusher-object friction")
+    quantity_flag(p, quantities.MU_G, "object-ground friction")
+    quantity_flag(p, quantities.SPEED, "finger speed")
+    quantity_flag(p, quantities.DISTANCE, "push distance")
     p.add_argument(
         "--pressure",
         choices=PRESSURE_MODELS,

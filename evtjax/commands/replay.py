@@ -6,17 +6,16 @@ import math
 import sys
 from pathlib import Path
 
+from evtjax import quantities
 from evtjax.commands.flags import (
     FRICTION_RANGE,
     add_engine_flags,
     count,
-    d_e_mm,
-    delta_deg,
     engine_push_config,
     number,
     print_json,
+    quantity_flag,
     readable_file,
-    theta_e_deg,
 )
 from evtjax.errors import EvtjaxError
 from evtjax.sim.config import MU_P, SIMULATORS
@@ -45,21 +44,9 @@ def add(sub) -> None:
         f"purpose not the {MU_P:g} of estimate, translate and push: the MIT data's pusher is a "
         "steel tip on steel objects)",
     )
-    p.add_argument(
-        "--d-e-mm", type=d_e_mm, default=2.0, help="contact bound d_e, [0, 50] mm (default 2)"
-    )
-    p.add_argument(
-        "--theta-e-deg",
-        type=theta_e_deg,
-        default=3.0,
-        help="push-direction bound theta_e, [0, 45] deg (default 3)",
-    )
-    p.add_argument(
-        "--delta-deg",
-        type=delta_deg,
-        default=1.0,
-        help="assumed normal error delta, [0, 45] deg (default 1)",
-    )
+    quantity_flag(p, quantities.D_E, "contact bound d_e")
+    quantity_flag(p, quantities.THETA_E, "push-direction bound theta_e")
+    quantity_flag(p, quantities.DELTA, "assumed normal error delta")
     p.add_argument(
         "--sim-sample",
         type=count("pushes per file", 0, 100_000),

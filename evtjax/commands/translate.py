@@ -12,11 +12,10 @@ from evtjax.commands.flags import (
     TARGET_LIMIT_MM,
     add_asynchrony_flag,
     count,
-    number,
     png_path,
     point_mm,
     print_json,
-    quantity_type,
+    quantity_flag,
     readable_file,
     true_com,
 )
@@ -55,41 +54,33 @@ def add(sub) -> None:
     )
     _add_region_flags(p)
     add_asynchrony_flag(p)
-    p.add_argument(
-        "--max-stroke-mm",
-        type=number("a jaw opening", 10.0, 500.0, unit="mm"),
-        default=85.0,
-        help="widest jaw opening, [10, 500] mm (default 85)",
+    quantity_flag(p, quantities.MAX_STROKE, "widest jaw opening")
+    quantity_flag(
+        p,
+        quantities.TOLERANCE,
+        "one push only when its direction error cannot take the object more than this off the "
+        "target, else two (Eq. 6)",
     )
-    p.add_argument(
-        "--tolerance-mm",
-        type=number("a target tolerance", 0.0, 50.0, unit="mm"),
-        default=1.0,
-        help="one push only when its direction error cannot take the object more than this "
-        "off the target, else two (Eq. 6), [0, 50] mm (default 1)",
+    quantity_flag(
+        p,
+        quantities.COSINE_THRESHOLD,
+        "the first version's one-push rule instead of --tolerance-mm: one push when a stable "
+        "direction is this close to the target (1 - cos)",
+        default_text="default: off",
     )
-    p.add_argument(
-        "--cosine-threshold",
-        type=number("a cosine threshold (1 - cos)", 0.0, 1.0),
-        default=None,
-        help="the first version's one-push rule instead of --tolerance-mm: one push when a "
-        "stable direction is this close to the target (1 - cos), [0, 1]",
+    quantity_flag(
+        p,
+        quantities.ASSUMED_MU_P,
+        "a lower bound on the pusher friction that you assert (e.g. a high-friction wrap); the "
+        "planner uses it, never --mu-p",
+        default_text="default: the nominal friction, tan(2 delta) for the largest perceived "
+        "delta, Eq. 5",
     )
-    p.add_argument(
-        "--assumed-mu-p",
-        type=quantity_type(quantities.ASSUMED_MU_P),
-        default=None,
-        help="a lower bound on the pusher friction that you assert (e.g. a high-friction "
-        "wrap), (0, 5]; the planner uses it, never --mu-p (default: the nominal friction, "
-        "tan(2 delta) for the largest perceived delta, Eq. 5)",
-    )
-    p.add_argument(
-        "--max-detour",
-        type=number("a detour limit (times the target distance)", 1.0, 100.0),
-        default=3.0,
-        help="two pushes should travel at most this many times the target distance; when no "
-        "pair of stable directions does, the pair with the least detour is planned and the "
-        "plan says so, [1, 100] (default 3)",
+    quantity_flag(
+        p,
+        quantities.MAX_DETOUR,
+        "two pushes should travel at most this many times the target distance; when no pair of "
+        "stable directions does, the pair with the least detour is planned and the plan says so",
     )
     p.add_argument(
         "--pairs",
