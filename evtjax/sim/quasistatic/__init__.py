@@ -26,11 +26,11 @@ The two-finger jaw adds: both fingers sticking or one sliding without slip (a tr
 forces exist when the translation's wrench lies in the cone of the four cone-edge wrenches), one
 finger pushing while the other falls behind, and both sliding.
 
-
 The modules, bottom to top: `supports` (supports and loads), `limit_surface`, `twists` (one and
-two pushing contacts), `contact` (the outline on the device and the contact search), `motion`,
-`batching` (the device call), `history` (a push's contact history and outcome), `finger_solve`
-(a group's twists), `finger` (the single-finger rollout) and `jaw`.
+two pushing contacts), `contact` (the outline on the device and the contact search), `motion`
+(moves, and the midpoint rule the finger and the jaw share), `batching` (the device call),
+`history` (a push's contact history and outcome), `finger_solve` (a group's twists), `finger`
+(the single-finger rollout) and `jaw`.
 """
 
 from evtjax.sim.quasistatic.finger import (

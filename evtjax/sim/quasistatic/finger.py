@@ -112,20 +112,6 @@ class Corner:
     walls: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class FirstStage:
-    """What the midpoint rule keeps of a step's first stage: the overlaps (G, 2) m carried half
-    a step on (reach), the first wall's overlap (G,) m, the contact record, the body twist
-    xi (G, 3) and the walls' closing speeds (G, 2)."""
-
-    closing: jax.Array
-    overlap: jax.Array
-    reach: jax.Array
-    record: ContactRecord
-    xi: jax.Array
-
-
 def _finger_walls(ctx: FingerGroup, com, pose, finger_w, u_w, k_prev, ahead):
     """The finger at world position finger_w (2,) moving along u_w (2,) against the slider at
     pose (3,) (CoM com (2,) m): its two nearest walls (scaled CoM frame: contacts (2, 2),
@@ -158,7 +144,7 @@ def _stage(ctx: FingerGroup, pose, finger_w, warm: Warm, ahead):
     """One stage of a step for the group: the fingers at world positions finger_w (G, 2)
     against the sliders at pose (G, 3), their overlaps taken `ahead` (G,) m further. Returns
     the body twists (G, 3), the overlaps, approaches and closing speeds (G, 2), the warm state,
-    the contact records and the walls (Corner)."""
+    the first wall's overlaps (G,), the contact records and the walls (Corner)."""
     c, n, overlap, approach, second, v_p, k, record = jax.vmap(
         _finger_walls, in_axes=(None, 0, 0, 0, 0, 0, 0)
     )(ctx, ctx.com, pose, finger_w, ctx.direction, warm.k, ahead)
@@ -172,7 +158,8 @@ def _stage(ctx: FingerGroup, pose, finger_w, warm: Warm, ahead):
     )
     corner = Corner(c=c, n=n, walls=walls)
     body = jax.vmap(motion.to_body, in_axes=(0, 0, None))(xi, ctx.com, ctx.size)
-    return body, overlap, approach, closing, Warm(k=k, solved=solved), record, corner
+    warm = Warm(k=k, solved=solved)
+    return body, overlap, approach, closing, warm, overlap[:, 0], record, corner
 
 
 def _close_both(ctx: FingerGroup, pose, corner: Corner, target, closing, tau):
@@ -202,53 +189,27 @@ def _close_both(ctx: FingerGroup, pose, corner: Corner, target, closing, tau):
 
 
 def _midpoint(ctx: FingerGroup, pose, warm: Warm, fingers, half, limits):
-    """One step of the midpoint rule for a group: the slider's pose (G, 3) after the finger
-    moves over 2 `half` (G,) from fingers[0] (G, 2) through fingers[1], the warm state and the
-    first stage (FirstStage). First an Euler half step: the contact where the finger is (the
-    material point it touches, not one found after it has moved on, which would creep along
-    the edge), closed along its twist by the overlap half a step further. Then the twist at
-    that half-way state moves the slider from `pose` over the whole step. A residual overlap
-    is closed by the next step's first stage, so penetration never accumulates. The two stages
-    run as one scan body, so their solves are compiled once. limits: how far the second and the
-    first stage may move the slider (3 and 2 steps). After either stage's move, `_close_both`
-    corrects a finger in a concave corner."""
-    finger, mid = fingers
-
-    def half_step(carry, second):
-        pose_at, warm_at, first = carry
-        pick = lambda a, b: jnp.where(second, a, b)  # noqa: E731
-        xi, overlap, approach, closing, warm_new, record, corner = _stage(
-            ctx, pose_at, pick(mid, finger), warm_at, pick(0.0, half)
-        )
-        # The whole step is closed by the first stage's overlap carried half a step on.
-        reach = overlap + half[:, None] * jnp.maximum(approach, 0.0)
-        stage = FirstStage(
-            reach=reach, overlap=overlap[:, 0], record=record, xi=xi, closing=closing
-        )
-        first = jax.tree_util.tree_map(pick, first, stage)
-        # A slider that spins fast about a pivot can turn out of the finger's way by the
-        # half-way state; its twist there closes nothing, and the finger would tunnel in. Such
-        # a step falls back to Euler: the first stage's twist.
-        stalled = second & (first.overlap > 0) & (jnp.max(closing, axis=1) <= 1e-6)
-        xi = jnp.where(stalled[:, None], first.xi, xi)
-        closing = jnp.where(stalled[:, None], first.closing, closing)
-        target = pick(first.reach, overlap)
-        tau = jax.vmap(motion.closing_travel)(target, closing, pick(*limits))
-        moved = _close_both(ctx, jax.vmap(motion.move)(pose, xi, tau), corner, target, closing, tau)
-        return (moved, warm_new, first), None
-
+    """One step of the midpoint rule for a group (`motion.midpoint_step`): the poses (G, 3)
+    after the fingers move over 2 `half` (G,) m from fingers[0] (G, 2) through fingers[1], the
+    warm state and the first stage. After either stage's move, `_close_both` corrects a finger
+    in a concave corner."""
     zero = jnp.zeros_like(half)
-    first0 = FirstStage(
-        reach=jnp.zeros_like(finger),
+    first = motion.FirstStage(
+        reach=jnp.zeros_like(fingers[0]),
         overlap=zero,
         record=ContactRecord(gap=zero, arc=zero, stretches=jnp.zeros(half.shape, jnp.int32)),
         xi=jnp.zeros((*half.shape, 3)),
-        closing=jnp.zeros_like(finger),
+        closing=jnp.zeros_like(fingers[0]),
     )
-    (pose_new, warm_new, first), _ = jax.lax.scan(
-        half_step, (pose, warm, first0), jnp.array([False, True])
+    pusher = motion.Pusher(
+        stage=functools.partial(_stage, ctx),
+        move=jax.vmap(motion.move),
+        travel=jax.vmap(motion.closing_travel),
+        correct=functools.partial(_close_both, ctx),
+        fallback=True,
+        first=first,
     )
-    return pose_new, warm_new, first
+    return motion.midpoint_step(pusher, pose, warm, fingers, half, limits)
 
 
 def _substep(ctx: FingerGroup, j, n, k, state: FingerState) -> FingerState:

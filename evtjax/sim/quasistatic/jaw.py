@@ -92,10 +92,12 @@ class JawState:
     history: JawHistory
 
 
-def _jaw_stage(ctx: JawContext, pose, fingers_w, warm: Warm):
+def _jaw_stage(ctx: JawContext, pose, fingers_w, warm: Warm, ahead):
     """The jaw's fingers at world positions fingers_w (2, 2) moving along the jaw's direction
-    against the slider at pose (3,): the body twist (3,), the overlaps (2,), the approaches and
-    closing speeds (2,) per unit travel and the warm state."""
+    against the slider at pose (3,), as `motion.Pusher.stage`: the body twist (3,), the
+    overlaps (2,), the approaches and closing speeds (2,) per unit travel, the warm state and
+    the overlaps again (the contact is judged on both fingers). Both stages of a jaw step are
+    at mid-step, so `ahead` is not needed."""
     radius, qs, th = ctx.settings
     fingers_o = geometry.rotate(fingers_w - pose[:2], -pose[2])
     found = [
@@ -113,22 +115,31 @@ def _jaw_stage(ctx: JawContext, pose, fingers_w, warm: Warm):
         ctx.slider, c, n, v_p, ctx.mu, over, warm.solved, qs.newton_iterations
     )
     body = motion.to_body(xi, ctx.com, ctx.size)
-    return body, overlap, approach, closing, Warm(k=seg, solved=solved)
+    return body, overlap, approach, closing, Warm(k=seg, solved=solved), overlap, None, None
 
 
 def _jaw_step(ctx: JawContext, pose, body0, body1, warm: Warm):
-    """One step of the jaw's body from world position body0 to body1 (2,), by the midpoint rule
-    of the finger (`finger._midpoint`): the new pose, the first stage's overlaps (2,) and the
-    warm state."""
+    """One step of the jaw's body from world position body0 to body1 (2,), by the finger's
+    midpoint rule (`motion.midpoint_step`) with both stages at mid-step: the new pose, the
+    first stage's overlaps (2,) and the warm state."""
     step = ctx.settings.qs.step
     mid = 0.5 * (body0 + body1) + ctx.offsets
     half = 0.5 * jnp.linalg.norm(body1 - body0)
-    xi1, overlap1, approach1, closing1, warm1 = _jaw_stage(ctx, pose, mid, warm)
-    pose_half = motion.move(pose, xi1, motion.closing_travel(overlap1, closing1, 2 * step))
-    xi2, _, _, closing2, warm2 = _jaw_stage(ctx, pose_half, mid, warm1)
-    reach = overlap1 + half * jnp.maximum(approach1, 0.0)
-    new_pose = motion.move(pose, xi2, motion.closing_travel(reach, closing2, 3 * step))
-    return new_pose, overlap1, kept_while_touching(warm2.solved, warm2.k, overlap1 > 0)
+    zeros = jnp.zeros(2)
+    first = motion.FirstStage(
+        closing=zeros, overlap=zeros, reach=zeros, record=None, xi=jnp.zeros(3)
+    )
+    pusher = motion.Pusher(
+        stage=functools.partial(_jaw_stage, ctx),
+        move=motion.move,
+        travel=motion.closing_travel,
+        correct=lambda pose, *_: pose,
+        fallback=False,
+        first=first,
+    )
+    limits = (3 * step, 2 * step)
+    new_pose, solved, first = motion.midpoint_step(pusher, pose, warm, (mid, mid), half, limits)
+    return new_pose, first.overlap, kept_while_touching(solved.solved, solved.k, first.overlap > 0)
 
 
 def _jaw_advance(ctx: JawContext, k, state: JawState) -> JawState:
