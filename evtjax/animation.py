@@ -218,6 +218,10 @@ class _Picture:
         self.estimate = line(
             "o", color="tab:red", mec="k", ms=5, zorder=5, label="estimate" if guessed else None
         )
+        self.moving = [self.body, self.region, *self.fingers, *self.lines, *self.normals]
+        self.moving += [*self.cones, self.trace, self.com, self.estimate]
+        ax.set_title(" ", fontsize=9)
+        self.heading = ax.title  # `_pin_background` moves it to the figure
         if stage.target is not None:
             self._draw_goal()
         lo, hi = _limits(stage, clips)
@@ -254,7 +258,7 @@ class _Picture:
             self._show_contact(f, self.contacts[c][f] if there else None, clip, k)
         self._show_in_object(self.region, clip.regions[phase], pose, patch=True)
         self._show_in_object(self.estimate, clip.estimates[phase], pose)
-        self.ax.set_title(self._title(clip, k, phase), fontsize=9)
+        self.heading.set_text(self._title(clip, k, phase))
 
     def _show_contact(self, f: int, contact, clip: Clip, k: int) -> None:
         """The normal and the friction cone where finger f first touched, from then on (they
@@ -316,6 +320,7 @@ def write_animation(path: Path, stage: Stage, clips: list[Clip], *, fps: int = F
     ax.legend(fontsize=7, loc="upper right")  # before any artist is hidden
     picture.show(*frames[0])  # a title of two lines before the layout makes room for it
     fig.tight_layout()
+    picture.heading = _pin_background(fig, ax, picture.moving)
     gif = Path(path).suffix.lower() == ".gif"
     writer = animation.PillowWriter(fps=fps) if gif else animation.FFMpegWriter(fps=fps)
     try:
@@ -329,6 +334,33 @@ def write_animation(path: Path, stage: Stage, clips: list[Clip], *, fps: int = F
     finally:
         plt.close(fig)
     return Path(path)
+
+
+def _pin_background(fig, ax, moving: list):
+    """Draws what never moves (axes, ticks, the start outline, the goal, the legend) once, pins
+    that picture under the figure and hides those artists, the axes' title moved to a figure
+    text where it was (it is placed by the hidden axis): each frame then draws only the moving
+    artists and that text (the tick labels' text was most of a frame's cost). Returns it."""
+    import io
+
+    fig.canvas.draw()  # places the title
+    box = ax.title.get_window_extent()
+    x, y = (box.x0 + box.width / 2) / fig.bbox.width, box.y0 / fig.bbox.height
+    heading = fig.text(x, y, "", ha="center", va="bottom", ma="center", fontsize=9)
+    shown = [a for a in moving if a.get_visible()]
+    for artist in [*shown, ax.title]:
+        artist.set_visible(False)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="rgba", dpi=DPI)
+    width, height = (round(v * DPI) for v in fig.get_size_inches())
+    background = np.frombuffer(buffer.getvalue(), np.uint8).reshape(height, width, 4)
+    for artist in ax.get_children():
+        if artist not in moving:
+            artist.set_visible(False)
+    for artist in shown:
+        artist.set_visible(True)
+    fig.figimage(background, zorder=-1)
+    return heading
 
 
 # ---------------------------------------------------------------------------------------------
