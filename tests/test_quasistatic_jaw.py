@@ -77,7 +77,7 @@ def test_translation_mode_matches_an_independent_force_lp():
         margin = _lp_margin(c, n, mu[i], np.array([v_p[0], v_p[1], 0.0]))
         if abs(margin) < LP_MARGIN:
             continue
-        warm = dict(t=jnp.full(2, jnp.nan), slide=jnp.full((2, 3), jnp.nan))
+        warm = quasistatic.WarmStart(slide=jnp.full((2, 3), jnp.nan), t=jnp.full(2, jnp.nan))
         xi, _, _ = twist(
             slider,
             jnp.asarray(c, jnp.float32),

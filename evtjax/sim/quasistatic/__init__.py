@@ -44,6 +44,7 @@ from evtjax.sim.quasistatic.jaw import jaw_rollout, run_jaw
 from evtjax.sim.quasistatic.limit_surface import Slider, dissipation, make_slider, resistance
 from evtjax.sim.quasistatic.supports import load_residual, support_loads, support_points
 from evtjax.sim.quasistatic.twists import (
+    WarmStart,
     both_slide_twist,
     finger_twist,
     jaw_twist,
@@ -55,6 +56,7 @@ from evtjax.sim.quasistatic.twists import (
 
 __all__ = [
     "Slider",
+    "WarmStart",
     "both_slide_twist",
     "contact_twist",
     "dissipation",
