@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from functools import cached_property
@@ -44,9 +45,14 @@ PAPER_OBJECTS = (
 )
 EDGE_KINDS = ("line", "arc", "ellipse", "polyline")
 
-# Curved edges are sampled so that the chord error stays below about 0.03 mm for the radii in the
-# library (sagitta r(1 - cos(step/2)) at r = 100 mm, step 3 deg) and no chord exceeds 2 mm.
-CURVE_MAX_STEP_RAD = math.radians(3.0)
+# Curved edges are sampled by the turn of their normal: consecutive vertices' exact normals
+# differ by at most CURVE_MAX_TURN_RAD, so every chord's normal is within about half of it of the
+# curve's own normal (the chord is parallel to the tangent somewhere between its ends), and no
+# chord exceeds 2 mm. Half the turn stays under CURVE_NORMAL_ERROR_RAD with a margin for an
+# ellipse's uneven curvature, so the rules (which read this outline) and the physics outline
+# (sim.scene.physics_outline, which keeps these vertices at its default bound) are the same.
+CURVE_NORMAL_ERROR_RAD = math.radians(0.5)
+CURVE_MAX_TURN_RAD = 0.95 * 2 * CURVE_NORMAL_ERROR_RAD
 CURVE_MAX_CHORD_M = 2e-3
 # Two outline points closer than this are the same point (the end of one edge, the start of the next).
 SAME_POINT_M = 1e-6
@@ -56,8 +62,18 @@ FINGER_RADIUS_M = 5e-3
 
 # A vertex where the outline turns by more than this is a corner: contacts keep clear of it
 # (ObjectSpec.corners, admissible_arc) and a round tip there pushes along its own line (replay).
-# A sampled curve turns by at most CURVE_MAX_STEP_RAD per vertex, so it has no corners.
+# A sampled curve turns by at most CURVE_MAX_TURN_RAD per vertex, so it has no corners.
 CORNER_TURN_RAD = math.radians(15.0)
+
+
+def user_objects_dir() -> Path:
+    """The user's own objects (`evtjax objects add`): $EVTJAX_OBJECTS_PATH, else
+    $XDG_DATA_HOME/evtjax/objects (default ~/.local/share/evtjax/objects); never the package."""
+    explicit = os.environ.get("EVTJAX_OBJECTS_PATH")
+    if explicit:
+        return Path(explicit).expanduser()
+    data = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(data) / "evtjax" / "objects"
 
 
 def assets_dir() -> Path:
@@ -110,10 +126,15 @@ class ObjectSpec:
 
     outline: (V, 2) m, counter-clockwise polyline vertices (not repeated at the end); the segment
         from vertex v to v + 1 belongs to edge `segment_edge[v]`.
+    segment_normals: (V, 2, 2), the asset's exact inward unit normal at the start ([:, 0]) and
+        the end ([:, 1]) of each segment: the curve's own on arcs and ellipses (it turns
+        monotonically between them), the segment's on lines and polylines.
     cells: (K, 2) m, centres of the cells where a lead block may sit.
     configs: lead-block configuration name → indices into `cells` (one block per index).
     dataset_origin: (2,) m, where a dataset's own object frame has its origin, in O; None unless
         the object comes from a dataset (the asset then gives its outline in the dataset's frame).
+    given_com: (2,) m, the shell's CoM in O where the asset gives one (`com_mm`: a part that is
+        not a uniform lamina, an imported mesh's); None: the outline's centroid, the origin.
     """
 
     name: str
@@ -121,6 +142,7 @@ class ObjectSpec:
     source: Path
     outline: np.ndarray
     segment_edge: np.ndarray
+    segment_normals: np.ndarray
     edges: tuple[Edge, ...]
     thickness: float
     shell_mass: float
@@ -130,6 +152,7 @@ class ObjectSpec:
     configs: Mapping[str, tuple[int, ...]]
     dataset_origin: np.ndarray | None
     description: str = ""
+    given_com: np.ndarray | None = None
 
     @cached_property
     def polygon(self) -> Polygon:
@@ -172,7 +195,12 @@ class ObjectSpec:
         izz = density * (moments.xx + moments.yy)
         ixy = -density * moments.xy
         inertia = np.array([[ixx, ixy, 0.0], [ixy, iyy, 0.0], [0.0, 0.0, izz]])
-        return MassProperties(self.shell_mass, np.array([0.0, 0.0, h / 2]), inertia)
+        if self.given_com is None:
+            return MassProperties(self.shell_mass, np.array([0.0, 0.0, h / 2]), inertia)
+        # The lamina's inertia moved to the given CoM (parallel axes, back from the centroid).
+        d = np.array([*self.given_com, 0.0])
+        inertia = inertia - self.shell_mass * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
+        return MassProperties(self.shell_mass, np.array([*self.given_com, h / 2]), inertia)
 
     def mass_properties(self, config: str | None = None) -> MassProperties:
         """Shell plus the lead blocks of `config` (None: the shell alone)."""
@@ -272,6 +300,27 @@ def combine_rigid_bodies(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> M
     return MassProperties(float(mass), com, inertia)
 
 
+def thin_by_normal(outline, normals, first: int, end: int, max_normal_error: float) -> list[int]:
+    """Kept vertex indices (unwrapped, first..end, both kept) of the run of segments first..end
+    - 1 (indices modulo V) of a polyline (V, 2): greedily the longest facets whose normal is
+    within max_normal_error rad of `normals` (V, 2, 2), each segment's at its start and end.
+    The physics outline (sim.scene) and imported outlines (object_import) thin curves so."""
+    n, cos_bound = len(outline), math.cos(max_normal_error)
+    kept, i = [first], first
+    while i < end:
+        j = i + 1
+        while j < end:  # can the facet i -> j + 1 stand for the segments i..j?
+            chord = outline[(j + 1) % n] - outline[i % n]
+            facet = geometry.left_normal(chord / np.linalg.norm(chord))
+            covered = normals[np.arange(i, j + 1) % n].reshape(-1, 2)
+            if np.min(covered @ facet) < cos_bound:
+                break
+            j += 1
+        kept.append(j)
+        i = j
+    return kept
+
+
 def reaches_second_contact(
     points: np.ndarray,
     normals: np.ndarray,
@@ -342,11 +391,17 @@ def load_object(path: str | Path) -> ObjectSpec:
 
 
 def load_library(directory: str | Path | None = None) -> dict[str, ObjectSpec]:
-    """Every `*.toml` under `directory` (default assets/objects), by object name."""
-    directory = Path(directory) if directory is not None else assets_dir() / "objects"
-    files = sorted(directory.rglob("*.toml"))
-    if not files:
-        raise EvtjaxError(f"{directory}: no object files (*.toml) found")
+    """Every `*.toml` under `directory`, by object name; default assets/objects and then the
+    user's objects (user_objects_dir, where it exists)."""
+    if directory is None:
+        files = library_files()
+        user = user_objects_dir()
+        files += sorted(user.glob("*.toml")) if user.is_dir() else []
+    else:
+        directory = Path(directory)
+        files = sorted(directory.rglob("*.toml"))
+        if not files:
+            raise EvtjaxError(f"{directory}: no object files (*.toml) found")
     library: dict[str, ObjectSpec] = {}
     for file in files:
         spec = load_object(file)
@@ -354,6 +409,15 @@ def load_library(directory: str | Path | None = None) -> dict[str, ObjectSpec]:
             raise input_error(file, "name", "a name no other object has", spec.name)
         library[spec.name] = spec
     return library
+
+
+def library_files() -> list[Path]:
+    """The shipped objects' asset files (assets/objects, the MIT objects included)."""
+    directory = assets_dir() / "objects"
+    files = sorted(directory.rglob("*.toml"))
+    if not files:
+        raise EvtjaxError(f"{directory}: no object files (*.toml) found")
+    return files
 
 
 def get_object(name: str, directory: str | Path | None = None) -> ObjectSpec:
@@ -394,7 +458,7 @@ def true_com(
         return point, blocks
     name = blocks or (default if default in spec.configs else None)
     if name is None:
-        return np.zeros(2), None
+        return (np.zeros(2) if spec.given_com is None else spec.given_com), None
     return spec.mass_properties(name).com_xy, name
 
 
@@ -405,6 +469,7 @@ _TOP_KEYS = {
     "thickness_mm",
     "shell_mass_g",
     "dataset_origin_mm",
+    "com_mm",
     "edges",
     "blocks",
     "configs",
@@ -435,7 +500,7 @@ def parse_object(raw: dict, path: Path) -> ObjectSpec:
     raw_edges = raw.get("edges")
     if not isinstance(raw_edges, list) or not raw_edges:
         raise input_error(path, "edges", "a non-empty array of tables [[edges]]")
-    points_mm, segment_edge, kinds = _sample_outline(raw_edges, path)
+    points_mm, segment_edge, kinds, normals = _sample_outline(raw_edges, path)
     outline_mm = np.asarray(points_mm)
 
     polygon = Polygon(outline_mm)
@@ -454,6 +519,14 @@ def parse_object(raw: dict, path: Path) -> ObjectSpec:
     cells, block_mass, block_size, configs = _parse_blocks(
         raw, path, polygon, centroid_mm, thickness
     )
+    given_com = None
+    if "com_mm" in raw:
+        com_mm = _point(raw["com_mm"], path, "com_mm")
+        if not polygon.convex_hull.contains(shapely.Point(com_mm)):
+            raise input_error(
+                path, "com_mm", "a point inside the outline's convex hull", raw["com_mm"]
+            )
+        given_com = (com_mm - centroid_mm) * 1e-3
 
     return ObjectSpec(
         name=name,
@@ -461,6 +534,7 @@ def parse_object(raw: dict, path: Path) -> ObjectSpec:
         source=path,
         outline=outline,
         segment_edge=np.asarray(segment_edge),
+        segment_normals=_segment_normals(outline_mm, normals),
         edges=edges,
         thickness=thickness,
         shell_mass=shell_mass,
@@ -470,6 +544,7 @@ def parse_object(raw: dict, path: Path) -> ObjectSpec:
         configs=configs,
         dataset_origin=None if origin_mm is None else (origin_mm - centroid_mm) * 1e-3,
         description=str(raw.get("description", "")),
+        given_com=given_com,
     )
 
 
@@ -525,8 +600,9 @@ def _parse_blocks(
     return cells, block_mass, block_size, configs
 
 
-def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
-    """Polyline vertices (mm), the edge of each segment, and each edge's kind."""
+def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list, list]:
+    """Polyline vertices (mm), the edge of each segment, each edge's kind, and per vertex the
+    curve's exact inward normals at the start and end of its segment (None off curves)."""
     starts = []
     for i, edge in enumerate(raw_edges):
         field = f"edges[{i}]"
@@ -538,14 +614,14 @@ def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
         _check_keys(edge, _EDGE_KEYS[kind], path, f"{field}.")
         starts.append(_point(edge.get("from_mm"), path, f"{field}.from_mm"))
 
-    points, segment_edge, kinds = [], [], []
+    points, segment_edge, kinds, normals = [], [], [], []
     for i, edge in enumerate(raw_edges):
         field = f"edges[{i}]"
         start, end = starts[i], starts[(i + 1) % len(starts)]
         if edge["kind"] == "line":
             if len(raw_edges) == 1 or np.linalg.norm(end - start) < SAME_POINT_M * 1e3:
                 raise input_error(path, field, "a line to a different next point", start.tolist())
-            piece = [start]
+            piece, piece_normals = [start], [None]
         elif edge["kind"] == "polyline":
             inner = edge.get("points_mm")
             if not isinstance(inner, list) or not inner:
@@ -553,16 +629,32 @@ def _sample_outline(raw_edges: list, path: Path) -> tuple[list, list, list]:
             piece = [start] + [
                 _point(q, path, f"{field}.points_mm[{j}]") for j, q in enumerate(inner)
             ]
+            piece_normals = [None] * len(piece)
         else:
-            piece = _sample_curve(edge, start, end, path, field, closed=len(raw_edges) == 1)
+            piece, piece_normals = _sample_curve(
+                edge, start, end, path, field, closed=len(raw_edges) == 1
+            )
         points.extend(piece)
+        normals.extend(piece_normals)
         segment_edge.extend([i] * len(piece))
         kinds.append(edge["kind"])
-    return points, segment_edge, kinds
+    return points, segment_edge, kinds, normals
 
 
-def _sample_curve(edge: dict, start, end, path: Path, field: str, closed: bool) -> list:
-    """Points of an arc or ellipse segment from `start` up to (not including) `end`, in mm."""
+def _segment_normals(outline: np.ndarray, curve_normals: list) -> np.ndarray:
+    """(V, 2, 2) segment_normals (ObjectSpec): the curve's where given, else the segment's."""
+    chord = np.roll(outline, -1, axis=0) - outline
+    own = geometry.left_normal(chord / np.linalg.norm(chord, axis=1, keepdims=True))
+    result = np.repeat(own[:, None, :], 2, axis=1)
+    for v, pair in enumerate(curve_normals):
+        if pair is not None:
+            result[v] = pair
+    return result
+
+
+def _sample_curve(edge: dict, start, end, path: Path, field: str, closed: bool):
+    """Points of an arc or ellipse segment from `start` up to (not including) `end`, in mm, and
+    for each the curve's exact inward normals ((2, 2): at it and at the next point)."""
     center = _point(edge.get("center_mm"), path, f"{field}.center_mm")
     ccw = edge.get("ccw", True)
     if not isinstance(ccw, bool):
@@ -600,12 +692,39 @@ def _sample_curve(edge: dict, start, end, path: Path, field: str, closed: bool) 
     sweep = (t1 - t0) % (2 * math.pi) if ccw else -((t0 - t1) % (2 * math.pi))
     if closed or abs(sweep) < 1e-9:
         sweep = 2 * math.pi if ccw else -2 * math.pi
-    chord_step = CURVE_MAX_CHORD_M * 1e3 / max(axes)
-    n = max(2, math.ceil(abs(sweep) / min(CURVE_MAX_STEP_RAD, chord_step)))
-    t = t0 + sweep * np.arange(n) / n
-    c, s = math.cos(rotation), math.sin(rotation)
-    local = np.stack([axes[0] * np.cos(t), axes[1] * np.sin(t)], axis=1)
-    return list(center + local @ np.array([[c, s], [-s, c]]))
+    # Steps even in the normal's direction phi (local frame: phi = atan2(sin t / b, cos t / a)),
+    # fine enough for the turn and, at the largest radius of curvature, for the chord.
+    a, b = axes
+    phi0 = _normal_angle(t0, a, b)
+    turn = _normal_angle(t0 + sweep, a, b) - phi0
+    turn += 2 * math.pi * round((sweep - turn) / (2 * math.pi))  # the same turns as t
+    largest_radius = max(a * a / b, b * b / a)
+    n = max(
+        2,
+        math.ceil(abs(turn) / CURVE_MAX_TURN_RAD),
+        math.ceil(abs(turn) * largest_radius / (CURVE_MAX_CHORD_M * 1e3)),
+    )
+    phi = phi0 + turn * np.arange(n + 1) / n
+    t = phi + _wrap(np.arctan2(b * np.sin(phi), a * np.cos(phi)) - phi)
+    t[0], t[-1] = t0, t0 + sweep  # exactly the given ends
+    rotate = np.array(
+        [[math.cos(rotation), math.sin(rotation)], [-math.sin(rotation), math.cos(rotation)]]
+    )
+    local = np.stack([a * np.cos(t), b * np.sin(t)], axis=1)
+    # Inward: towards the centre on a counter-clockwise sweep, away from it on a clockwise one.
+    normal = -math.copysign(1.0, sweep) * np.stack([np.cos(phi), np.sin(phi)], axis=1) @ rotate
+    points = center + local[:-1] @ rotate
+    return list(points), [np.stack([normal[k], normal[k + 1]]) for k in range(n)]
+
+
+def _normal_angle(t: float, a: float, b: float) -> float:
+    """rad, the direction of the outward normal of the ellipse (a cos t, b sin t) at t."""
+    return math.atan2(math.sin(t) / b, math.cos(t) / a)
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles into [-pi, pi)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def _edge_table(segment_edge: list, kinds: list) -> tuple[Edge, ...]:

@@ -28,7 +28,7 @@ LAYERS = (
         "progress",
     ),
     ("objects", "stats", "procedural"),
-    ("region", "perception", "scene"),
+    ("region", "perception", "scene", "object_import"),
     ("voting", "sim"),
     ("estimate",),
     ("zmtep", "replay"),

@@ -28,7 +28,7 @@ def test_every_pad_lies_inside_the_outline(name):
     """Every pad's ground contact (the point under a sphere pad's centre) is on the physics
     outline (the first version left five rim pads on L, T and crescent up to 1 mm outside)."""
     config = SceneConfig()
-    outline = physics_outline(get_object(name).outline, config.outline_tolerance)
+    outline = physics_outline(get_object(name), config.max_normal_error)
     polygon = Polygon(outline)
     pads = support_pads(outline, config.pads_n, config.pad_min_cell_fraction, config.pad_radius)
     for p in pads:

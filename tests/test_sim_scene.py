@@ -30,8 +30,8 @@ def test_pieces_tile_the_outline(name):
     assert sum(p.area for p in pieces) == pytest.approx(outline.area, rel=1e-9)  # no overlap
     for p in scene.pieces:
         assert is_convex(p) and len(p) <= MAX_PIECE_VERTICES
-    # The physics outline stays within its tolerance of the asset's polyline.
-    assert outline.hausdorff_distance(scene.spec.polygon) <= scene.config.outline_tolerance + 1e-9
+    # The physics outline keeps the asset's vertices (a subset): it lies on the asset's outline.
+    assert scene.spec.polygon.exterior.distance(shapely.MultiPoint(scene.outline)) < 1e-12
 
 
 def test_concave_square_u_decomposes_into_three():

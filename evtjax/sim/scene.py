@@ -31,7 +31,7 @@ from shapely.geometry import Point, Polygon
 
 from evtjax import geometry
 from evtjax.errors import EvtjaxError
-from evtjax.objects import ObjectSpec
+from evtjax.objects import CURVE_NORMAL_ERROR_RAD, ObjectSpec, thin_by_normal
 from evtjax.sim.config import PRESSURE_MODELS
 
 # Rim pads (see support_pads): the hull is simplified to this tolerance, and at most this many.
@@ -106,8 +106,11 @@ class SceneConfig:
     height) or "sphere" (at mid-height). max_stroke: m, the widest jaw opening (default 85 mm).
     pressure: "pads" (pads_n x pads_n grid of support pads clipped to the outline, each a sphere
     of pad_radius m) or "corners" (the prisms' contacts with the plane).
-    outline_tolerance: m, how far the physics outline may deviate from the asset's polyline
-    (curved edges are simplified so concave curves give fewer convex pieces).
+    max_normal_error: rad, how far each facet normal of the physics outline may turn from the
+    asset's exact normal along it (default 0.5 deg; physics_outline). The physics outline is
+    both engines' (MuJoCo's prisms, the quasi-static contact) and the outcomes'. A distance bound
+    (0.1 mm, Douglas-Peucker) left the ellipse 71 vertices with facet normals up to 4.2 deg off
+    the curve, which moved a low-mu_p push by 2 deg.
     tip_mass: kg, each finger a light tip on a free vertical slide of the pusher (gravity
     compensated, +-3 mm, a 1 N/m centring spring); 0 fixes the fingers to the pusher body.
     Planar pushing has no vertical friction at the finger, but a finger fixed in height spent
@@ -127,7 +130,7 @@ class SceneConfig:
     pads_n: int = 5
     pad_radius: float = 1e-3
     pad_min_cell_fraction: float = 0.2
-    outline_tolerance: float = 1e-4
+    max_normal_error: float = CURVE_NORMAL_ERROR_RAD
     tip_mass: float = 0.01
     solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
 
@@ -146,6 +149,13 @@ class SceneConfig:
             raise EvtjaxError(f"scene: finger_radius: expected > 0 m, got {self.finger_radius}")
         if self.pads_n < 1:
             raise EvtjaxError(f"scene: pads_n: expected >= 1, got {self.pads_n}")
+        if not CURVE_NORMAL_ERROR_RAD <= self.max_normal_error < math.pi / 4:
+            # The physics outline keeps a subset of the asset's vertices: it cannot be finer.
+            raise EvtjaxError(
+                f"scene: max_normal_error: expected in [{CURVE_NORMAL_ERROR_RAD:.6f}, pi/4) rad "
+                f"(the asset outline's own bound, {math.degrees(CURVE_NORMAL_ERROR_RAD):g} deg, "
+                f"and up), got {self.max_normal_error}"
+            )
         if not self.tip_mass >= 0:
             raise EvtjaxError(f"scene: tip_mass: expected >= 0 kg, got {self.tip_mass}")
 
@@ -154,8 +164,9 @@ class SceneConfig:
 class Scene:
     """A compiled pushing scene (host side; not a pytree).
 
-    outline: (V, 2) m, the physics outline in O (counter-clockwise), the asset's within
-        `config.outline_tolerance`; contact geometry and outcomes use it.
+    outline: (V, 2) m, the physics outline in O (counter-clockwise): the asset's vertices, its
+        curves thinned to facets within `config.max_normal_error` of the curve's normal;
+        contact geometry and outcomes use it.
     pieces: convex prisms' outlines, each (Vi, 2) m, counter-clockwise.
     pads: (P, 2) m, support pad centres in O (empty for `corners`).
     com_template: (3,) m, the template CoM (off zero on purpose, see `build_scene`).
@@ -201,12 +212,26 @@ class Scene:
 # Geometry
 
 
-def physics_outline(outline: np.ndarray, tolerance: float) -> np.ndarray:
-    """(V', 2) m: the outline simplified within `tolerance` m (Douglas–Peucker, topology kept),
-    counter-clockwise, without the closing vertex. Straight-sided outlines come back unchanged."""
-    ring = shapely.simplify(Polygon(outline), tolerance, preserve_topology=True).exterior
-    points = np.asarray(ring.coords)[:-1]
-    return geometry.counter_clockwise(points)
+def physics_outline(spec: ObjectSpec, max_normal_error: float) -> np.ndarray:
+    """(V', 2) m: the asset's outline with its curved and polyline edges thinned by the normal's
+    turn: each facet of the result joins two of the asset's vertices on one edge, and its normal
+    is within `max_normal_error` rad of the asset's exact normal at both ends of every asset
+    segment it spans (an arc's or ellipse's normal turns monotonically in between, so along the
+    whole facet). Greedy, longest facet first from each kept vertex. Straight sides and every
+    edge's first vertex are kept, so straight-sided outlines come back unchanged."""
+    outline, normals = spec.outline, spec.segment_normals
+    n = len(outline)
+    keep = []
+    for edge in spec.edges:
+        keep.append(edge.first)
+        if edge.straight:
+            continue
+        end = edge.last if edge.last > edge.first else edge.last + n  # wraps past vertex 0
+        keep.extend(
+            v % n for v in thin_by_normal(outline, normals, edge.first, end, max_normal_error)[1:-1]
+        )
+    keep = sorted(set(keep))
+    return outline[keep]
 
 
 def is_convex(vertices: np.ndarray, eps: float = 1e-12) -> bool:
@@ -371,7 +396,7 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     CoM is later edited per trial (probe notes, pitfall 1).
     """
     config = config or SceneConfig()
-    outline = physics_outline(spec.outline, config.outline_tolerance)
+    outline = physics_outline(spec, config.max_normal_error)
     pieces = convex_decomposition(outline)
     pads = (
         support_pads(outline, config.pads_n, config.pad_min_cell_fraction, config.pad_radius)
