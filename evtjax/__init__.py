@@ -16,6 +16,7 @@ _API = (
     "StudyRun",
     "Translation",
     "TranslationPlan",
+    "add_object",
     "calibrate",
     "estimate_com",
     "load_object",

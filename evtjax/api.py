@@ -46,6 +46,7 @@ __all__ = [
     "StudyRun",
     "Translation",
     "TranslationPlan",
+    "add_object",
     "calibrate",
     "estimate_com",
     "load_object",
@@ -820,3 +821,35 @@ def replay_metrics(
     from evtjax.replay.heldout import heldout_metrics
 
     return heldout_metrics([Path(p) for p in paths], test_fraction=split, seed=seed, engine=engine)
+
+
+def add_object(
+    name: str,
+    source,
+    *,
+    mass_g: float | None = None,
+    thickness_mm: float | None = None,
+    com_mm: tuple[float, float] | None = None,
+    density_g_cm3: float | None = None,
+    px_per_mm: float | None = None,
+    footprint: str = "section",
+) -> ObjectSpec:
+    """Imports your own object as `evtjax objects add NAME` does and returns it as the library
+    loads it (then `load_object(name)`, every command and study take it by name). `source`:
+    vertices in mm ([[x, y], ...] or "x,y;x,y;..."), a CSV/JSON vertex file, a binary PNG mask
+    (with `px_per_mm`) or an STL/OBJ/PLY mesh in mm (`footprint`: "section" at mid-height,
+    "projection" or "hull"). Give `mass_g` or `density_g_cm3`, and `thickness_mm` (a mesh has
+    its own); `com_mm` in the source's frame (default the centroid, a mesh's own). Written to
+    $EVTJAX_OBJECTS_PATH (default $XDG_DATA_HOME/evtjax/objects); the checks' findings (size,
+    the 85 mm jaw, sliver edges) come as UserWarnings.
+    """
+    import warnings
+
+    from evtjax.object_import import MassInput
+    from evtjax.object_import import add_object as _add
+
+    mass = MassInput(mass_g, thickness_mm, com_mm, density_g_cm3)
+    done = _add(name, source, mass, px_per_mm, footprint)
+    for warning in done.warnings:
+        warnings.warn(warning, UserWarning, stacklevel=2)
+    return done.spec

@@ -159,7 +159,7 @@ def _polygon_points(points, where: str) -> np.ndarray:
         p = p[:-1]
     polygon = Polygon(p)
     if not polygon.is_valid or polygon.area <= 0:
-        reason = shapely.is_valid_reason(polygon) if polygon.area > 0 else "zero area"
+        reason = "zero area" if polygon.is_valid else shapely.is_valid_reason(polygon)
         raise input_error(where, "vertices", "a simple polygon (no self-intersection)", reason)
     return geometry.counter_clockwise(p)
 

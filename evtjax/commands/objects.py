@@ -1,4 +1,5 @@
-"""`evtjax objects`: the object library as a table or JSON, and its drawings."""
+"""`evtjax objects`: the object library (with the user's own objects) as a table or JSON, its
+drawings, and `evtjax objects add NAME` to import a polygon, a PNG mask or a mesh."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ from evtjax.commands.flags import print_json
 
 
 def add(sub) -> None:
-    p = sub.add_parser("objects", help="list the object library; --plot DIR draws it")
+    p = sub.add_parser(
+        "objects", help="list the object library; --plot DIR draws it; add NAME imports one"
+    )
 
     p.add_argument(
         "--plot",
@@ -22,11 +25,82 @@ def add(sub) -> None:
         action="store_true",
         help="print the list as JSON (size_mm: the largest distance across the outline)",
     )
-    p.set_defaults(run=run)
+    # With a sub-command `objects` is no leaf, which alone get the cache flags (cli): the
+    # listing compiles nothing, so it runs without them.
+    p.set_defaults(run=run, no_cache=False, cache_stats=False)
+    actions = p.add_subparsers(dest="action", metavar="add")
+    _add_parser(actions)
+
+
+def _add_parser(actions) -> None:
+    a = actions.add_parser(
+        "add",
+        help="import your own object into the user object directory (EVTJAX_OBJECTS_PATH)",
+        description="Import an object from a polygon, a binary PNG mask or a mesh into the "
+        "user object directory ($EVTJAX_OBJECTS_PATH, default $XDG_DATA_HOME/evtjax/objects); "
+        "every command and study then takes it by name.",
+    )
+    a.add_argument("name", metavar="NAME", help="the object's name (a-z, 0-9, - and _)")
+    source = a.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--polygon",
+        metavar="POINTS|FILE",
+        help='vertices in mm, "x,y;x,y;...", or a CSV (x,y per line) or JSON ([[x, y], ...]) file',
+    )
+    source.add_argument("--mask", type=Path, metavar="PNG", help="a binary mask, object white")
+    source.add_argument("--mesh", type=Path, metavar="FILE", help="an STL/OBJ/PLY mesh in mm")
+    a.add_argument("--px-per-mm", type=float, help="the mask's scale (required with --mask)")
+    a.add_argument(
+        "--footprint",
+        choices=("section", "projection", "hull"),
+        default="section",
+        help="a mesh's outline on the table: its section at mid-height (default), its full "
+        "projection, or that projection's convex hull",
+    )
+    mass = a.add_mutually_exclusive_group()
+    mass.add_argument("--mass-g", type=float, help="the object's mass in g")
+    mass.add_argument(
+        "--density-g-cm3",
+        type=float,
+        help="density in g/cm^3: mass from the area x thickness (a mesh: its volume)",
+    )
+    a.add_argument("--thickness-mm", type=float, help="height in mm (a mesh: its own by default)")
+    a.add_argument(
+        "--com-mm",
+        metavar="X,Y",
+        help="the CoM in the input's frame, mm (default: the centroid; a mesh: its own)",
+    )
+    a.set_defaults(run=run_add)
+
+
+def run_add(args) -> None:
+    from evtjax.errors import input_error
+    from evtjax.object_import import MassInput, add_object
+
+    com = None
+    if args.com_mm is not None:
+        try:
+            com = tuple(float(v) for v in args.com_mm.split(","))
+        except ValueError:
+            com = ()
+        if len(com) != 2:
+            raise input_error("--com-mm", "value", "X,Y in mm", args.com_mm)
+    if args.mask is not None and args.px_per_mm is None:
+        raise input_error("--px-per-mm", "value", "the mask's scale, pixels per mm")
+    source = args.polygon or args.mask or args.mesh
+    mass = MassInput(args.mass_g, args.thickness_mm, com, args.density_g_cm3)
+    done = add_object(args.name, source, mass, args.px_per_mm, args.footprint)
+    for warning in done.warnings:
+        print(f"evtjax: warning: {warning}", file=sys.stderr)
+    spec = done.spec
+    print(
+        f"added {spec.name}: {spec.category}, {spec.size * 1e3:.1f} mm across, "
+        f"{spec.shell_mass * 1e3:.1f} g, {len(spec.edges)} edges -> {done.path}"
+    )
 
 
 def run(args) -> None:
-    from evtjax.objects import load_library
+    from evtjax.objects import load_library, user_objects_dir
 
     if args.plot is not None:
         from evtjax.study.store import check_writable, ensure_dir
@@ -49,6 +123,7 @@ def run(args) -> None:
                 "curved_edges": sum(not e.straight for e in spec.edges),
                 "cells": len(spec.cells),
                 "configs": sorted(spec.configs),
+                "user": spec.source.parent == user_objects_dir(),
             }
         )
     if args.json:
@@ -60,10 +135,12 @@ def run(args) -> None:
             print(
                 f"{r['name']:<14}{r['category']:<20}{r['size_mm']:>8.1f}"
                 f"{r['mass_g']:>8.1f}{r['edges']:>7}{r['cells']:>7}"
+                + ("  (yours)" if r["user"] else "")
             )
         print(
             "size: the largest distance across the outline (its diagonal, the hull's diameter); "
-            "mass: shell plus the lead blocks of configuration A, where the object has blocks"
+            "mass: shell plus the lead blocks of configuration A, where the object has blocks; "
+            f"yours: from {user_objects_dir()} (evtjax objects add)"
         )
     if args.plot is not None:
         from evtjax.report import plot_object

@@ -302,6 +302,12 @@ def validate_manifest(m, path: Path) -> None:
             f"{n_chunks} (objects x trials_per_object / chunk_size)",
             m["n_chunks"],
         )
+    files = m.get("object_files", {})
+    if not (
+        isinstance(files, dict)
+        and all(isinstance(r, dict) and isinstance(r.get("sha256"), str) for r in files.values())
+    ):
+        raise input_error(path, "object_files", '{"<object>": {"file": ..., "sha256": ...}}', files)
     if not isinstance(m.get("versions"), dict):
         raise input_error(path, "versions", "an object of package versions", m.get("versions"))
     devices = m.get("devices")
@@ -380,6 +386,7 @@ def _new_manifest(study: Study, out_dir: Path) -> dict:
         "chunk_size": study.chunk_size,
         "chunk_size_requested": study.chunk_size_requested,
         "n_chunks": study.n_chunks,
+        "object_files": object_files(study.objects),
         "chunks_done": [],
         "chunks": {},
         "versions": versions(),
@@ -418,8 +425,35 @@ def open_run(study: Study, out_dir: Path) -> dict:
             raise input_error(
                 out_dir / MANIFEST, key, f"{value!r}, as in {study.path}", manifest[key]
             )
+    _check_object_files(manifest, study, out_dir)
     manifest.setdefault("chunks", {})
     return manifest
+
+
+def object_files(names) -> dict:
+    """Each object's asset file and its sha256 (a user's own object may change under a run)."""
+    from evtjax.objects import load_library
+
+    library = load_library()
+    return {
+        n: {"file": str(library[n].source), "sha256": _sha256(library[n].source)} for n in names
+    }
+
+
+def _check_object_files(manifest: dict, study: Study, out_dir: Path) -> None:
+    """A resumed run's objects are the files it started with (by sha256; a manifest written
+    before object files were recorded has none to check)."""
+    recorded = manifest.get("object_files")
+    if recorded is None:
+        return
+    for name, now in object_files(study.objects).items():
+        if recorded.get(name, {}).get("sha256") != now["sha256"]:
+            raise EvtjaxError(
+                f"{out_dir}: object {name!r} changed since the run started ({now['file']}, "
+                f"sha256 now {now['sha256'][:12]}…, recorded "
+                f"{str(recorded.get(name, {}).get('sha256'))[:12]}…); restore the object file "
+                "or run into a new directory"
+            )
 
 
 def study_file_of(out_dir: Path, manifest: dict) -> Path:
