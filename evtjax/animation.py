@@ -489,3 +489,59 @@ def translation_clips(
         tolerance=translation.planner.tolerance,
     )
     return stage, clips
+
+
+# ---------------------------------------------------------------------------------------------
+# A report's failures (`evtjax report DIR --animate N`)
+
+
+def failure_animations(study_dir: Path, most: int) -> list[Path]:
+    """GIFs of up to `most` of a single_push run's unexplained failures, the first pushes its
+    report lists (broken rollouts left out, as there), each rerun as its listed `evtjax push`
+    command reruns it, into study_dir/animations/ (report.causes.failure_animation_name; the
+    report links them). A GIF already there is kept. Returns the files written."""
+    from evtjax import pipeline
+    from evtjax.experiments.single_push import unexplained_failures
+    from evtjax.report.causes import failure_animation_name
+    from evtjax.study.store import read_results
+
+    results = read_results(study_dir)
+    valid = ~np.asarray(results.get("broken", np.zeros(len(results["trial"]), bool)), bool)
+    r = {k: np.asarray(v)[valid] for k, v in results.items()}
+    written = []
+    for i in unexplained_failures(r)[:most]:
+        path = Path(study_dir) / failure_animation_name(r, i)
+        if path.is_file():
+            continue
+        trial, com, contact, direction, distance = _rerun(r, i)
+        scene, out = pipeline.run_pushes(
+            trial, com, contact, direction, distance=distance, n_frames=MAX_FRAMES
+        )
+        path.parent.mkdir(exist_ok=True)
+        written.append(write_animation(path, *push_picture(trial, scene, com, out)))
+    return written
+
+
+def _rerun(r: dict, i: int) -> tuple:
+    """Trial i of a single_push table as its listed `evtjax push` command reruns it
+    (report.causes.push_rerun: the command's values at its precision): (pipeline.Trial, com,
+    contact (1, 2), direction (1, 2), distance), SI units."""
+    from evtjax.pipeline import Trial
+    from evtjax.report.causes import push_rerun
+
+    v = push_rerun(r, i)
+    trial = Trial(
+        v["object"],
+        blocks=v["config"],
+        mu_p=v["mu_p"],
+        mu_g=v["mu_g"],
+        speed=v["speed_mm_s"] * 1e-3,
+        engine=v["engine"],
+        pressure=v["pressure"],
+        limit_surface=v["limit_surface"] or "exact",
+    )
+    a = math.radians(v["direction_deg"])
+    com = np.asarray(v["com_mm"]) * 1e-3
+    contact = np.asarray([v["contact_mm"]]) * 1e-3
+    direction = np.array([[math.cos(a), math.sin(a)]])
+    return trial, com, contact, direction, v["distance_mm"] * 1e-3

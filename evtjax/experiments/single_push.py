@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -192,6 +193,21 @@ PHYSICS_CAUSES = (
 )
 FAILURE_CAUSES = (*ASSUMPTION_CAUSES, *PHYSICS_CAUSES, "unexplained")
 UNEXPLAINED_CAUSES = ("physics_unnamed", "unexplained")
+FAILURE_KINDS = ("band", "evt1", "evt2")  # each has its results column cause_<kind>
+
+
+def unexplained_failures(r: Mapping) -> np.ndarray:
+    """Indices of a results table's (dict of columns') trials that failed with no broken
+    assumption and no named departure of the physics, in table order: the pushes a report
+    lists with their commands."""
+    kinds = [k for k in FAILURE_KINDS if f"cause_{k}" in r]
+    if not kinds:
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(
+        np.any([np.isin(r[f"cause_{k}"], UNEXPLAINED_CAUSES) for k in kinds], axis=0)
+    )
+
+
 HELD_FRAC = 0.99
 SLIP_MM = 1.0
 

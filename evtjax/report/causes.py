@@ -17,24 +17,72 @@ def cause_rows(causes: tuple[str, ...], columns: list[np.ndarray]) -> list[list[
     return [[cause, *(rate_cell(c[c != ""] == cause) for c in columns)] for cause in causes]
 
 
-def listed_lines(title: str, commands: list[str], total: int, listed: int) -> list[str]:
-    """'title (total; up to `listed` listed):' and one command a line; nothing for none."""
+def listed_lines(
+    title: str, commands: list[str], total: int, listed: int, notes: list[str] | None = None
+) -> list[str]:
+    """'title (total; up to `listed` listed):' and one command a line (each followed by its
+    note, where given); nothing for none."""
     if not total:
         return [""]
+    notes = notes or [""] * len(commands)
     return (
         ["", f"{title} ({total}; up to {listed} listed):", ""]
-        + [f"- `{c}`" for c in commands]
+        + [f"- `{c}`{note}" for c, note in zip(commands, notes, strict=True)]
         + [""]
+    )
+
+
+ANIMATIONS = "animations"  # a study directory's folder of failure animations
+
+
+def failure_animation_name(r: dict, i: int) -> str:
+    """Where `evtjax report --animate` puts trial i's animation, relative to its study
+    directory (one name per object and trial, so a rerun report finds it again)."""
+    return f"{ANIMATIONS}/{r['object'][i]}-trial{int(r['trial'][i])}.gif"
+
+
+def push_rerun(r: dict, i: int) -> dict:
+    """Trial i of a single_push table as its listed command reruns it: the values in the
+    command's units and at its precision (`push_command` prints them, `evtjax report --animate`
+    pushes them), so that the command and the animation show the same push."""
+    return dict(
+        object=str(r["object"][i]),
+        contact_mm=tuple(round(float(r[f"actual_contact_{x}_mm"][i]), 3) for x in "xy"),
+        direction_deg=round(float(r["actual_direction_deg"][i]), 3),
+        **true_values(r, i),
+    )
+
+
+def true_values(r: dict, i: int) -> dict:
+    """Trial i's true quantities and physics at the precision `true_flags` prints them."""
+    engine = str(r["physics_engine"][i])
+    # The ideal engine simulates nothing: the quasi-static one is its physics.
+    engine = "quasistatic" if engine == "mvt" else engine
+    limit_surface = None
+    if engine == "quasistatic" and "physics_limit_surface" in r:
+        limit_surface = str(r["physics_limit_surface"][i])
+    return dict(
+        com_mm=tuple(round(float(r[f"com_{x}_mm"][i]), 4) for x in "xy"),
+        config=str(r["block_config"][i]) or None,
+        mu_p=round(float(r["true_mu_p"][i]), 6),
+        mu_g=round(float(r["true_mu_g"][i]), 6),
+        speed_mm_s=float(f"{float(r['physics_speed_mm_s'][i]):g}"),
+        distance_mm=float(f"{float(r['physics_distance_mm'][i]):g}"),
+        pressure=str(r["physics_pressure"][i]),
+        engine=engine,
+        limit_surface=limit_surface,
     )
 
 
 def push_command(r: dict, i: int) -> str:
     """The `evtjax push` command that reruns trial i of a single_push table."""
+    v = push_rerun(r, i)
+    x, y = v["contact_mm"]
     return " ".join(
         [
-            f"evtjax push --object {r['object'][i]}",
-            f"--contact-mm={r['actual_contact_x_mm'][i]:.3f},{r['actual_contact_y_mm'][i]:.3f}",
-            f"--direction-deg={r['actual_direction_deg'][i]:.3f}",
+            f"evtjax push --object {v['object']}",
+            f"--contact-mm={x:.3f},{y:.3f}",
+            f"--direction-deg={v['direction_deg']:.3f}",
             true_flags(r, i),
         ]
     )
@@ -42,19 +90,17 @@ def push_command(r: dict, i: int) -> str:
 
 def true_flags(r: dict, i: int) -> str:
     """The flags of trial i's true quantities and physics, as `evtjax push` takes them."""
-    engine = str(r["physics_engine"][i])
-    # The ideal engine simulates nothing: the quasi-static one is its physics.
-    engine = "quasistatic" if engine == "mvt" else engine
+    v = true_values(r, i)
     parts = [
-        f"--com-mm={r['com_x_mm'][i]:.4f},{r['com_y_mm'][i]:.4f}",
-        *([f"--config {r['block_config'][i]}"] if r["block_config"][i] else []),
-        f"--mu-p {r['true_mu_p'][i]:.6f} --mu-g {r['true_mu_g'][i]:.6f}",
-        f"--speed-mm-s {r['physics_speed_mm_s'][i]:g} --distance-mm {r['physics_distance_mm'][i]:g}",
-        f"--pressure {r['physics_pressure'][i]}",
-        f"--engine {engine}",
+        "--com-mm={:.4f},{:.4f}".format(*v["com_mm"]),
+        *([f"--config {v['config']}"] if v["config"] else []),
+        f"--mu-p {v['mu_p']:.6f} --mu-g {v['mu_g']:.6f}",
+        f"--speed-mm-s {v['speed_mm_s']:g} --distance-mm {v['distance_mm']:g}",
+        f"--pressure {v['pressure']}",
+        f"--engine {v['engine']}",
     ]
-    if engine == "quasistatic" and "physics_limit_surface" in r:
-        parts.append(f"--limit-surface {r['physics_limit_surface'][i]}")
+    if v["limit_surface"]:
+        parts.append(f"--limit-surface {v['limit_surface']}")
     return " ".join(parts)
 
 

@@ -6,9 +6,15 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from evtjax.experiments.single_push import FAILURE_CAUSES, UNEXPLAINED_CAUSES
+from evtjax.experiments.single_push import FAILURE_CAUSES, unexplained_failures
 from evtjax.objects import load_library
-from evtjax.report.causes import cause_rows, listed_lines, push_command
+from evtjax.report.causes import (
+    ANIMATIONS,
+    cause_rows,
+    failure_animation_name,
+    listed_lines,
+    push_command,
+)
 from evtjax.report.figures import FigureDir
 from evtjax.report.markdown import ASSUMPTIONS, bin_floor, held_row, markdown_table, rate_cell
 from evtjax.report.settings import study_value
@@ -65,7 +71,7 @@ def section(results: dict, valid: np.ndarray, figures: FigureDir) -> list[str]:
         *_failure_against_delta_minus_alpha(r, cut_band, cut_evt1, figures),
         *_sense_against_mvt_lines(r),
         *evt2_lines(r),
-        *why_it_failed_lines(r),
+        *why_it_failed_lines(r, figures),
     ]
 
 
@@ -77,11 +83,12 @@ _FAILURE_KINDS = {
 }
 
 
-def why_it_failed_lines(r: dict, listed: int = 20) -> list[str]:
+def why_it_failed_lines(r: dict, figures: FigureDir | None = None, listed: int = 20) -> list[str]:
     """Why each failure happened (single_push.failure_causes), per kind: the cause's share of
     the failures, and up to `listed` unexplained ones (no assumption broken, and the quasi-static
     rerun failed too or the departure has no name), each with the `evtjax push` command that
-    reruns it."""
+    reruns it and, where `evtjax report --animate` drew it into the figures' folder, a link to
+    its animation."""
     kinds = [k for k in _FAILURE_KINDS if f"cause_{k}" in r]
     if not kinds:
         return []
@@ -99,15 +106,26 @@ def why_it_failed_lines(r: dict, listed: int = 20) -> list[str]:
     present = [c for c in FAILURE_CAUSES if any((col == c).any() for col in columns)]
     rows = cause_rows(tuple(dict.fromkeys([*present, "unexplained"])), columns)
     lines += markdown_table(["cause", *[_FAILURE_KINDS[k] for k in kinds]], rows)
-    unexplained = np.flatnonzero(
-        np.any([np.isin(r[f"cause_{k}"], UNEXPLAINED_CAUSES) for k in kinds], axis=0)
-    )
-    return lines + listed_lines(
-        "Unexplained failures",
-        [push_command(r, i) for i in unexplained[:listed]],
-        unexplained.size,
-        listed,
-    )
+    unexplained = unexplained_failures(r)
+    shown = unexplained[:listed]
+    commands = [push_command(r, i) for i in shown]
+    notes = [_watch(r, i, figures) for i in shown]
+    lines += listed_lines("Unexplained failures", commands, unexplained.size, listed, notes)
+    if len(shown) and not any(notes):
+        lines += [
+            "To watch them: `evtjax report DIR --animate N` draws the first N into "
+            f"`{ANIMATIONS}/` and links them here; or add `--animate FILE.gif` to a command.",
+            "",
+        ]
+    return lines
+
+
+def _watch(r: dict, i: int, figures: FigureDir | None) -> str:
+    """' ([watch](animations/....gif))' where trial i's animation exists, else ''."""
+    name = failure_animation_name(r, i)
+    if figures is None or not (figures.path / name).is_file():
+        return ""
+    return f" ([watch]({name}))"
 
 
 def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray) -> list[str]:
