@@ -128,7 +128,10 @@ def simulate(
     raise EvtjaxError(f"engine: expected one of {', '.join(MUJOCO_ENGINES)}, got {engine!r}")
 
 
-def _simulate_native(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
+def _simulate_native(
+    scene, models, qpos0, qvel0, controls, config
+) -> tuple[np.ndarray, np.ndarray]:
+    """qpos (B, T, nq) and loads (B, T, 2) of native MuJoCo's threaded rollouts."""
     from mujoco import rollout
 
     m0 = scene.model
@@ -212,7 +215,8 @@ def _mjx_runner(scene: Scene):
     return runner
 
 
-def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> np.ndarray:
+def _simulate_mjx(scene, models, qpos0, qvel0, controls, config) -> tuple[np.ndarray, np.ndarray]:
+    """qpos (B, T, nq) and loads (B, T, 2) of the MJX rollout, in batches."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     base, rollout_batch, executables = _mjx_runner(scene)

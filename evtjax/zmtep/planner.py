@@ -10,7 +10,7 @@ two-push plans; evtjax.zmtep.execute runs them with the two-finger pusher
 
 The per-pair geometry is one jitted vmap over the P sampled pairs (static shapes); what needs
 shapely (can the fingers reach their contacts) and the plan itself (variable length) run on the
-host. All in O and SI units; mm and degrees only in `run_cli`'s JSON.
+host. All in O and SI units; mm and degrees only in the JSON the commands print (`evtjax.pipeline`).
 
 The planner knows only what a robot knows: the perceived contacts (ñ, δ), the CoM region and an
 assumed lower bound on the pusher friction (`TranslateConfig.assumed_mu_p`; by default the
