@@ -11,6 +11,7 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Your own objects: objects.md
   - Concepts and glossary: concepts.md
   - Theory as implemented: theory.md
   - Commands: commands.md
