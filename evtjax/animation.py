@@ -119,7 +119,9 @@ class Clip:
         return self.regions[1] is not None or self.estimates[1] is not None
 
 
-def make_clip(poses, fingers, times, direction, label: str, keep: int | None = None, **after):
+def make_clip(
+    poses, fingers, times, direction, label: str, keep: int | None = None, **after
+) -> Clip:
     """A Clip from one push's trajectory (poses (K, 3), fingers (K, 2) or (K, F, 2), times
     (K,)), its lines along `direction` (2,) in the world from each finger's start to as far
     as it went; keep: at most this many of the K instants (evenly, the first and last kept)."""

@@ -33,6 +33,7 @@ from evtjax.sim.config import MU_G, MU_P, SIMULATORS
 
 if TYPE_CHECKING:  # the heavy types, for the signatures only
     import pyarrow
+    from matplotlib.axes import Axes
 
     from evtjax.pipeline import SingleEstimate, SingleTranslation
     from evtjax.replay.heldout import HeldOut
@@ -166,7 +167,7 @@ class PushBatch:
         """Every field as plain lists (SI units)."""
         return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
-    def plot(self, ax=None):
+    def plot(self, ax=None) -> Axes:
         """The object (mm) with each push as an arrow, red where it turned the object
         counter-clockwise, blue clockwise; returns the axes."""
         ax = _axes(ax)
@@ -188,7 +189,7 @@ class Push(PushBatch):
     def __len__(self) -> int:
         return 1
 
-    def plot(self, ax=None):
+    def plot(self, ax=None) -> Axes:
         """The object (mm) before the push and after it (dashed, moved and turned), the push
         arrow and the true CoM; returns the axes."""
         from evtjax import geometry
@@ -327,7 +328,7 @@ class Estimate:
         """The JSON of `evtjax estimate --json` (mm and degrees, as its keys say)."""
         return self.trial.summary()
 
-    def plot(self, ax=None):
+    def plot(self, ax=None) -> Axes:
         """Like the paper's Fig. 9 (mm): the regions after each push (darker = later), the
         pushes, the true and the estimated CoM; returns the axes."""
         from evtjax.report import draw_estimate
@@ -464,7 +465,7 @@ class TranslationPlan:
             "plan_note": self.plan.note,
         }
 
-    def plot(self, ax=None):
+    def plot(self, ax=None) -> Axes:
         """Like Fig. 16 (mm): the CoM region, stable directions and the plan; returns the axes."""
         from evtjax.report import draw_translation
 
@@ -535,7 +536,7 @@ class Translation:
         """The JSON of `evtjax translate --json` (mm and degrees, as its keys say)."""
         return dict(self.summary)
 
-    def plot(self, ax=None):
+    def plot(self, ax=None) -> Axes:
         """The plan's figure (TranslationPlan.plot); returns the axes."""
         return self.plan.plot(ax)
 

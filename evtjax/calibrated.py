@@ -12,12 +12,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.user_files import load_json
 from evtjax.zmtep.planner import separation_over_region_width
+
+if TYPE_CHECKING:
+    from evtjax.zmtep.planner import StableSet
 
 FORMAT = "evtjax-calibration"
 FORMAT_VERSION = 2
@@ -67,7 +71,7 @@ def bin_index(values: np.ndarray, edges) -> np.ndarray:
     return np.searchsorted(np.asarray(edges, float), np.asarray(values, float), side="right")
 
 
-def key_value(v):
+def key_value(v) -> str | bool | int | float:
     """A key value as JSON keeps it: str, int, or a float rounded to 6 digits."""
     if isinstance(v, str | np.str_):
         return str(v)
@@ -251,7 +255,9 @@ def choose_schedule(costs, uppers, rounds: int, target: float) -> list[int]:
     return best
 
 
-def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, alpha: float):
+def estimate_options(
+    calib: dict, spec, contacts, d_e: float, theta_e: float, alpha: float
+) -> list[dict]:
     """Algorithm 1's options (variant, band scale) with their per-push upper bounds and costs.
 
     contacts: the trial's candidates (M,); a push's bound is the largest over the valid ones
@@ -291,7 +297,9 @@ def estimate_options(calib: dict, spec, contacts, d_e: float, theta_e: float, al
     return options
 
 
-def estimate_schedule(calib: dict, spec, contacts, config, alpha: float, target: float):
+def estimate_schedule(
+    calib: dict, spec, contacts, config, alpha: float, target: float
+) -> tuple[tuple[tuple[str, float], ...], list[float]]:
     """(schedule, per-round upper bounds): Algorithm 1's (variant, scale) per push for
     `config` (its d_e, theta_e, pushes) meeting `target` by the union bound."""
     options = estimate_options(calib, spec, contacts, config.d_e, config.theta_e, alpha)
@@ -330,7 +338,7 @@ def configuration_success(
     )
 
 
-def calibrated_stable(calib: dict, category: str, stable):
+def calibrated_stable(calib: dict, category: str, stable) -> StableSet:
     """The stable set (evtjax.zmtep.planner.StableSet) with each configuration's calibrated
     success at alpha_assumed / delta in the bin of its own contact separation over the region's
     width, which then ranks the configurations first."""

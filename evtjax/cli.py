@@ -17,6 +17,7 @@ import os
 import re
 import signal
 import sys
+from typing import NoReturn
 
 
 def _use_all_host_cores() -> None:
@@ -46,7 +47,7 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (the usage is one `--help` away) raised, not exited, so
     `main` returns 2 for them like for every other mistake."""
 
-    def error(self, message):
+    def error(self, message) -> NoReturn:
         raise CommandLineError(f"{self.prog}: error: {message} (see {self.prog} --help)")
 
 

@@ -15,9 +15,13 @@ from __future__ import annotations
 import dataclasses
 import sys
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
+
+if TYPE_CHECKING:
+    import jax
 
 # A point within this fraction of its segment's length from the segment's start is at the
 # vertex (see Outline.at).
@@ -37,24 +41,24 @@ def _xp(*arrays):
     return np
 
 
-def rotate(v, angle):
+def rotate(v, angle) -> np.ndarray | jax.Array:
     """(..., 2) vectors rotated counter-clockwise by `angle` (rad, broadcast against v[..., 0])."""
     xp = _xp(v, angle)
     c, s = xp.cos(angle), xp.sin(angle)
     return xp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
 
 
-def left_normal(v):
+def left_normal(v) -> np.ndarray | jax.Array:
     """(..., 2) `v` turned 90 deg counter-clockwise: the direction 'to the left' of a ray along v."""
     return _xp(v).stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
-def cross(a, b):
+def cross(a, b) -> np.ndarray | jax.Array:
     """(...) z of the cross product of (..., 2) vectors: positive when b lies left of a."""
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def angle_of(v):
+def angle_of(v) -> np.ndarray | jax.Array:
     """(...) rad, the direction of (..., 2) vectors from +x, counter-clockwise."""
     return _xp(v).arctan2(v[..., 1], v[..., 0])
 
@@ -70,7 +74,7 @@ def counter_clockwise(vertices: np.ndarray) -> np.ndarray:
     return vertices if signed_area(vertices) > 0 else vertices[::-1].copy()
 
 
-def turning_angles(vertices, chord: int = 1):
+def turning_angles(vertices, chord: int = 1) -> np.ndarray | jax.Array:
     """(V,) rad, the signed angle between the chords v[i-chord]→v[i] and v[i]→v[i+chord] of a
     closed polyline; positive turns left, which is convex for a counter-clockwise outline."""
     xp = _xp(vertices)
@@ -79,7 +83,7 @@ def turning_angles(vertices, chord: int = 1):
     return xp.arctan2(cross(into, out), xp.sum(into * out, axis=1))
 
 
-def corners(vertices, min_turn: float):
+def corners(vertices, min_turn: float) -> np.ndarray | jax.Array:
     """(V,) bool: the vertices of a closed polyline where it turns by more than `min_turn` rad
     (either way). The one corner test; each caller names its threshold."""
     return _xp(vertices).abs(turning_angles(vertices)) > min_turn
@@ -92,7 +96,7 @@ def repeat_last(x, quantum: int) -> np.ndarray:
     return x[np.minimum(np.arange(quantum * -(-len(x) // quantum)), len(x) - 1)]
 
 
-def point_in_polygon(points, vertices):
+def point_in_polygon(points, vertices) -> np.ndarray | jax.Array:
     """(P,) bool: crossing-number (even-odd) test of points (P, 2) against a closed polygon
     (V, 2). Points exactly on an edge may fall either way."""
     xp = _xp(points, vertices)
@@ -104,7 +108,9 @@ def point_in_polygon(points, vertices):
     return (xp.sum(straddles & (px < x_cross), axis=1) % 2) == 1
 
 
-def nearest_segment(vertices, points):
+def nearest_segment(
+    vertices, points
+) -> tuple[np.ndarray | jax.Array, np.ndarray | jax.Array, np.ndarray | jax.Array]:
     """The outline segment nearest each point: its index k (N,), the position t (N,) in [0, 1]
     of the nearest point along it (from vertex k to k + 1) and the distance (N,) to it.
     vertices: (V, 2) closed polyline; points: (N, 2)."""
@@ -182,7 +188,7 @@ class Outline:
         return point
 
 
-def touching_stretches(centres, samples, radius: float, tol):
+def touching_stretches(centres, samples, radius: float, tol) -> np.ndarray | jax.Array:
     """(...) int32: how many separate stretches of an outline (samples (K, 2) in order around
     it) a disk of `radius` at each of centres (..., 2) comes within `tol` of. Stretches are
     separate when an untouched one lies between them, so a finger in a concave corner touches
@@ -193,7 +199,7 @@ def touching_stretches(centres, samples, radius: float, tol):
     return count_runs(diff[..., 0] ** 2 + diff[..., 1] ** 2 <= (radius + tol) ** 2)
 
 
-def count_runs(near, cyclic: bool = True):
+def count_runs(near, cyclic: bool = True) -> np.ndarray | jax.Array:
     """(...) int32: how many separate runs of True the sequences near (..., K) hold; a cyclic
     one that is all True holds one."""
     xp = _xp(near)

@@ -25,6 +25,7 @@ vmap over a batch of regions, of cuts, or of grids with the same n.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +34,9 @@ import numpy as np
 from evtjax import geometry
 from evtjax.errors import input_error
 from evtjax.types import Region, RegionGrid
+
+if TYPE_CHECKING:
+    import shapely
 
 # Every kept set is widened by this much (cell units, distance) before rasterising. float32
 # rounding in O (|x| < 0.3 m, h > 0.1 mm) and in cell units (|u| < 2048) stays below 1e-4 cells.
@@ -587,7 +591,7 @@ def to_mask(region: Region) -> jax.Array:
 # Host side
 
 
-def to_polygon(grid: RegionGrid, region: Region):
+def to_polygon(grid: RegionGrid, region: Region) -> shapely.Polygon | shapely.MultiPolygon:
     """Shapely geometry (m, in O) of the union of set cells, for reports (host side).
 
     Returns a Polygon or MultiPolygon, empty when no cell is set. One region, no batch axis.

@@ -9,6 +9,7 @@ import json
 import os
 import stat
 from pathlib import Path
+from typing import Any
 
 from evtjax.errors import EvtjaxError
 
@@ -86,7 +87,7 @@ def load_json(
     what: str = "JSON file",
     max_bytes: int = MAX_BYTES,
     max_depth: int = MAX_DEPTH,
-):
+) -> Any:
     """A JSON file parsed, refused (naming the file) when it is not a regular file, too large,
     not UTF-8 JSON, or nested deeper than `max_depth`. NaN and Infinity, which Python's json
     reads, are left to the caller's field checks, which name the field."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import TYPE_CHECKING
 
 from evtjax import quantities
 from evtjax.commands.files import (  # noqa: F401  (the commands import them from here)
@@ -22,6 +23,11 @@ from evtjax.sim.config import (
     PushConfig,
     QuasistaticConfig,
 )
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    import numpy as np
 
 # Ranges of the command line's numbers that no study field shares (those are evtjax.quantities).
 FRICTION_RANGE = (quantities.MU_P.lo, quantities.MU_P.hi)
@@ -39,7 +45,9 @@ def _interval(lo: float, hi: float, lo_open: bool) -> str:
     return f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
 
 
-def number(what: str, lo: float, hi: float, unit: str = "", lo_open: bool = False):
+def number(
+    what: str, lo: float, hi: float, unit: str = "", lo_open: bool = False
+) -> Callable[[str], float]:
     """A converter for a finite number in [lo, hi] ((lo, hi] with lo_open); `what` and `unit`
     make the message, e.g. 'expected a push distance in (0, 1000] mm, got '1e7''."""
     expected = f"{what} in {_interval(lo, hi, lo_open)}{' ' + unit if unit else ''}"
@@ -58,7 +66,7 @@ def number(what: str, lo: float, hi: float, unit: str = "", lo_open: bool = Fals
     return convert
 
 
-def count(what: str, lo: int, hi: int):
+def count(what: str, lo: int, hi: int) -> Callable[[str], int]:
     """A converter for a whole number in [lo, hi]."""
     expected = f"at least {lo} and at most {hi:,} ({what}, a whole number)"
 
@@ -76,7 +84,7 @@ def count(what: str, lo: int, hi: int):
     return convert
 
 
-def count_list(what: str, lo: int, hi: int):
+def count_list(what: str, lo: int, hi: int) -> Callable[[str], list[int]]:
     """A converter for 'N,N,...' of whole numbers in [lo, hi] (e.g. `--mjx-batches`)."""
     one = count(what, lo, hi)
     expected = f"a comma-separated list of whole numbers from {lo} to {hi:,} ({what})"
@@ -94,7 +102,9 @@ def count_list(what: str, lo: int, hi: int):
     return convert
 
 
-def point_mm(limit_mm: float = POINT_LIMIT_MM, length: bool = False):
+def point_mm(
+    limit_mm: float = POINT_LIMIT_MM, length: bool = False
+) -> Callable[[str], tuple[float, float]]:
     """A converter for 'X,Y' in mm → (x, y) in metres; finite, each coordinate (or, with
     `length`, the vector's length) at most limit_mm."""
     bound = f"of length at most {limit_mm:g} mm" if length else f"with |X|, |Y| <= {limit_mm:g}"
@@ -115,7 +125,7 @@ def point_mm(limit_mm: float = POINT_LIMIT_MM, length: bool = False):
     return convert
 
 
-def quantity_type(q: quantities.Quantity):
+def quantity_type(q: quantities.Quantity) -> Callable[[str], float]:
     """The converter of a quantity's flag: its range and unit, in the message too."""
     if q.integer:
         return count(q.what, int(q.lo), int(q.hi))
@@ -156,7 +166,9 @@ def print_json(payload: dict) -> None:
     print(json.dumps(payload, indent=2, allow_nan=False))
 
 
-def true_com(spec, com_mm, blocks: str | None, flag: str = "--blocks", default: str | None = "A"):
+def true_com(
+    spec, com_mm, blocks: str | None, flag: str = "--blocks", default: str | None = "A"
+) -> tuple[np.ndarray, str | None]:
     """evtjax.objects.true_com from --com-mm (m, as the flag converts it) or the configuration
     named by `flag`, its messages naming the flags: the true CoM of `estimate`, `translate`
     and `push`, checked before any work starts."""
@@ -192,6 +204,6 @@ def add_asynchrony_flag(p, when: str = "") -> None:
     )
 
 
-def engine_push_config(args):
+def engine_push_config(args) -> PushConfig:
     """The sim.config.PushConfig the engine flags ask for."""
     return PushConfig(quasistatic=QuasistaticConfig(limit_surface=args.limit_surface))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from evtjax import quantities
 from evtjax.commands.flags import (
@@ -19,6 +20,9 @@ from evtjax.commands.flags import (
 )
 from evtjax.errors import EvtjaxError
 from evtjax.sim.config import PRESSURE_MODELS, PUSH_SOURCES
+
+if TYPE_CHECKING:
+    from evtjax.pipeline import EstimateSettings, TranslateSettings, Trial
 
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 REGIONLESS_METHODS = ("qp-uniform", "pushnet")  # they estimate a point, keep no CoM region
@@ -102,7 +106,7 @@ def calibration_flags(args, need_target: bool) -> None:
         raise EvtjaxError(f"--target-containment: {args.method} keeps no region (use evt or evt1)")
 
 
-def trial_settings(args):
+def trial_settings(args) -> tuple[Trial, EstimateSettings]:
     """(pipeline.Trial, pipeline.EstimateSettings) from the flags, in SI units."""
     from evtjax.pipeline import EstimateSettings, Trial
 
@@ -131,7 +135,7 @@ def trial_settings(args):
     return trial, settings
 
 
-def translate_settings(args):
+def translate_settings(args) -> TranslateSettings:
     """pipeline.TranslateSettings from the flags, in SI units."""
     from evtjax.pipeline import TranslateSettings
     from evtjax.zmtep.planner import TranslateConfig

@@ -174,7 +174,7 @@ def candidate_bands(contacts: Contacts, variant: str, d_e, theta_e) -> Band:
 
 def score_candidates(
     grid: RegionGrid, a_com: Region, contacts: Contacts, variant: str, d_e, theta_e, weights
-):
+) -> tuple[jax.Array, jax.Array]:
     """One trial: (M,) weighted scores (-inf for invalid candidates) and (M, 3) split areas."""
     bands = candidate_bands(contacts, variant, d_e, theta_e)
     prefix = region.word_prefix(a_com)
@@ -188,7 +188,9 @@ def score_candidates(
 
 
 @functools.partial(jax.jit, static_argnames=("variant",))
-def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights, stop_fraction=1.0):
+def choose_pushes(
+    grid, regions, contacts, variant, d_e, theta_e, weights, stop_fraction=1.0
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Per trial (B,): the best candidate, its score, and the largest fraction of the region any
     sense of rotation would keep after it (the stop test). Only candidates that shrink the
     region below `stop_fraction` whatever the sense compete: a push that may cut nothing is
@@ -208,7 +210,9 @@ def choose_pushes(grid, regions, contacts, variant, d_e, theta_e, weights, stop_
 
 
 @functools.partial(jax.jit, static_argnames=("variant",))
-def apply_updates(grid, regions, contacts, best, sense, active, variant, d_e, theta_e):
+def apply_updates(
+    grid, regions, contacts, best, sense, active, variant, d_e, theta_e
+) -> tuple[Region, jax.Array]:
     """Every trial's region after its push, and (B,) whether the update would have emptied it
     (then, and for trials not `active`, the region stays as it was)."""
 
@@ -223,7 +227,7 @@ def apply_updates(grid, regions, contacts, best, sense, active, variant, d_e, th
 
 
 @jax.jit
-def region_stats(grid, regions, com):
+def region_stats(grid, regions, com) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Per trial: area (B,), centroid (B, 2), distance to the true CoM (B,), contains (B,)."""
     area = jax.vmap(region.area, in_axes=(None, 0))(grid, regions)
     centre = jax.vmap(region.centroid, in_axes=(None, 0))(grid, regions)

@@ -154,7 +154,9 @@ def support_batch(key: jax.Array, outline: np.ndarray, batch: int, n: int = 32) 
 # The QP of one problem (device side)
 
 
-def friction_moments(support, dtheta, displacement, contact, direction_eps):
+def friction_moments(
+    support, dtheta, displacement, contact, direction_eps
+) -> tuple[jax.Array, jax.Array]:
     """Lynch's moment matrix: m_ik = (x_i - p_k) x f_ik, (K, S) m.
 
     support: (S, 2) m; dtheta: (K,) rad; displacement: (K, 2) m, of the O origin; contact: (K, 2)
@@ -171,7 +173,9 @@ def friction_moments(support, dtheta, displacement, contact, direction_eps):
     return m, jnp.max(jnp.linalg.norm(u, axis=-1), axis=1)
 
 
-def qp_problem(support, dtheta, displacement, contact, used, region_g, region_h, config: QPConfig):
+def qp_problem(
+    support, dtheta, displacement, contact, used, region_g, region_h, config: QPConfig
+) -> tuple[tuple[jax.Array, ...], jax.Array, jax.Array]:
     """The QP of one trial and push set, min 1/2 z'Qz + q'z s.t. Az = b, Gz <= h, over
     z = [w (S), t]: t >= 0 is the
     region slack (m / L).
@@ -217,7 +221,9 @@ def _problems(support, dtheta, displacement, contact, used, region_g, region_h, 
     )
 
 
-def solve_batch(support, dtheta, displacement, contact, used, region_g, region_h, config):
+def solve_batch(
+    support, dtheta, displacement, contact, used, region_g, region_h, config
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """P problems: the matrices are built in one jitted, vmapped call, then each is solved on
     the host by Clarabel (through qpsolvers) in float64. support (P, S, 2), dtheta (P, K),
     displacement and contact (P, K, 2), used (P, K), region_g (P, R, 2), region_h (P, R).
@@ -268,7 +274,9 @@ def hull_directions(n: int) -> jax.Array:
 
 
 @functools.partial(jax.jit, static_argnames=("n_directions",))
-def region_halfplanes(grid: RegionGrid, a_com: Region, n_directions: int = 32):
+def region_halfplanes(
+    grid: RegionGrid, a_com: Region, n_directions: int = 32
+) -> tuple[jax.Array, jax.Array]:
     """The region's hull as rows G c <= h: G (D, 2) unit, h (D,) m, its support function over the
     set cells' corners. The polygon holds the convex hull of the set cells and lies within
     R (1 / cos(pi / D) - 1) of it (R: the hull's radius; 0.14 mm for R = 30 mm, D = 32).

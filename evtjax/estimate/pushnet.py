@@ -61,7 +61,9 @@ class PushNetConfig:
 # Inputs
 
 
-def mask_input(spec: ObjectSpec, mask_px: int = 32, px_per_m: float = 2000.0):
+def mask_input(
+    spec: ObjectSpec, mask_px: int = 32, px_per_m: float = 2000.0
+) -> tuple[np.ndarray, float]:
     """The object's mask from the synthetic camera (at the pose of O, `px_per_m`), resampled to
     (mask_px, mask_px) float32 fractions over [-R, R]^2 in O, row 0 at y = +R; and R (m)."""
     camera = Camera.fit(spec, px_per_m=px_per_m)
@@ -91,7 +93,9 @@ def mask_input(spec: ObjectSpec, mask_px: int = 32, px_per_m: float = 2000.0):
     return coarse.astype(np.float32), scale
 
 
-def push_features(contact, direction, displacement, dtheta, broken, scale):
+def push_features(
+    contact, direction, displacement, dtheta, broken, scale
+) -> tuple[np.ndarray, np.ndarray]:
     """(..., K, 7) float32 inputs and (..., K) valid from (..., K, 2) commanded contacts (m) and
     directions, displacements (m), dtheta (rad), broken; lengths divided by `scale` (m, (...,)).
     A broken or non-finite push is not valid (its features are zeros)."""
@@ -249,7 +253,9 @@ def _predict(params, mask, pushes, valid):
     return apply(params, mask, pushes, valid)
 
 
-def estimate_batch(params, config: PushNetConfig, spec: ObjectSpec, pushes: dict) -> np.ndarray:
+def estimate_batch(
+    params, config: PushNetConfig, spec: ObjectSpec, pushes: dict
+) -> tuple[np.ndarray, np.ndarray]:
     """(B, K, 2) m, the CoM after each of the K pushes of `pushes` (uniform_pushes' arrays)."""
     mask, scale = mask_input(spec, config.mask_px)
     batch = pushes["contact"].shape[0]

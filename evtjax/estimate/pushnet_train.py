@@ -197,7 +197,7 @@ def _transform_mask(mask, rot):
     return jax.scipy.ndimage.map_coordinates(mask, [row, col], order=1, cval=0.0)
 
 
-def augment(key, mask, x, com):
+def augment(key, mask, x, com) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The same random rotation U(0, 2 pi) and reflection (p = 1/2) of each trial's mask
     (B, P, P), push features (B, K, 7) and CoM (B, 2); dtheta changes sign under a reflection."""
     key_angle, key_mirror = jax.random.split(key)
@@ -219,7 +219,7 @@ def augment(key, mask, x, com):
     return jax.vmap(_transform_mask)(mask, rot), jnp.concatenate(parts, -1), moved_com
 
 
-def loss_fn(params, mask, x, valid, com):
+def loss_fn(params, mask, x, valid, com) -> jax.Array:
     """Mean over trials and pushes made of |estimate - CoM| / R (smoothed at 1e-3)."""
     estimate = apply(params, mask, x, valid)
     error = jnp.sqrt(jnp.sum((estimate - com[:, None]) ** 2, -1) + 1e-6)
@@ -227,7 +227,9 @@ def loss_fn(params, mask, x, valid, com):
     return jnp.sum(error * weight) / jnp.maximum(jnp.sum(weight), 1)
 
 
-def sample_batch(key, data: dict, batch: int, k: int):
+def sample_batch(
+    key, data: dict, batch: int, k: int
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """`batch` trials of the training rows and K of each one's pushes, in a random order."""
     key_rows, key_order = jax.random.split(key)
     rows = jax.random.randint(key_rows, (batch,), 0, data["com"].shape[0])
@@ -238,7 +240,9 @@ def sample_batch(key, data: dict, batch: int, k: int):
     return data["masks"][data["trial_object"][rows]], x, valid, data["com"][rows]
 
 
-def make_step(optimizer, batch: int, k: int):
+def make_step(
+    optimizer, batch: int, k: int
+) -> Callable[..., tuple[dict, optax.OptState, jax.Array]]:
     """One jitted Adam step on a fresh augmented batch: (params, state, key) -> ..., loss."""
 
     @jax.jit
@@ -282,7 +286,9 @@ def check_error(params, data: Dataset, k: int) -> np.ndarray:
     return error.mean(axis=0)
 
 
-def fit(key: jax.Array, data: Dataset, config: TrainConfig, progress: Progress | None = None):
+def fit(
+    key: jax.Array, data: Dataset, config: TrainConfig, progress: Progress | None = None
+) -> tuple[dict, dict]:
     """Adam from He-initialised weights on the training rows. Returns params and the curve:
     dict of step (S,), train loss (S,) (R units, mean of the last 50 steps) and the check
     error after K pushes (m) every 100 steps, with the seconds spent."""
@@ -337,7 +343,9 @@ def check_set_error(params, check: dict) -> np.ndarray:
     return np.linalg.norm(estimate - np.asarray(check["com"])[:, None], axis=-1).mean(axis=0)
 
 
-def train(key: jax.Array, config: TrainConfig, progress: Progress | None = None):
+def train(
+    key: jax.Array, config: TrainConfig, progress: Progress | None = None
+) -> tuple[dict, dict, dict, dict]:
     """generate, then fit. Returns params, the curve, the check set and the record for the
     checkpoint's JSON (config, data volume, times, check errors after each push and of the
     centroid guess, parameter count)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +30,10 @@ from evtjax.sim.config import (
 )
 from evtjax.sim.push import make_params
 from evtjax.sim.scene import SceneConfig, build_scene
+
+if TYPE_CHECKING:
+    from evtjax.sim.scene import Scene
+    from evtjax.types import PushParams
 
 
 def validate_block_objects(study: Study, library) -> None:
@@ -203,7 +208,7 @@ _SCENES: dict = {}
 _ARCS: dict = {}  # (object, edges, corner margin, d_e) -> single-contact arc lengths (m)
 
 
-def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **options):
+def cached_scene(spec: ObjectSpec, pressure: str, pusher: str = "finger", **options) -> Scene:
     """One scene per object, pressure model and pusher for the whole process (compiles are per
     scene). options: further SceneConfig fields (e.g. max_stroke for the jaw)."""
 
@@ -228,7 +233,7 @@ def _single_contact_arc(spec: ObjectSpec, edges: str, corner_margin: float, d_e:
 
 def sample_contacts(
     spec: ObjectSpec, key: jax.Array, n: int, edges: str, corner_margin: float, d_e: float = 0.0
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n, 2) m contact points uniform in arc length over the chosen edges ('any', 'straight',
     'curved'), at least `corner_margin` m along the boundary from any corner and not where the
     finger, within d_e, can reach a second wall (objects.reaches_second_contact), with the
@@ -250,7 +255,7 @@ def sample_contacts(
 
 def sample_coms(
     spec: ObjectSpec, key: jax.Array, n: int, source: str, trials: np.ndarray, margin: float = 0.0
-):
+) -> tuple[np.ndarray, np.ndarray]:
     """(n, 2) m true CoMs and the lead-block configuration name of each ('' for the hull).
     'hull': uniform in the convex hull shrunk by `margin` m (a CoM at the very rim tips the object
     over when pushed, which says nothing about the theorems)."""
@@ -271,7 +276,7 @@ def deg(angle_rad) -> np.ndarray:
 
 def trial_physics_params(
     study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
-):
+) -> PushParams:
     """(B,) PushParams of a chunk's true quantities: mass and inertia of each trial's lead-block
     configuration (or of the shell plus blocks of 'A' for CoMs drawn in the hull; the CoM is
     moved, the mass kept), and the drawn frictions and speeds."""

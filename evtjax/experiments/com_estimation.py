@@ -10,6 +10,7 @@ import hashlib
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +40,10 @@ from evtjax.objects import ObjectSpec, load_library
 from evtjax.perception import Camera, perceive
 from evtjax.pipeline import push_source, run_method
 from evtjax.schema import Field, Study, column_name, param_key
+
+if TYPE_CHECKING:
+    from evtjax.estimate.algorithm1 import PushFn
+    from evtjax.types import Contacts, RegionGrid
 
 ESTIMATE_METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 # The columns of Algorithm 1 calibrated by algorithm.calibration (beside the uncalibrated ones).
@@ -102,7 +107,7 @@ def fields() -> dict[str, Field]:
     }
 
 
-def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
+def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array) -> Contacts:
     """(M,) contact candidates shared by a chunk's trials."""
 
     v = study.values
@@ -125,7 +130,7 @@ def chunk_contacts(study: Study, spec: ObjectSpec, key: jax.Array):
 
 def trial_push_fn(
     study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
-):
+) -> PushFn:
     """The chunk's push source: the MVT itself, or the simulator with the trials' true values."""
 
     v = study.values
@@ -402,7 +407,7 @@ def _qp_columns(out: dict, prefix: str, qp, initial_error: np.ndarray) -> None:
     out[f"{prefix}_n_pushes"] = qp.n_used[:, -1]
 
 
-def study_grid(study: Study, spec: ObjectSpec):
+def study_grid(study: Study, spec: ObjectSpec) -> RegionGrid:
     """The study's raster for this object: one cell size for all objects (the largest sets it)."""
 
     library = load_library()

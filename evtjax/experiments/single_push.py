@@ -275,7 +275,9 @@ def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray)
     return causes
 
 
-def near_a_vertex(spec: ObjectSpec, contact: np.ndarray, slid_mm: np.ndarray, radius: float):
+def near_a_vertex(
+    spec: ObjectSpec, contact: np.ndarray, slid_mm: np.ndarray, radius: float
+) -> np.ndarray:
     """(B,) bool: the contact's arc, from where the finger touched to where it ended (slid),
     comes within `radius` of a corner of the outline."""
     corners = spec.corners()

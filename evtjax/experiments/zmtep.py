@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,10 @@ from evtjax.schema import Field, Study, param_key
 from evtjax.sim.config import SIMULATORS
 from evtjax.zmtep.execute import TranslationResult, execute_plans
 from evtjax.zmtep.planner import PlanningRegion, TranslateConfig, plan_configurations
+
+if TYPE_CHECKING:
+    from evtjax.types import Contacts
+    from evtjax.zmtep.planner import StableSet
 
 
 def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
@@ -85,7 +90,7 @@ def zmtep_fields(*, mu_p, distance_mm: float) -> dict[str, Field]:
     }
 
 
-def synthetic_contacts(spec: ObjectSpec, key: jax.Array, m: int, delta: float):
+def synthetic_contacts(spec: ObjectSpec, key: jax.Array, m: int, delta: float) -> Contacts:
     """(M,) candidates on the true outline whose estimated normals are the true ones turned
     uniformly within +-delta, with bounds +-delta: the truth inside [n_r, n_l], not at its centre."""
 
@@ -97,7 +102,9 @@ def synthetic_contacts(spec: ObjectSpec, key: jax.Array, m: int, delta: float):
     )
 
 
-def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray):
+def zmtep_setup(
+    study: Study, spec: ObjectSpec, params: dict, key: jax.Array, trials: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, list[StableSet | EvtjaxError], TranslateConfig]:
     """The chunk's true CoMs, contacts, per-CoM stable sets (or the EvtjaxError that says why
     there are none) and physics parameters, shared by both ZMTEP experiments. The plans see the
     assumed friction only, never the trials' true one."""
@@ -142,7 +149,9 @@ def zmtep_setup(study: Study, spec: ObjectSpec, params: dict, key: jax.Array, tr
     return com, config, per_trial, tconfig
 
 
-def execute_planned(study, spec, params, com, config, plans, index, tconfig, engine=None):
+def execute_planned(
+    study, spec, params, com, config, plans, index, tconfig, engine=None
+) -> TranslationResult:
     """The plans of trials `index` on the jaw scene with those trials' true parameters, on the
     study's engine or `engine`."""
 
@@ -162,7 +171,9 @@ def execute_planned(study, spec, params, com, config, plans, index, tconfig, eng
     )
 
 
-def execute_and_rerun(study, spec, params, com, config, plans, index, tconfig):
+def execute_and_rerun(
+    study, spec, params, com, config, plans, index, tconfig
+) -> tuple[TranslationResult, TranslationResult]:
     """The plans of trials `index` on the study's engine, and the same plans (true CoM,
     friction, speed, commanded asynchrony) on the quasi-static engine, where the theorems hold
     exactly: where the two disagree, the physics departed from the theory's model."""

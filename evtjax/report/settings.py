@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 from evtjax.errors import EvtjaxError
 from evtjax.schema import REPORT_FIELDS
@@ -14,7 +15,7 @@ from evtjax.study.store import read_manifest
 _REPORT_FIELD_ERROR = re.compile(r": (parts\[\d+\]\.)?report\.\w+: expected")
 
 
-def study_value(out_dir: Path, field: str):
+def study_value(out_dir: Path, field: str) -> Any:
     """A field's value in the study a directory ran (from the study file the manifest names),
     else that field's default in the experiment's schema (the file moved or changed).
 

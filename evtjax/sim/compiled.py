@@ -6,6 +6,7 @@ from __future__ import annotations
 import collections
 import functools
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +31,7 @@ def _what(name: str) -> str:
     return f"{kind} for this object"
 
 
-def compiled_call(cache: dict, name: str, fn, static: dict, args: tuple):
+def compiled_call(cache: dict, name: str, fn, static: dict, args: tuple) -> Any:
     """fn(*args, **static) through jax.jit, compiled ahead of time once per input signature
     (shapes, dtypes, shardings) and kept in `cache`, so compile time is measured on its own."""
     leaves, tree = jax.tree_util.tree_flatten(args)

@@ -161,7 +161,7 @@ def reduce_finger(
     radius,
     dt,
     th,
-):
+) -> dict[str, jax.Array]:
     """Outcome of single-finger pushes from their qpos trajectories (B, T, nq) and contact loads
     (B, T, 2) N (docs/physics.md, "Outcome of a push"); weight: (B,) N, the sliders' weights. lax.map over trials
     bounds the (T, V) distance tables' memory."""
@@ -219,7 +219,7 @@ def reduce_finger(
 
 def reduce_jaw(
     qpos, pose0, start, direction, offsets, geom, *, a, pusher_qpos, frames, radius, dt, th
-):
+) -> dict[str, jax.Array]:
     """Outcome of parallel-jaw pushes from their qpos trajectories (B, T, nq)."""
     TRACE_COUNTS["reduce_jaw"] += 1
 

@@ -22,8 +22,9 @@ import os
 import socket
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax
 import pyarrow as pa
@@ -43,6 +44,11 @@ from evtjax.study.store import (
     write_json,
     write_table,
 )
+
+if TYPE_CHECKING:
+    from types import ModuleType
+
+    import distributed
 
 # The environment of each local worker process: one XLA CPU device (the client's other XLA flags
 # kept) and one OpenMP/BLAS thread, so N workers do not each split their batches over every core.
@@ -68,7 +74,7 @@ MISSING = (
 )
 
 
-def require_distributed():
+def require_distributed() -> ModuleType:
     """The `distributed` module; EvtjaxError (one line: how to install it) when it is missing."""
     try:
         import distributed
@@ -78,7 +84,9 @@ def require_distributed():
 
 
 @contextlib.contextmanager
-def connect(workers: int | None = None, scheduler: str | None = None):
+def connect(
+    workers: int | None = None, scheduler: str | None = None
+) -> Iterator[distributed.Client]:
     """A Dask client: of a new LocalCluster of `workers` processes (one thread each, worker_env()),
     closed on exit, or of the existing scheduler at `scheduler` (e.g. tcp://10.0.0.5:8786)."""
     distributed = require_distributed()

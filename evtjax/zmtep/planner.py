@@ -389,7 +389,9 @@ class StableSet:
         return groups
 
 
-def separation_over_region_width(contacts, directions, region_hull):
+def separation_over_region_width(
+    contacts, directions, region_hull
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """How far apart a configuration's contacts are against how wide the CoM region is across
     its push: contacts (K, 2, 2) m, directions (K, 2) unit n_d, region_hull (H, 2) m. Returns
     (K,) m the distance between the two contacts, (K,) m the region's extent along
