@@ -330,7 +330,6 @@ MANY_PARAMETERS: dict[str, str] = {
     "evtjax/experiments/translation.py:_executed": "a chunk's draws (study, object, true parameters, CoMs, scene, plans) shared by the planned and the calibrated executions",
     "evtjax/experiments/translation.py:_calibrated_columns": "a chunk's draws (study, object, true parameters, CoMs, scene, plans) shared by the planned and the calibrated executions",
     "evtjax/experiments/zmtep.py:execute_planned": "a chunk's draws (study, object, true parameters, CoMs, scene, plans) and which trials to run",
-    "evtjax/sim/quasistatic/jaw.py:run_jaw": "sim.push calls it with the jaw's five per-trial arrays positionally; passing them as one quasistatic.jaw.JawTrials needs that call changed",
 }
 
 

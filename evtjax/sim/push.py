@@ -535,7 +535,7 @@ def _quasistatic_jaw(scene, host, jaw: _Jaw, engine, config, n_steps) -> dict:
     motion, finger_offsets = jaw.motion, jaw.finger_offsets
     state = (jaw.pose0, motion.start, motion.direction, finger_offsets, motion.travel)
     t0 = time.perf_counter()
-    fields = quasistatic.run_jaw(scene, host, *state, jaw.n_frames, config)
+    fields = quasistatic.run_jaw(scene, host, quasistatic.JawPushes(*state), jaw.n_frames, config)
     jax.block_until_ready(fields)
     progress.pushes_done(len(motion.start), time.perf_counter() - t0)
     return fields | _on_line(motion, np.asarray(fields["travel"], dtype=float), finger_offsets)

@@ -40,7 +40,7 @@ from evtjax.sim.quasistatic.finger import (
     run_finger,
     twist_on,
 )
-from evtjax.sim.quasistatic.jaw import jaw_rollout, run_jaw
+from evtjax.sim.quasistatic.jaw import JawPushes, jaw_rollout, run_jaw
 from evtjax.sim.quasistatic.limit_surface import Slider, dissipation, make_slider, resistance
 from evtjax.sim.quasistatic.supports import load_residual, support_loads, support_points
 from evtjax.sim.quasistatic.twists import (
@@ -55,6 +55,7 @@ from evtjax.sim.quasistatic.twists import (
 )
 
 __all__ = [
+    "JawPushes",
     "Slider",
     "WarmStart",
     "both_slide_twist",

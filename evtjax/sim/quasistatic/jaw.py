@@ -23,6 +23,18 @@ from evtjax.sim.quasistatic.twists import WarmStart, jaw_twist
 from evtjax.sim.scene import Scene
 
 
+class JawPushes(NamedTuple):
+    """B parallel-jaw pushes as sim.push.push_jaw hands them over (numpy, SI, world frame):
+    pose0 (B, 3) the slider's pose; start (B, 2) m, the jaw body (finger 0) at t = 0;
+    direction (B, 2) unit; offsets (B, 2, 2) m, each finger from the body; travel (B,) m."""
+
+    pose0: np.ndarray
+    start: np.ndarray
+    direction: np.ndarray
+    offsets: np.ndarray
+    travel: np.ndarray
+
+
 class JawTrials(NamedTuple):
     """B parallel-jaw pushes (world frame): com (B, 2) m in O; mu_p (B,); pose0 (B, 3) the
     slider's pose; start (B, 2) m, the jaw body (finger 0) at t = 0; direction (B, 2) unit;
@@ -216,11 +228,10 @@ def _jaw_outcome(p0, state: JawState, residual, size, th) -> dict:
     )
 
 
-def run_jaw(
-    scene: Scene, host, pose0, start, direction, offsets, travel, n_frames, config: PushConfig
-):
+def run_jaw(scene: Scene, host, pushes: JawPushes, n_frames: int, config: PushConfig) -> dict:
     """Host entry: B parallel-jaw pushes on the quasi-static engine (numpy, SI; the world frame
-    and arguments of sim.push.push_jaw). Returns the JawOutcome fields."""
+    of sim.push.push_jaw), keeping n_frames instants. Returns the JawOutcome fields."""
+    pose0, start, direction, offsets, travel = pushes
     qs = config.quasistatic
     n_steps = batching.step_count(travel, qs)
     # n_frames steps spread over the push; on a push of fewer steps the repeats are dropped
