@@ -43,6 +43,9 @@ FINGER_SHAPES = ("capsule", "sphere")
 # MJX keeps at most 20 vertices per coplanar hull face and decimates larger faces
 # (mjx/_src/mesh.py, _MAX_HULL_FACE_VERTICES), so no prism may have more than this many.
 MAX_PIECE_VERTICES = 20
+# m, how far the `corners` model's ground prisms may depart from the physics outline (the distance
+# bound the physics outline itself had before it kept the curves' normals).
+GROUND_TOLERANCE = 1e-4
 # Two vertices closer than this are one (matching triangulation output back to the outline).
 _SAME_POINT_M = 1e-9
 
@@ -398,6 +401,11 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     config = config or SceneConfig()
     outline = physics_outline(spec, config.max_normal_error)
     pieces = convex_decomposition(outline)
+    # `corners`: the ground touches prisms of the outline within GROUND_TOLERANCE, not the
+    # finger's fine pieces (the ellipse's 32 broke 6 of 12 pushes, over 2 mm into the ground).
+    ground_pieces = (
+        convex_decomposition(ground_outline(outline)) if config.pressure == "corners" else []
+    )
     pads = (
         support_pads(outline, config.pads_n, config.pad_min_cell_fraction, config.pad_radius)
         if config.pressure == "pads"
@@ -407,14 +415,15 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     com_template = shell.com + np.array([1e-3, 0.5e-3, 0.0])
     inertia = shell.inertia + np.array([[0, 1e-7, 0], [1e-7, 0, 0], [0, 0, 0]])
     n_fingers = 1 if config.pusher == "finger" else 2
-    ground = _ground_geom_names(config, len(pieces), len(pads))
+    ground = _ground_geom_names(config, len(ground_pieces), len(pads))
     xml = _mjcf(
         spec,
         config,
-        slider=_slider_xml(spec, config, pieces, pads, com_template, shell.mass, inertia),
+        slider=_slider_xml(spec, config, pieces, pads, com_template, shell.mass, inertia)
+        + _ground_pieces_xml(len(ground_pieces)),
         fingers=_finger_geoms_xml(spec, config, n_fingers),
         pairs=_pairs_xml(config, n_fingers, len(pieces), ground),
-        meshes=_meshes_xml(spec, pieces),
+        meshes=_meshes_xml(spec, pieces) + _meshes_xml(spec, ground_pieces, "ground_piece"),
         sensors=_load_sensors_xml(config, n_fingers, len(pieces), len(ground)),
     )
     try:
@@ -439,17 +448,33 @@ def _rest_height(scene: Scene, seconds: float = 0.4) -> float:
     return float(data.qpos[scene.slider_qpos + 2])
 
 
-def _ground_geom_names(config: SceneConfig, n_pieces: int, n_pads: int) -> list[str]:
-    """The slider's geoms that touch the ground: the pads, or the prisms themselves."""
+def _ground_geom_names(config: SceneConfig, n_ground_pieces: int, n_pads: int) -> list[str]:
+    """The slider's geoms that touch the ground: the pads, or the ground prisms."""
     if config.pressure == "pads":
         return [f"pad{k}" for k in range(n_pads)]
-    return [f"piece{k}" for k in range(n_pieces)]
+    return [f"ground_piece{k}" for k in range(n_ground_pieces)]
 
 
-def _meshes_xml(spec: ObjectSpec, pieces: list[np.ndarray]) -> str:
+def ground_outline(outline: np.ndarray) -> np.ndarray:
+    """(V', 2) m: the outline within GROUND_TOLERANCE (Douglas-Peucker, topology kept), for the
+    `corners` model's ground prisms, where no normal matters."""
+    ring = shapely.simplify(Polygon(outline), GROUND_TOLERANCE, preserve_topology=True).exterior
+    return geometry.counter_clockwise(np.asarray(ring.coords)[:-1])
+
+
+def _ground_pieces_xml(n: int) -> str:
+    """The `corners` model's ground prisms (paired with the ground alone)."""
+    return "".join(
+        f'\n      <geom name="ground_piece{k}" type="mesh" mesh="ground_piece{k}" contype="0" '
+        f'conaffinity="0" rgba="0.3 0.5 0.8 0.2"/>'
+        for k in range(n)
+    )
+
+
+def _meshes_xml(spec: ObjectSpec, pieces: list[np.ndarray], prefix: str = "piece") -> str:
     """One prism mesh per convex piece (the <asset> body)."""
-    return "\n".join(
-        f'    <mesh name="piece{k}" vertex="{_prism_vertices(p, spec.thickness)}"/>'
+    return "".join(
+        f'\n    <mesh name="{prefix}{k}" vertex="{_prism_vertices(p, spec.thickness)}"/>'
         for k, p in enumerate(pieces)
     )
 
