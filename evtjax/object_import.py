@@ -369,6 +369,8 @@ def asset_table(name: str, footprint: Footprint, mass: MassInput, description: s
         raise input_error(name, "--thickness-mm", "a positive thickness in mm", thickness)
     if (mass.mass_g is None) == (mass.density_g_cm3 is None):
         raise input_error(name, "--mass-g / --density-g-cm3", "exactly one of the two")
+    if mass.density_g_cm3 is not None and not mass.density_g_cm3 > 0:
+        raise input_error(name, "--density-g-cm3", "a positive density", mass.density_g_cm3)
     volume_mm3 = footprint.volume_mm3 or Polygon(outline).area * thickness
     mass_g = mass.mass_g if mass.mass_g is not None else mass.density_g_cm3 * volume_mm3 * 1e-3
     if not mass_g > 0:

@@ -853,6 +853,20 @@ CASES += [
     ("bench-study-object", lambda c: ["bench", "study", c.study(TINY), "--object", "hexagon"], "hexagon"),
 ]
 
+# --- objects add: each refused before anything is written
+ADD = ["objects", "add", "part"]
+SQUARE = ["--polygon", "0,0;40,0;40,40;0,40"]
+CASES += [
+    ("objects-add-mask-no-scale", lambda c: [*ADD, "--mask", c.path("m.png"), "--mass-g", "5", "--thickness-mm", "5"], "--px-per-mm"),
+    ("objects-add-mask-scale-0", lambda c: [*ADD, "--mask", c.path("m.png"), "--px-per-mm", "0", "--mass-g", "5"], "--px-per-mm"),
+    ("objects-add-mask-missing", lambda c: [*ADD, "--mask", c.path("none.png"), "--px-per-mm", "4", "--mass-g", "5", "--thickness-mm", "5"], "none.png"),
+    ("objects-add-mesh-missing", lambda c: [*ADD, "--mesh", c.path("none.stl"), "--density-g-cm3", "1"], "none.stl"),
+    ("objects-add-mass-negative", lambda c: [*ADD, *SQUARE, "--mass-g", "-1", "--thickness-mm", "5"], "--mass-g"),
+    ("objects-add-density-nan", lambda c: [*ADD, *SQUARE, "--density-g-cm3", "nan", "--thickness-mm", "5"], "--density-g-cm3"),
+    ("objects-add-thickness-0", lambda c: [*ADD, *SQUARE, "--mass-g", "5", "--thickness-mm", "0"], "--thickness-mm"),
+    ("objects-add-no-mass", lambda c: [*ADD, *SQUARE, "--thickness-mm", "5"], "--mass-g"),
+]  # fmt: skip
+
 
 @pytest.mark.parametrize(("argv", "names"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_input_is_one_line_and_status_2(argv, names, tmp_path, study_dir, capsys, no_work):

@@ -85,8 +85,9 @@ def run_add(args) -> None:
             com = ()
         if len(com) != 2:
             raise input_error("--com-mm", "value", "X,Y in mm", args.com_mm)
-    if args.mask is not None and args.px_per_mm is None:
-        raise input_error("--px-per-mm", "value", "the mask's scale, pixels per mm")
+    if args.mask is not None and not (args.px_per_mm and args.px_per_mm > 0):
+        got = args.px_per_mm if args.px_per_mm is not None else "none"
+        raise input_error("--px-per-mm", "value", "the mask's scale, pixels per mm > 0", got)
     source = args.polygon or args.mask or args.mesh
     mass = MassInput(args.mass_g, args.thickness_mm, com, args.density_g_cm3)
     done = add_object(args.name, source, mass, args.px_per_mm, args.footprint)
