@@ -421,6 +421,10 @@ def library_files() -> list[Path]:
 
 
 def get_object(name: str, directory: str | Path | None = None) -> ObjectSpec:
+    """An object by name (the library, then the user's objects), or an asset file by path (a
+    name ending in .toml or holding a path separator), as every command's --object takes it."""
+    if str(name).endswith(".toml") or os.sep in str(name):
+        return load_object(name)
     library = load_library(directory)
     if name not in library:
         raise EvtjaxError(f"unknown object {name!r}; expected one of: {', '.join(library)}")

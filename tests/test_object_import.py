@@ -163,6 +163,7 @@ def test_cli_adds_lists_and_warns(objects_dir, capsys):
     assert "plate: concave_polygonal" in out
     assert "85 mm" in err and "shorter than the finger's radius" in err
     spec = load_library()["plate"]
+    assert get_object(str(objects_dir / "plate.toml")).name == "plate"  # --object by path
     assert spec.given_com * 1e3 == pytest.approx(np.array([90, 50]) - _centroid(outline), abs=1e-6)
     assert main(["objects", "--json"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["objects"]}
