@@ -302,12 +302,7 @@ def validate_manifest(m, path: Path) -> None:
             f"{n_chunks} (objects x trials_per_object / chunk_size)",
             m["n_chunks"],
         )
-    files = m.get("object_files", {})
-    if not (
-        isinstance(files, dict)
-        and all(isinstance(r, dict) and isinstance(r.get("sha256"), str) for r in files.values())
-    ):
-        raise input_error(path, "object_files", '{"<object>": {"file": ..., "sha256": ...}}', files)
+    _validate_object_files(m.get("object_files", {}), path)
     if not isinstance(m.get("versions"), dict):
         raise input_error(path, "versions", "an object of package versions", m.get("versions"))
     devices = m.get("devices")
@@ -359,6 +354,15 @@ def validate_manifest(m, path: Path) -> None:
         and isinstance(results.get("chunks"), list)
     ):
         raise input_error(path, "results", '{"rows": N, "sha256": ..., "chunks": [...]}', results)
+
+
+def _validate_object_files(files, path: Path) -> None:
+    """object_files (absent in manifests written before it): object name -> file and sha256."""
+    if not (
+        isinstance(files, dict)
+        and all(isinstance(r, dict) and isinstance(r.get("sha256"), str) for r in files.values())
+    ):
+        raise input_error(path, "object_files", '{"<object>": {"file": ..., "sha256": ...}}', files)
 
 
 def _validate_failed(failed, path: Path) -> None:
