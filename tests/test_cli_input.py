@@ -865,6 +865,14 @@ CASES += [
     ("objects-add-density-nan", lambda c: [*ADD, *SQUARE, "--density-g-cm3", "nan", "--thickness-mm", "5"], "--density-g-cm3"),
     ("objects-add-thickness-0", lambda c: [*ADD, *SQUARE, "--mass-g", "5", "--thickness-mm", "0"], "--thickness-mm"),
     ("objects-add-no-mass", lambda c: [*ADD, *SQUARE, "--thickness-mm", "5"], "--mass-g"),
+    ("objects-add-com-text", lambda c: [*ADD, *SQUARE, "--mass-g", "5", "--thickness-mm", "5", "--com-mm", "a,b"], "--com-mm"),
+    ("objects-add-scale-inf", lambda c: [*ADD, "--mask", c.path("m.png"), "--px-per-mm", "inf", "--mass-g", "5"], "--px-per-mm"),
+    # --- replay --metrics, report --animate
+    ("replay-split-zero", lambda c: ["replay", "x.json", "--metrics", "--split", "0"], "--split"),
+    ("replay-split-one", lambda c: ["replay", "x.json", "--metrics", "--split", "1"], "--split"),
+    ("replay-seed-negative", lambda c: ["replay", "x.json", "--metrics", "--seed=-1"], "--seed"),
+    ("report-animate-negative", lambda c: ["report", c.directory(), "--animate=-1"], "--animate"),
+    ("report-animate-many", lambda c: ["report", c.directory(), "--animate", "1000"], "--animate"),
 ]  # fmt: skip
 
 

@@ -21,6 +21,7 @@ OTHER_QUANTITY = {
     ("replay", "--mu-p"): "the friction the vote assumes on the MIT data (steel on steel), "
     "not the true friction of a simulated push",
     ("train pushnet", "--pushes"): "pushes per training object, not Algorithm 1's T",
+    ("objects add", "--px-per-mm"): "the scale of a mask image, not the perception camera's",
 }
 # Flags of a quantity with a default of their command's own, with the reason.
 OWN_DEFAULT = {

@@ -203,7 +203,9 @@ def test_ctrl_c_during_exit_handlers_is_quiet():
         [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     assert proc.stdout.readline().startswith("compilation cache")  # the work is done
-    time.sleep(0.5)
+    # Time to finish printing and reach the exit handlers, also on a loaded machine (the 30 s
+    # handler leaves a wide window).
+    time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=20)
     assert proc.returncode == 130, err

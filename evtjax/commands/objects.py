@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from evtjax.commands.flags import print_json
+from evtjax.commands.flags import number, point_mm, print_json
 
 
 def add(sub) -> None:
@@ -49,7 +49,11 @@ def _add_parser(actions) -> None:
     )
     source.add_argument("--mask", type=Path, metavar="PNG", help="a binary mask, object white")
     source.add_argument("--mesh", type=Path, metavar="FILE", help="an STL/OBJ/PLY mesh in mm")
-    a.add_argument("--px-per-mm", type=float, help="the mask's scale (required with --mask)")
+    a.add_argument(
+        "--px-per-mm",
+        type=number("a mask scale", 0.0, 1000.0, unit="px/mm", lo_open=True),
+        help="the mask's scale, (0, 1000] px/mm (required with --mask)",
+    )
     a.add_argument(
         "--footprint",
         choices=("section", "projection", "hull"),
@@ -58,15 +62,24 @@ def _add_parser(actions) -> None:
         "projection, or that projection's convex hull",
     )
     mass = a.add_mutually_exclusive_group()
-    mass.add_argument("--mass-g", type=float, help="the object's mass in g")
+    mass.add_argument(
+        "--mass-g",
+        type=number("a mass", 0.0, 100_000.0, unit="g", lo_open=True),
+        help="the object's mass, (0, 100000] g",
+    )
     mass.add_argument(
         "--density-g-cm3",
-        type=float,
-        help="density in g/cm^3: mass from the area x thickness (a mesh: its volume)",
+        type=number("a density", 0.0, 30.0, unit="g/cm^3", lo_open=True),
+        help="density, (0, 30] g/cm^3: mass from the area x thickness (a mesh: its volume)",
     )
-    a.add_argument("--thickness-mm", type=float, help="height in mm (a mesh: its own by default)")
+    a.add_argument(
+        "--thickness-mm",
+        type=number("a thickness", 0.0, 500.0, unit="mm", lo_open=True),
+        help="height, (0, 500] mm (a mesh: its own by default)",
+    )
     a.add_argument(
         "--com-mm",
+        type=point_mm(),
         metavar="X,Y",
         help="the CoM in the input's frame, mm (default: the centroid; a mesh: its own)",
     )
@@ -77,17 +90,10 @@ def run_add(args) -> None:
     from evtjax.errors import input_error
     from evtjax.object_import import MassInput, add_object
 
-    com = None
-    if args.com_mm is not None:
-        try:
-            com = tuple(float(v) for v in args.com_mm.split(","))
-        except ValueError:
-            com = ()
-        if len(com) != 2:
-            raise input_error("--com-mm", "value", "X,Y in mm", args.com_mm)
-    if args.mask is not None and not (args.px_per_mm and args.px_per_mm > 0):
-        got = args.px_per_mm if args.px_per_mm is not None else "none"
-        raise input_error("--px-per-mm", "value", "the mask's scale, pixels per mm > 0", got)
+    # --com-mm arrives in metres (point_mm); MassInput takes the input's mm.
+    com = None if args.com_mm is None else tuple(v * 1e3 for v in args.com_mm)
+    if args.mask is not None and args.px_per_mm is None:
+        raise input_error("command line", "--px-per-mm", "the mask's scale with --mask", "none")
     source = args.polygon or args.mask or args.mesh
     mass = MassInput(args.mass_g, args.thickness_mm, com, args.density_g_cm3)
     done = add_object(args.name, source, mass, args.px_per_mm, args.footprint)

@@ -122,10 +122,10 @@ def why_it_failed_lines(r: dict, figures: FigureDir | None = None, listed: int =
 
 def _watch(r: dict, i: int, figures: FigureDir | None) -> str:
     """' ([watch](animations/....gif))' where trial i's animation exists, else ''."""
-    name = failure_animation_name(r, i)
-    if figures is None or not (figures.path / name).is_file():
+    if figures is None:
         return ""
-    return f" ([watch]({name}))"
+    name = failure_animation_name(r, i)
+    return f" ([watch]({name}))" if (figures.path / name).is_file() else ""
 
 
 def _cut_per_category_lines(r: dict, cut_band: np.ndarray, cut_evt1: np.ndarray) -> list[str]:

@@ -321,7 +321,19 @@ def validate_manifest(m, path: Path) -> None:
         raise input_error(path, "chunks_done", "increasing chunk indices, each once", done)
     if "chunks" not in m:
         return  # written before chunk records existed: `run` recomputes those chunks
-    records = m["chunks"]
+    _validate_chunk_records(m["chunks"], done, path)
+    results = m.get("results")
+    if results is not None and not (
+        isinstance(results, dict)
+        and _is_int(results.get("rows"))
+        and isinstance(results.get("sha256"), str)
+        and isinstance(results.get("chunks"), list)
+    ):
+        raise input_error(path, "results", '{"rows": N, "sha256": ..., "chunks": [...]}', results)
+
+
+def _validate_chunk_records(records, done: list, path: Path) -> None:
+    """chunks: one record (file, rows, sha256) for each chunk in chunks_done, and no other."""
     if not isinstance(records, dict):
         raise input_error(path, "chunks", "an object of chunk records", records)
     for key, record in records.items():
@@ -346,14 +358,6 @@ def validate_manifest(m, path: Path) -> None:
         raise input_error(
             path, "chunks", f"a record for every chunk in chunks_done (none for {missing})"
         )
-    results = m.get("results")
-    if results is not None and not (
-        isinstance(results, dict)
-        and _is_int(results.get("rows"))
-        and isinstance(results.get("sha256"), str)
-        and isinstance(results.get("chunks"), list)
-    ):
-        raise input_error(path, "results", '{"rows": N, "sha256": ..., "chunks": [...]}', results)
 
 
 def _validate_object_files(files, path: Path) -> None:
