@@ -15,7 +15,9 @@ import contextlib
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 
-_LISTENER: ContextVar[Callable[[int, float], None] | None] = ContextVar("evtjax_pushes_done", default=None)
+_LISTENER: ContextVar[Callable[[int, float], None] | None] = ContextVar(
+    "evtjax_pushes_done", default=None
+)
 
 
 @contextlib.contextmanager
