@@ -401,10 +401,11 @@ def build_scene(spec: ObjectSpec, config: SceneConfig | None = None) -> Scene:
     config = config or SceneConfig()
     outline = physics_outline(spec, config.max_normal_error)
     pieces = convex_decomposition(outline)
-    # `corners`: the ground touches prisms of the outline within GROUND_TOLERANCE, not the
-    # finger's fine pieces (the ellipse's 32 broke 6 of 12 pushes, over 2 mm into the ground).
+    # `corners` (and `uniform`, whose MuJoCo scene stands on the prisms too): the ground touches
+    # prisms of the outline within GROUND_TOLERANCE, not the finger's fine pieces (the
+    # ellipse's 32 broke 6 of 12 pushes, over 2 mm into the ground).
     ground_pieces = (
-        convex_decomposition(ground_outline(outline)) if config.pressure == "corners" else []
+        convex_decomposition(ground_outline(outline)) if config.pressure != "pads" else []
     )
     pads = (
         support_pads(outline, config.pads_n, config.pad_min_cell_fraction, config.pad_radius)
