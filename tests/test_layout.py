@@ -356,6 +356,20 @@ def test_functions_take_few_parameters():
     assert not stale, f"listed in MANY_PARAMETERS but no longer over the limit: {stale}"
 
 
+MAX_COMMAND_LINES = 200
+
+
+def test_commands_hold_flags_and_printing_only():
+    """No module of the command layer is long enough to hold a pipeline: the work is the
+    library's (evtjax.pipeline, evtjax.api), a command turns flags into its calls and prints."""
+    long = {
+        str(path.relative_to(ROOT)): n
+        for path in sorted((PACKAGE / "commands").rglob("*.py"))
+        if (n := len(path.read_text().splitlines())) > MAX_COMMAND_LINES
+    }
+    assert not long, f"command modules over {MAX_COMMAND_LINES} lines: {long}"
+
+
 def test_engines_come_from_one_registry():
     """sim.config.ENGINES names every engine: the push layer's dispatch tables, every --engine
     and every physics.engine field take their choices from it, and no other module spells a

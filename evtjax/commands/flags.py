@@ -1,7 +1,7 @@
 """What every subcommand shares: the checked converters of its flags (finite, in the range the
-README documents, the flag's name and unit in the message), the engine flags, JSON printing, and
+README documents, the flag's name and unit in the message), the quantities' flags, JSON printing, and
 the true-CoM choice from --com-mm / --blocks. The file checks live in commands.files (named here
-too), the flags of one simulated trial in commands.trial_flags."""
+too), the engine flags and those of one simulated trial in commands.trial_flags."""
 
 from __future__ import annotations
 
@@ -17,11 +17,6 @@ from evtjax.commands.files import (  # noqa: F401  (the commands import them fro
     output_file,
     png_path,
     readable_file,
-)
-from evtjax.sim.config import (
-    LIMIT_SURFACES,
-    PushConfig,
-    QuasistaticConfig,
 )
 
 if TYPE_CHECKING:
@@ -158,10 +153,6 @@ delta_deg = quantity_type(quantities.DELTA)
 px_per_mm = quantity_type(quantities.PX_PER_MM)
 
 
-# A negative first coordinate ("-60,0") or a number argparse does not take for one ("-1e3") reads
-# as an option to argparse; joined to its flag ("--contact-mm=-60,0") it is a value.
-
-
 def print_json(payload: dict) -> None:
     print(json.dumps(payload, indent=2, allow_nan=False))
 
@@ -179,31 +170,8 @@ def true_com(
     )
 
 
-def add_engine_flags(p, engines: tuple[str, ...]) -> None:
-    """--engine (the push outcomes' source) and --limit-surface (the quasi-static engine's)."""
-    p.add_argument(
-        "--engine",
-        choices=engines,
-        default=None,
-        help="push outcomes: native MuJoCo, MJX, the quasi-static engine"
-        + (", or the MVT itself (no simulation)" if "mvt" in engines else "")
-        + "; default: the fastest simulator on this machine",
-    )
-    p.add_argument(
-        "--limit-surface",
-        choices=LIMIT_SURFACES,
-        default="exact",
-        help="the quasi-static engine's limit surface (default exact, from the supports)",
-    )
-
-
 def add_asynchrony_flag(p, when: str = "") -> None:
     """--asynchrony-mm of the two-finger pushes (`translate`, `push --jaw-contact-mm`)."""
     quantity_flag(
         p, quantities.ASYNCHRONY, f"{when}finger 1 touches this much finger travel after finger 0"
     )
-
-
-def engine_push_config(args) -> PushConfig:
-    """The sim.config.PushConfig the engine flags ask for."""
-    return PushConfig(quasistatic=QuasistaticConfig(limit_surface=args.limit_surface))

@@ -8,13 +8,13 @@ from evtjax import quantities
 from evtjax.commands.animate import add_animate_flags, animate_path, check_engine, write
 from evtjax.commands.flags import (
     add_asynchrony_flag,
-    add_engine_flags,
     angle_deg,
     point_mm,
     print_json,
     quantity_flag,
     true_com,
 )
+from evtjax.commands.trial_flags import add_engine_flags
 from evtjax.errors import input_error
 from evtjax.sim.config import PRESSURE_MODELS, SIMULATORS
 

@@ -9,14 +9,13 @@ from pathlib import Path
 from evtjax import quantities
 from evtjax.commands.flags import (
     FRICTION_RANGE,
-    add_engine_flags,
     count,
-    engine_push_config,
     number,
     print_json,
     quantity_flag,
     readable_file,
 )
+from evtjax.commands.trial_flags import add_engine_flags, engine_push_config
 from evtjax.errors import EvtjaxError
 from evtjax.sim.config import MU_P, SIMULATORS
 

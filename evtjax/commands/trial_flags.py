@@ -1,6 +1,7 @@
 """The flags of one simulated trial, shared by `evtjax estimate` and `evtjax translate` (the true
 quantities, the engine, the estimator's assumptions, perception and calibration), their checks
-before any work starts, and the typed settings of evtjax.pipeline they turn into."""
+before any work starts, and the typed settings of evtjax.pipeline they turn into; the engine
+flags also serve `push` and `replay`."""
 
 from __future__ import annotations
 
@@ -11,7 +12,6 @@ from typing import TYPE_CHECKING
 
 from evtjax import quantities
 from evtjax.commands.flags import (
-    add_engine_flags,
     number,
     point_mm,
     quantity_flag,
@@ -19,13 +19,42 @@ from evtjax.commands.flags import (
     seed,
 )
 from evtjax.errors import EvtjaxError
-from evtjax.sim.config import PRESSURE_MODELS, PUSH_SOURCES
+from evtjax.sim.config import (
+    LIMIT_SURFACES,
+    PRESSURE_MODELS,
+    PUSH_SOURCES,
+    PushConfig,
+    QuasistaticConfig,
+)
 
 if TYPE_CHECKING:
     from evtjax.pipeline import EstimateSettings, TranslateSettings, Trial
 
 METHODS = ("evt", "evt1", "qp-uniform", "qp-evt", "pushnet")
 REGIONLESS_METHODS = ("qp-uniform", "pushnet")  # they estimate a point, keep no CoM region
+
+
+def add_engine_flags(p, engines: tuple[str, ...]) -> None:
+    """--engine (the push outcomes' source) and --limit-surface (the quasi-static engine's)."""
+    p.add_argument(
+        "--engine",
+        choices=engines,
+        default=None,
+        help="push outcomes: native MuJoCo, MJX, the quasi-static engine"
+        + (", or the MVT itself (no simulation)" if "mvt" in engines else "")
+        + "; default: the fastest simulator on this machine",
+    )
+    p.add_argument(
+        "--limit-surface",
+        choices=LIMIT_SURFACES,
+        default="exact",
+        help="the quasi-static engine's limit surface (default exact, from the supports)",
+    )
+
+
+def engine_push_config(args) -> PushConfig:
+    """The sim.config.PushConfig the engine flags ask for."""
+    return PushConfig(quasistatic=QuasistaticConfig(limit_surface=args.limit_surface))
 
 
 def add_estimate_flags(p, method_help: str = "") -> None:
