@@ -104,6 +104,13 @@ def run_add(args) -> None:
         f"added {spec.name}: {spec.category}, {spec.size * 1e3:.1f} mm across, "
         f"{spec.shell_mass * 1e3:.1f} g, {len(spec.edges)} edges -> {done.path}"
     )
+    # Points on the command line are in O, whose origin is the outline's area centroid, not the
+    # input's: say where the outline lies there, so the first --contact-mm lands on it.
+    (x0, y0), (x1, y1) = spec.outline.min(axis=0) * 1e3, spec.outline.max(axis=0) * 1e3
+    print(
+        f"  in O (origin at its area centroid, the frame of --contact-mm and --com-mm) it spans "
+        f"x {x0:.1f} to {x1:.1f} mm, y {y0:.1f} to {y1:.1f} mm"
+    )
 
 
 def run(args) -> None:
