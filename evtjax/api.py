@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from evtjax import _API
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.objects import ObjectSpec, get_object
 from evtjax.objects import load_object as _load_asset
@@ -39,26 +40,8 @@ if TYPE_CHECKING:  # the heavy types, for the signatures only
     from evtjax.replay.heldout import HeldOut
     from evtjax.zmtep.planner import Plan, StableSet, TranslateConfig
 
-__all__ = [
-    "Calibration",
-    "Estimate",
-    "Push",
-    "PushBatch",
-    "StudyRun",
-    "Translation",
-    "TranslationPlan",
-    "add_object",
-    "calibrate",
-    "estimate_com",
-    "load_object",
-    "load_results",
-    "plan_translation",
-    "push",
-    "push_batch",
-    "replay_metrics",
-    "run_study",
-    "translate",
-]
+# The names `import evtjax` exports, listed once in evtjax/__init__.py (it must not import this).
+__all__ = list(_API)
 
 ObjectLike = str | os.PathLike | ObjectSpec
 Progress = Callable[[int, int, str], None]

@@ -32,6 +32,8 @@ def test_import_evtjax_is_light_and_lists_the_api():
     assert set(api.__all__) <= set(names) and set(evtjax.__all__) - {"__version__"} == set(
         api.__all__
     )
+    # Every name the package exports is defined in evtjax.api, with its documentation.
+    assert all(getattr(api, name).__doc__ for name in api.__all__)
 
 
 def test_the_docstring_examples_run(tmp_path):
