@@ -771,7 +771,8 @@ def calibrate(
     `calibration=` of estimate_com and translate.
 
     >>> calib = evtjax.calibrate([tmp / "tiny"])
-    >>> calib.rules["band"][1]
+    >>> failures, trials = calib.rules["band"]
+    >>> trials
     4
     """
     from evtjax.calibration import calibrate as compute

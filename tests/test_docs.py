@@ -80,7 +80,9 @@ def test_design_citations_point_into_the_repository():
 def test_mkdocs_builds_strictly(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "-q"]
-        + ["-f", str(DOCS / "mkdocs.yml"), "-d", str(tmp_path / "site")],
+        # The documented command, relative to the root: mkdocs 1.6 refuses docs_dir "." beside
+        # its config when the config is given by an absolute path.
+        + ["-f", "docs/mkdocs.yml", "-d", str(tmp_path / "site")],
         capture_output=True,
         text=True,
         cwd=ROOT,
