@@ -41,7 +41,7 @@ def test_readme_keeps_the_two_commands_and_its_length():
     for block in ("main-command", "test-command"):
         assert re.search(rf"<!-- {block} -->\n```\n.+\n```\n<!-- /{block} -->", readme), block
     assert "evtjax run studies/quick.toml --out runs/quick" in readme
-    assert 'pip install -e ".[test]" && python -m pytest -q' in readme
+    assert 'pip install -e ".[test,docs]" && python -m pytest -q' in readme
     assert len(readme.splitlines()) <= 260
     assert "On the Generality and Application of Mason's Voting Theorem" in readme
 

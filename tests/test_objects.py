@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import jax
@@ -23,7 +24,12 @@ from evtjax.objects import (
     reaches_second_contact,
 )
 
-MIT_SHAPES = Path(__file__).resolve().parents[2] / "shared" / "data" / "mit_push" / "shapes.json"
+# The MIT kit is read in place: EVTJAX_MIT_PUSH_DIR (as .ci/run sets it), else beside the checkout.
+MIT_DIR = (
+    os.environ.get("EVTJAX_MIT_PUSH_DIR")
+    or Path(__file__).resolve().parents[2] / "shared" / "data" / "mit_push"
+)
+MIT_SHAPES = Path(MIT_DIR) / "shapes.json"
 
 
 @pytest.fixture(scope="module")
