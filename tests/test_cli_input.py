@@ -754,7 +754,11 @@ def _set_all(key, value):
 
 
 def _region_case(case: str, payload: bytes, names: str):
-    return (case, lambda c: [*TRA, "--target-mm", "40,0", "--region-from", c.file("r.json", payload)], names)
+    return (
+        case,
+        lambda c: [*TRA, "--target-mm", "40,0", "--region-from", c.file("r.json", payload)],
+        names,
+    )
 
 
 ENDPOINTS = "real_push_endpoints_plywood_rect1_v20.json"
@@ -850,7 +854,11 @@ CASES += [
     # --- bench study
     ("bench-study-chunks-0", lambda c: ["bench", "study", "--chunks", "0"], "--chunks"),
     ("bench-study-no-file", lambda c: ["bench", "study", c.path("none.toml")], "none.toml"),
-    ("bench-study-object", lambda c: ["bench", "study", c.study(TINY), "--object", "hexagon"], "hexagon"),
+    (
+        "bench-study-object",
+        lambda c: ["bench", "study", c.study(TINY), "--object", "hexagon"],
+        "hexagon",
+    ),
 ]
 
 # --- objects add: each refused before anything is written

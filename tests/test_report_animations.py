@@ -86,3 +86,19 @@ def test_the_animation_is_the_push_of_the_listed_command(run_dir, monkeypatch, c
     assert cli.main([*push_command(r, 1).split()[1:], "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)
     assert math.degrees(float(out.dtheta[0])) == pytest.approx(listed["dtheta_deg"], abs=1e-3)
+
+
+def test_the_listed_command_reruns_the_study_push(run_dir, capsys):
+    """Every trial's `evtjax push` command ends as the study's own push did: the same mass and
+    inertia (a CoM drawn in the hull moves the CoM of the shell with A's blocks, the
+    mass_config column), frictions, speed and contact, at the command's precision. (With the
+    shell's mass instead, as the commands had it, three of the four pushes end 0.03-0.06 deg
+    and up to 0.05 mm of slip away.)"""
+    r = read_results(run_dir)
+    assert set(r["mass_config"]) == {"A"} and set(r["block_config"]) == {""}
+    for i in range(len(r["trial"])):
+        capsys.readouterr()
+        assert cli.main([*push_command(r, i).split()[1:], "--json"]) == 0
+        listed = json.loads(capsys.readouterr().out)
+        assert listed["dtheta_deg"] == pytest.approx(r["dtheta_deg"][i], abs=1e-2), i
+        assert listed["slid_mm"] == pytest.approx(r["slid_mm"][i], abs=5e-3), i

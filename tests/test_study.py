@@ -780,3 +780,42 @@ def test_every_evt2_sense_change_gets_its_cause():
         "",
         "physics_touch_impact",
     ]
+
+
+def test_every_mvt_miss_gets_its_cause():
+    """The MVT's misses (a decided push inside the cone turned against the vote) on constructed
+    trials: its premises first (broken, the sense changed in the push), execution errors and a
+    curved edge no excuse (the vote is taken on the true push at its start); then physics where
+    the quasi-static rerun did not turn against the vote too: physics_speed where the same push
+    at 5 mm/s did not either, else physics_unnamed."""
+    from evtjax.experiments.single_push import failure_causes
+
+    n = 10
+    c = _constructed_trials(n)
+    c["sense"][:8] = c["initial_sense"][:8] = -1  # against the vote from the start
+    c["slow_rerun"] = np.zeros(n, bool)
+    c["slow_sense"] = np.zeros(n, int)
+    c["slow_initial_sense"] = np.zeros(n, int)
+    c["broken"][0] = True
+    c["straight_edge"][1] = False  # against the vote from the start: the curve is no excuse
+    c["initial_sense"][2] = 1  # turned the vote's way first
+    c["contact_offset_mm"][3] = 2.5  # beyond d_e: no excuse for the MVT
+    c["slow_rerun"][4] = True  # at 5 mm/s: a translation
+    c["slow_rerun"][5], c["slow_sense"][5] = True, -1  # at 5 mm/s against the vote again
+    c["qs_sense"][6], c["slow_rerun"][6], c["slow_sense"][6] = -1, True, 1
+    c["qs_sense"][7] = 0  # the quasi-static rerun translated
+    c["sense"][8] = 0  # undecided: no vote to miss
+    c["push_inside_cone"][9], c["sense"][9] = False, -1  # outside the cone: not claimed
+    causes = failure_causes(c, 2e-3, np.radians(3.0), np.zeros(n, bool))
+    assert list(causes["mvt"]) == [
+        "broken",
+        "physics_unnamed",
+        "sense_changed_in_push",
+        "physics_unnamed",
+        "physics_speed",
+        "physics_unnamed",
+        "unexplained",
+        "physics_unnamed",
+        "",
+        "",
+    ]

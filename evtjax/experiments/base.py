@@ -274,12 +274,21 @@ def deg(angle_rad) -> np.ndarray:
     return np.degrees(np.asarray(angle_rad, dtype=float))
 
 
+def mass_configs(study: Study, spec: ObjectSpec, config: np.ndarray) -> np.ndarray:
+    """(B,) str: the lead-block configuration whose mass and inertia each trial's physics uses
+    (the `mass_config` column; `evtjax push --config` with `--com-mm` reruns it): a trial's own
+    for lead-block CoMs; for CoMs drawn in the hull, 'A' (the shell plus A's blocks, the CoM
+    moved, the mass kept) where the object has it, else '' (the shell alone)."""
+    if study.values["true.com"] == "blocks":
+        return np.asarray(config)
+    return np.full(len(config), "A" if "A" in spec.configs else "")
+
+
 def trial_physics_params(
     study: Study, spec: ObjectSpec, params: dict, com: np.ndarray, config: np.ndarray
 ) -> PushParams:
-    """(B,) PushParams of a chunk's true quantities: mass and inertia of each trial's lead-block
-    configuration (or of the shell plus blocks of 'A' for CoMs drawn in the hull; the CoM is
-    moved, the mass kept), and the drawn frictions and speeds."""
+    """(B,) PushParams of a chunk's true quantities: mass and inertia of each trial's
+    `mass_configs`, the CoM drawn, and the drawn frictions and speeds."""
 
     v = study.values
     speed = params["physics_speed_mm_s"] * 1e-3
@@ -294,11 +303,10 @@ def trial_physics_params(
             mu_g=jnp.asarray(params["true_mu_g"]),
             speed=jnp.asarray(speed),
         )
-    mass_config = "A" if "A" in spec.configs else None
     return make_params(
         spec,
         len(com),
-        config=mass_config,
+        config=str(mass_configs(study, spec, config)[0]) or None,
         com=com,
         mu_p=params["true_mu_p"],
         mu_g=params["true_mu_g"],

@@ -30,6 +30,7 @@ from evtjax.experiments.base import (
     check_calibration,
     deg,
     engine_choices,
+    mass_configs,
     physics_fields,
     push_config,
     sample_coms,
@@ -163,6 +164,7 @@ def _run_com_estimation(
     push_fn = trial_push_fn(study, spec, params, com, config)
     out: dict[str, np.ndarray] = {
         "block_config": config,
+        "mass_config": mass_configs(study, spec, config),
         "com_x_mm": com[:, 0] * 1e3,
         "com_y_mm": com[:, 1] * 1e3,
         "mean_delta_deg": np.full(

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 
 from evtjax.errors import EvtjaxError
-from evtjax.experiments.base import Experiment, deg, rerun_columns
+from evtjax.experiments.base import Experiment, deg, mass_configs, rerun_columns
 from evtjax.experiments.zmtep import (
     execute_and_rerun,
     failure_causes,
@@ -56,6 +56,7 @@ def _run_friction_condition(
     alpha = np.arctan(params["true_mu_p"])
     out = {
         "block_config": config,
+        "mass_config": mass_configs(study, spec, config),
         "com_x_mm": com[:, 0] * 1e3,
         "com_y_mm": com[:, 1] * 1e3,
         "planned": planned,

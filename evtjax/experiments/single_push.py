@@ -18,6 +18,7 @@ from evtjax.experiments.base import (
     cached_scene,
     deg,
     engine_choices,
+    mass_configs,
     physics_fields,
     push_config,
     rerun_columns,
@@ -28,6 +29,7 @@ from evtjax.experiments.base import (
 )
 from evtjax.objects import ObjectSpec
 from evtjax.schema import Field, Study, param_key
+from evtjax.sim.config import MUJOCO_ENGINES
 from evtjax.sim.push import finger_pushes
 from evtjax.sim.push import push as sim_push
 from evtjax.sim.scene import SceneConfig
@@ -155,9 +157,14 @@ def _run_single_push(
             study, spec, params, draws
         )
     out.update(_rule_columns(params, draws, actual_contact, actual_direction, sense))
+    out["mass_config"] = mass_configs(study, spec, draws.config)
     out["straight_edge"] = np.array([spec.edges[e].straight for e in draws.edge])
     near = near_a_vertex(spec, actual_contact, out["slid_mm"], SceneConfig().finger_radius)
     out["near_vertex"] = near
+    causes = failure_causes(out, draws.d_e, draws.theta_e, near)
+    # The failures no named departure explains are pushed again slowly (slow_* columns), and
+    # named physics_speed where that push does not fail.
+    out.update(_slow_rerun(study, spec, params, draws, causes))
     causes = failure_causes(out, draws.d_e, draws.theta_e, near)
     out.update({f"cause_{kind}": cause for kind, cause in causes.items()})
     # What `evtjax push` needs besides the per-trial columns to rerun a trial (the report's
@@ -165,14 +172,15 @@ def _run_single_push(
     return out | rerun_columns(study.values, len(sense))
 
 
-# Why a rule cut the true CoM away, or EVT 2's sense changed, in the order checked (issue 14's
-# categories). First the assumptions a theorem needs that did not hold; then "physics_*": the
-# same push on the quasi-static engine does not fail (qs_* columns), and the MuJoCo rollout names
-# the departure from quasi-static pushing: only the initial sense differs from the rerun's (the
-# touch's impact), the contact slid over SLIP_MM more than there, the finger's or the ground's
-# contact was loaded in under HELD_FRAC of the steps. A disagreement
-# without a named departure is "physics_unnamed", and the report counts it as unexplained, like
-# "unexplained": the quasi-static engine fails too, with every assumption met.
+# Why a rule cut the true CoM away, EVT 2's sense changed, or the sense went against the MVT's
+# vote, in the order checked. First the assumptions a theorem needs that did not hold; then
+# "physics_*": the same push on the quasi-static engine does not fail (qs_* columns), and the
+# MuJoCo rollout names the departure from quasi-static pushing: only the initial sense differs
+# from the rerun's (the touch's impact), the contact slid over SLIP_MM more than there, the
+# finger's or the ground's contact was loaded in under HELD_FRAC of the steps, or else the same
+# push at SLOW_SPEED_MM_S does not fail (the slider's dynamics at the drawn speed). A
+# disagreement without a named departure is "physics_unnamed", and the report counts it as
+# unexplained, like "unexplained": the quasi-static engine fails too, with every assumption met.
 ASSUMPTION_CAUSES = (
     "broken",
     "contact_lost",
@@ -189,11 +197,14 @@ PHYSICS_CAUSES = (
     "physics_slip",
     "physics_finger_contact",
     "physics_ground_hop",
+    "physics_speed",
     "physics_unnamed",
 )
 FAILURE_CAUSES = (*ASSUMPTION_CAUSES, *PHYSICS_CAUSES, "unexplained")
 UNEXPLAINED_CAUSES = ("physics_unnamed", "unexplained")
-FAILURE_KINDS = ("band", "evt1", "evt2")  # each has its results column cause_<kind>
+# Each has its results column cause_<kind>; mvt: a decided push inside the cone turned against
+# the vote (the report's MVT guarantee).
+FAILURE_KINDS = ("band", "evt1", "evt2", "mvt")
 
 
 def unexplained_failures(r: Mapping) -> np.ndarray:
@@ -210,25 +221,25 @@ def unexplained_failures(r: Mapping) -> np.ndarray:
 
 HELD_FRAC = 0.99
 SLIP_MM = 1.0
+# physics_speed: a failure with no named departure is pushed again at this finger speed on native
+# MuJoCo (a 50 mm push: about 1 s of CPU), at most SLOW_RERUNS per chunk, in trial order.
+SLOW_SPEED_MM_S = 5.0
+SLOW_RERUNS = 16
 
 
 def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray) -> dict:
     """Per failure kind, (B,) str: '' where it did not fail, else the first of FAILURE_CAUSES
     that holds, from a chunk's outcome and rule columns. Kinds: `band` and `evt1`, the update
     rule cut the true CoM away; `evt2`, the final sense differs from the initial one (EVT 2
-    promises it cannot inside the friction cone on a straight edge). near_vertex: (B,) bool,
-    the contact came within the finger radius of a corner during the push."""
+    promises it cannot inside the friction cone on a straight edge); `mvt`, a push inside the
+    true friction cone turned against the MVT's vote. near_vertex: (B,) bool, the contact came
+    within the finger radius of a corner during the push. The slow_* columns (_slow_rerun),
+    where present, name physics_speed."""
     beyond = (np.abs(c["contact_offset_mm"]) > d_e * 1e3 + 1e-9) | (
         np.abs(np.radians(c["direction_error_deg"])) > theta_e + 1e-9
     )
     mvt = c["mvt_sense"]
-    qs_agrees = {
-        # The rules fail on a sense against the MVT's: physics only where the quasi-static
-        # engine's sense is the MVT's.
-        "band": (c["sense"] != mvt) & (c["qs_sense"] == mvt),
-        "evt1": (c["sense"] != mvt) & (c["qs_sense"] == mvt),
-        "evt2": c["qs_initial_sense"] == c["qs_sense"],
-    }
+    qs_agrees, slow_ok = _reruns_pass(c)
     checks = dict(
         broken=np.asarray(c["broken"], bool),
         contact_lost=np.asarray(c["contact_lost"], bool),
@@ -249,7 +260,13 @@ def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray)
         physics_unnamed=np.ones_like(beyond),
     )
     changed = (c["initial_sense"] != 0) & (c["sense"] != 0) & (c["initial_sense"] != c["sense"])
-    failed = {"band": ~c["kept_band"], "evt1": ~c["kept_evt1"], "evt2": changed}
+    against_vote = np.asarray(c["push_inside_cone"], bool) & (c["sense"] != 0) & (c["sense"] != mvt)
+    failed = {
+        "band": ~c["kept_band"],
+        "evt1": ~c["kept_evt1"],
+        "evt2": changed,
+        "mvt": against_vote,
+    }
     # Which assumptions each theorem needs: the rules hold for any push within the execution
     # bounds (C_p only down to alpha >= |phi| + delta - theta_e); EVT 2 speaks of the true push,
     # inside the cone on a straight edge, whatever its error.
@@ -257,6 +274,9 @@ def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray)
         "band": {"evt1_alpha", "push_outside_cone", "curved_edge"},
         "evt1": {"push_outside_cone", "curved_edge"},
         "evt2": {"execution_beyond_bounds", "evt1_alpha", "sense_changed_in_push"},
+        # The MVT speaks of the true push (the actual contact and direction) at its start, on
+        # any edge: a curved edge excuses only a sense that changed after it (EVT 2's premise).
+        "mvt": {"execution_beyond_bounds", "evt1_alpha", "curved_edge"},
     }
     checks.update(execution_beyond_bounds=beyond, evt1_alpha=~np.asarray(c["evt1_sound"], bool))
     causes = {}
@@ -266,13 +286,40 @@ def failure_causes(c: dict, d_e: float, theta_e: float, near_vertex: np.ndarray)
         for name in FAILURE_CAUSES[:-1]:
             if name in skip[kind]:
                 continue
-            hit = open_ & checks[name]
+            hit = open_ & (slow_ok[kind] if name == "physics_speed" else checks[name])
             if name in PHYSICS_CAUSES:
                 hit &= qs_agrees[kind]
             cause[hit] = name
             open_ &= ~hit
         causes[kind] = cause.astype(str)
     return causes
+
+
+def _reruns_pass(c: dict) -> tuple[dict, dict]:
+    """Per failure kind, (B,) bool: the quasi-static rerun (qs_*) does not fail that way, and
+    the same push at SLOW_SPEED_MM_S (slow_*, where it ran) does not fail, each by the kind's
+    own test."""
+    mvt, sense = c["mvt_sense"], c["sense"]
+    qs_agrees = {
+        # The rules fail on a sense against the MVT's: physics only where the quasi-static
+        # engine's sense is the MVT's.
+        "band": (sense != mvt) & (c["qs_sense"] == mvt),
+        "evt1": (sense != mvt) & (c["qs_sense"] == mvt),
+        "evt2": c["qs_initial_sense"] == c["qs_sense"],
+        # The MVT fails on the opposite sense: the rerun repeats it only by turning that way too.
+        "mvt": c["qs_sense"] != sense,
+    }
+    none = np.zeros(len(mvt))
+    slow = np.asarray(c.get("slow_rerun", none), bool)
+    slow_sense = np.asarray(c.get("slow_sense", none))
+    slow_initial = np.asarray(c.get("slow_initial_sense", none))
+    slow_ok = {
+        "band": slow & (slow_sense == mvt),
+        "evt1": slow & (slow_sense == mvt),
+        "evt2": slow & ((slow_sense == 0) | (slow_initial == 0) | (slow_sense == slow_initial)),
+        "mvt": slow & (slow_sense != sense),
+    }
+    return qs_agrees, slow_ok
 
 
 def near_a_vertex(
@@ -421,6 +468,45 @@ def _simulated_outcome(study: Study, spec: ObjectSpec, params: dict, d: _Draws):
         qs_broken=np.asarray(qs.broken),
     )
     return np.asarray(outcome.contact, float), np.asarray(outcome.direction, float), sense, columns
+
+
+def _slow_rerun(
+    study: Study, spec: ObjectSpec, params: dict, d: _Draws, causes: dict[str, np.ndarray]
+) -> dict:
+    """slow_rerun, slow_sense, slow_initial_sense (n,): the first SLOW_RERUNS failures whose
+    cause is physics_unnamed, pushed again at SLOW_SPEED_MM_S on native MuJoCo with everything
+    else as drawn (a MuJoCo engine's studies only; native MuJoCo takes any batch, so the
+    chunk's shapes stay as they are)."""
+    n = len(d.com)
+    out = dict(
+        slow_rerun=np.zeros(n, bool),
+        slow_sense=np.zeros(n, np.int8),
+        slow_initial_sense=np.zeros(n, np.int8),
+    )
+    v = study.values
+    if v["physics.engine"] not in MUJOCO_ENGINES:
+        return out
+    unnamed = np.any([c == "physics_unnamed" for c in causes.values()], axis=0)
+    idx = np.flatnonzero(unnamed)[:SLOW_RERUNS]
+    if idx.size == 0:
+        return out
+    sub = {name: np.asarray(column)[idx] for name, column in params.items()}
+    sub["physics_speed_mm_s"] = np.full(idx.size, SLOW_SPEED_MM_S)
+    physics_params = trial_physics_params(study, spec, sub, d.com[idx], d.config[idx])
+    pushes = finger_pushes(
+        d.contact[idx],
+        d.commanded[idx],
+        distance=v["physics.distance_mm"] * 1e-3,
+        contact_offset=d.offset[idx],
+        direction_error=d.direction_error[idx],
+    )
+    scene = cached_scene(spec, v["physics.pressure"])
+    outcome = sim_push(scene, physics_params, pushes, engine="mujoco", config=push_config(v))
+    theta_pt = math.radians(v["assumed.theta_pt_deg"])
+    out["slow_rerun"][idx] = ~np.asarray(outcome.broken, bool)
+    out["slow_sense"][idx] = np.asarray(voting.observed_sense(np.asarray(outcome.dtheta), theta_pt))
+    out["slow_initial_sense"][idx] = np.asarray(outcome.initial_sense)
+    return out
 
 
 def _rule_columns(params: dict, d: _Draws, actual_contact, actual_direction, sense) -> dict:

@@ -7,7 +7,12 @@ import numpy as np
 
 from evtjax.calibrated import PLAN_MAX_ROTATION_DEG, calibrated_stable, plan_success
 from evtjax.errors import EvtjaxError
-from evtjax.experiments.base import Experiment, check_calibration, validate_block_objects
+from evtjax.experiments.base import (
+    Experiment,
+    check_calibration,
+    mass_configs,
+    validate_block_objects,
+)
 from evtjax.experiments.zmtep import (
     execute_and_rerun,
     failure_causes,
@@ -57,6 +62,7 @@ def _run_translation(
     assumed = np.array([np.nan if isinstance(s, EvtjaxError) else s.assumed_mu_p for s in stables])
     out = {
         "block_config": config,
+        "mass_config": mass_configs(study, spec, config),
         "com_x_mm": com[:, 0] * 1e3,
         "com_y_mm": com[:, 1] * 1e3,
         "planned": np.array([p is not None for p in plans]),

@@ -33,6 +33,9 @@ def listed_lines(
 
 
 ANIMATIONS = "animations"  # a study directory's folder of failure animations
+# The rerun commands' decimals (mm, deg): a fast MuJoCo push can turn on less than a float32
+# step of its CoM (a crescent push at 144 mm/s: +1.38 deg, and -7.83 deg with the CoM 5 nm off).
+DIGITS = 6
 
 
 def failure_animation_name(r: dict, i: int) -> str:
@@ -47,8 +50,8 @@ def push_rerun(r: dict, i: int) -> dict:
     pushes them), so that the command and the animation show the same push."""
     return dict(
         object=str(r["object"][i]),
-        contact_mm=tuple(round(float(r[f"actual_contact_{x}_mm"][i]), 3) for x in "xy"),
-        direction_deg=round(float(r["actual_direction_deg"][i]), 3),
+        contact_mm=tuple(round(float(r[f"actual_contact_{x}_mm"][i]), DIGITS) for x in "xy"),
+        direction_deg=round(float(r["actual_direction_deg"][i]), DIGITS),
         **true_values(r, i),
     )
 
@@ -62,8 +65,9 @@ def true_values(r: dict, i: int) -> dict:
     if engine == "quasistatic" and "physics_limit_surface" in r:
         limit_surface = str(r["physics_limit_surface"][i])
     return dict(
-        com_mm=tuple(round(float(r[f"com_{x}_mm"][i]), 4) for x in "xy"),
-        config=str(r["block_config"][i]) or None,
+        com_mm=tuple(round(float(r[f"com_{x}_mm"][i]), DIGITS) for x in "xy"),
+        # The mass and inertia the trial used (older tables: its block configuration).
+        config=str(r["mass_config" if "mass_config" in r else "block_config"][i]) or None,
         mu_p=round(float(r["true_mu_p"][i]), 6),
         mu_g=round(float(r["true_mu_g"][i]), 6),
         speed_mm_s=float(f"{float(r['physics_speed_mm_s'][i]):g}"),
@@ -81,8 +85,8 @@ def push_command(r: dict, i: int) -> str:
     return " ".join(
         [
             f"evtjax push --object {v['object']}",
-            f"--contact-mm={x:.3f},{y:.3f}",
-            f"--direction-deg={v['direction_deg']:.3f}",
+            f"--contact-mm={x:.{DIGITS}f},{y:.{DIGITS}f}",
+            f"--direction-deg={v['direction_deg']:.{DIGITS}f}",
             true_flags(r, i),
         ]
     )
@@ -92,7 +96,7 @@ def true_flags(r: dict, i: int) -> str:
     """The flags of trial i's true quantities and physics, as `evtjax push` takes them."""
     v = true_values(r, i)
     parts = [
-        "--com-mm={:.4f},{:.4f}".format(*v["com_mm"]),
+        "--com-mm={:.{d}f},{:.{d}f}".format(*v["com_mm"], d=DIGITS),
         *([f"--config {v['config']}"] if v["config"] else []),
         f"--mu-p {v['mu_p']:.6f} --mu-g {v['mu_g']:.6f}",
         f"--speed-mm-s {v['speed_mm_s']:g} --distance-mm {v['distance_mm']:g}",
@@ -110,9 +114,10 @@ def jaw_push_command(r: dict, i: int) -> str:
     return " ".join(
         [
             f"evtjax push --object {r['object'][i]}",
-            f"--contact-mm={r['contact_0_x_mm'][i]:.4f},{r['contact_0_y_mm'][i]:.4f}",
-            f"--jaw-contact-mm={r['contact_1_x_mm'][i]:.4f},{r['contact_1_y_mm'][i]:.4f}",
-            f"--direction-deg={r['direction_deg'][i]:.4f}",
+            f"--contact-mm={r['contact_0_x_mm'][i]:.{DIGITS}f},{r['contact_0_y_mm'][i]:.{DIGITS}f}",
+            f"--jaw-contact-mm={r['contact_1_x_mm'][i]:.{DIGITS}f},"
+            f"{r['contact_1_y_mm'][i]:.{DIGITS}f}",
+            f"--direction-deg={r['direction_deg'][i]:.{DIGITS}f}",
             f"--asynchrony-mm={r['planner_asynchrony_mm'][i]:g}",
             true_flags(r, i),
         ]

@@ -6,7 +6,11 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from evtjax.experiments.single_push import FAILURE_CAUSES, unexplained_failures
+from evtjax.experiments.single_push import (
+    FAILURE_CAUSES,
+    SLOW_SPEED_MM_S,
+    unexplained_failures,
+)
 from evtjax.objects import load_library
 from evtjax.report.causes import (
     ANIMATIONS,
@@ -80,6 +84,7 @@ _FAILURE_KINDS = {
     "band": "band (+C_n) cuts",
     "evt1": "EVT 1 (C_p) cuts",
     "evt2": "EVT 2: sense changed",
+    "mvt": "MVT: sense against the vote",
 }
 
 
@@ -98,7 +103,10 @@ def why_it_failed_lines(r: dict, figures: FigureDir | None = None, listed: int =
         "",
         "Assumptions first, in this order; `physics_*`: the same push on the quasi-static engine "
         "did not fail, and the MuJoCo rollout shows the departure (slip, the finger's or the "
-        "ground's contact unloaded); `physics_unnamed` and `unexplained` count as unexplained.",
+        "ground's contact unloaded; `physics_speed`: the same push at "
+        f"{SLOW_SPEED_MM_S:g} mm/s on native MuJoCo did not fail, so the slider's dynamics at "
+        "the drawn speed, which the quasi-static theorems leave out, decided it); "
+        "`physics_unnamed` and `unexplained` count as unexplained.",
         "",
     ]
     if not any((c != "").any() for c in columns):
