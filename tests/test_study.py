@@ -819,3 +819,28 @@ def test_every_mvt_miss_gets_its_cause():
         "",
         "",
     ]
+
+
+def test_a_violated_guarantee_counts_its_causes():
+    """The report's verdict on a violated guarantee counts the failures per cause, among the
+    trials the guarantee counts."""
+    from evtjax.report.single_push import guarantees
+
+    n = 6
+    c = _constructed_trials(n)
+    c["kept_band"][:] = c["kept_evt1"][:] = True
+    c["sense"][:3] = -1  # against the vote; trial 2 outside the cone (not counted)
+    c["push_inside_cone"][2] = False
+    c.update(
+        alpha_deg=np.full(n, 20.0),
+        delta_minus_alpha_deg=np.full(n, -15.0),
+        dtheta_deg=np.full(n, np.nan),
+        cause_band=np.full(n, ""),
+        cause_evt1=np.full(n, ""),
+        cause_mvt=np.array(["physics_speed", "physics_slip", "push_outside_cone", "", "", ""]),
+    )
+    rows = {row[0]: row for row in guarantees(c)}
+    assert rows["MVT: the observed sense is the vote's"][3] == (
+        "**violated** (2 of 5; causes below: physics_slip 1, physics_speed 1)"
+    )
+    assert rows["EVT 1 with +C_n: one update keeps the true CoM"][3] == "holds"

@@ -45,13 +45,23 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + [""]
 
 
-def held_row(name: str, held: np.ndarray, condition: str) -> list[str]:
-    """One guarantee: how often it held (k/n, 95% CI), its condition, holds or violated."""
+def held_row(
+    name: str, held: np.ndarray, condition: str, causes: np.ndarray | None = None
+) -> list[str]:
+    """One guarantee: how often it held (k/n, 95% CI), its condition, holds or violated.
+    causes: each trial's failure cause, aligned with `held`, where the experiment names them:
+    the verdict counts the failures per cause."""
     held = np.asarray(held, dtype=bool)
     if not held.size:
         return [name, "—", condition, "not tested (no trial met the condition)"]
     failed = int((~held).sum())
-    verdict = "holds" if not failed else f"**violated** ({failed} of {held.size}; causes below)"
+    why = "causes below"
+    if causes is not None:
+        named, counts = np.unique(np.asarray(causes)[~held], return_counts=True)
+        why += ": " + ", ".join(
+            f"{c or 'none named'} {k}" for c, k in zip(named, counts, strict=True)
+        )
+    verdict = "holds" if not failed else f"**violated** ({failed} of {held.size}; {why})"
     return [name, str(rate(held)), condition, verdict]
 
 

@@ -31,22 +31,32 @@ def guarantees(r: dict) -> list[list[str]]:
     sound = r["evt1_sound"].astype(bool) if "evt1_sound" in r else alpha > dma + alpha
     decided = r["sense"] != 0
     inside = r["push_inside_cone"].astype(bool)
+
+    def causes(kind: str, among: np.ndarray) -> np.ndarray | None:
+        """The failure causes of `kind` among the trials a guarantee counts (older tables may
+        have none)."""
+        return r[f"cause_{kind}"][among] if f"cause_{kind}" in r else None
+
+    everyone = np.ones(len(inside), bool)
     rows = [
         held_row(
             "EVT 1 with +C_n: one update keeps the true CoM",
             r["kept_band"].astype(bool),
             f"any friction; {ASSUMPTIONS}",
+            causes("band", everyone),
         ),
         held_row(
             "EVT 1 with C_p: one update keeps the true CoM",
             r["kept_evt1"].astype(bool)[sound],
             "alpha >= delta − theta_e (plus the angle phi of a push commanded off the estimated "
             "normal); " + ASSUMPTIONS,
+            causes("evt1", sound),
         ),
         held_row(
             "MVT: the observed sense is the vote's",
             (r["sense"] == r["mvt_sense"])[decided & inside],
             "push inside the true friction cone, rotation beyond theta_PT",
+            causes("mvt", decided & inside),
         ),
     ]
     if np.isfinite(r["dtheta_deg"]).any():
@@ -60,6 +70,7 @@ def guarantees(r: dict) -> list[list[str]]:
                 "EVT 2: the final sense is the initial sense",
                 (r["initial_sense"] == r["sense"])[both],
                 "straight edge, push inside the friction cone, both senses decided",
+                causes("evt2", both),
             )
         )
     return rows
