@@ -486,6 +486,16 @@ CASES = [
         "parts[0].name",
     ),
     (
+        "run-object-path",  # a study names its objects; the error says how to add one
+        lambda c: [
+            "run",
+            c.study(TINY.replace('["rectangle"]', '["parts/bracket.toml"]')),
+            "--out",
+            c.path("o"),
+        ],
+        "objects add",
+    ),
+    (
         "run-part-dot",
         lambda c: ["run", c.study(SUITE.replace('"first"', '"."')), "--out", c.path("o")],
         "parts[0].name",

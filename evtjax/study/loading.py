@@ -11,7 +11,7 @@ from typing import Any
 
 from evtjax.errors import EvtjaxError, input_error
 from evtjax.experiments.registry import EXPERIMENTS
-from evtjax.objects import load_library
+from evtjax.objects import load_library, user_objects_dir
 from evtjax.schema import REPORT_FIELDS, Field, Study
 from evtjax.study.store import PART_NAME
 from evtjax.user_files import MAX_DEPTH, check_depth, read_bytes
@@ -113,10 +113,18 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
     library = load_library()
     for i, name in enumerate(objects):
         if name not in library:
+            # A study names its objects (the manifest records each one's file and sha256); an
+            # object of one's own joins them once, by `evtjax objects add` or its asset file.
+            hint = ""
+            if name.endswith(".toml") or "/" in name:
+                hint = (
+                    f" (a study takes objects by name: add this one once with `evtjax objects "
+                    f"add NAME`, or put its asset file in {user_objects_dir()}, and name it)"
+                )
             raise input_error(
                 path,
                 f"{prefix}objects[{i}]",
-                f"an object of the library ({', '.join(library)})",
+                f"an object of the library ({', '.join(library)}){hint}",
                 name,
             )
     if len(set(objects)) != len(objects):
