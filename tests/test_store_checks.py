@@ -138,6 +138,28 @@ def test_foreign_rows_without_metadata_are_refused(runs, tmp_path, capsys):
     _refused(["report", str(out)], capsys, "holds rows of chunk(s) 1")
 
 
+def test_chunks_of_another_version_are_refused_and_kept(runs, tmp_path, capsys):
+    """A chunk written by an older evtjax, without a column this version writes, is refused
+    naming the chunk and the column by every reader, and no chunk is lost."""
+
+    def edit(out, m):
+        path = chunk_file(out, 0)
+        table = pq.read_table(path)
+        pq.write_table(table.drop_columns(["cause_mvt"]), path)
+        m["chunks"]["0"]["sha256"] = _sha(path)
+        (out / RESULTS).unlink()
+
+    out = _copy(runs, tmp_path, edit)
+    for argv in _commands(runs, out):
+        assert main(argv) == 2
+        # run has printed its study line before it gathers the chunks.
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith(f"evtjax {argv[0]}: error: "), err
+        for name in ("chunk 1", "cause_mvt", "versions of evtjax"):
+            assert name in err, err
+        assert chunk_file(out, 0).is_file() and chunk_file(out, 1).is_file()
+
+
 def test_another_studys_results_are_rebuilt_not_read(runs, tmp_path):
     def edit(out, m):
         shutil.copy(runs / "other" / RESULTS, out / RESULTS)

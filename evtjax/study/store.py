@@ -136,9 +136,31 @@ def _write_results(out_dir: Path, manifest: dict) -> dict | None:
         path.unlink(missing_ok=True)
         return None
     tables = [pq.read_table(chunk_file(out_dir, c)).replace_schema_metadata(None) for c in done]
+    _check_same_columns(out_dir, done, tables)
     table = pa.concat_tables(tables)
     table = table.replace_schema_metadata({META_STUDY: manifest["study_sha256"]})
     return write_table(path, table) | {"chunks": list(done)}
+
+
+def _check_same_columns(out_dir: Path, done: list[int], tables: list[pa.Table]) -> None:
+    """Every chunk's columns are the first's: chunks written by another version of evtjax
+    (a column added or retyped since) are refused naming them, and every chunk stays."""
+    first = tables[0].schema
+    for chunk, table in zip(done, tables, strict=True):
+        if table.schema.equals(first):
+            continue
+        names, other = set(first.names), set(table.schema.names)
+        diff = sorted(names ^ other) or [
+            f"{f.name} ({f.type} against {table.schema.field(f.name).type})"
+            for f in first
+            if f.name in other and not f.type.equals(table.schema.field(f.name).type)
+        ]
+        raise EvtjaxError(
+            f"{out_dir}: chunk {chunk} does not have the columns of chunk {done[0]} "
+            f"({', '.join(diff[:6])}{' ...' if len(diff) > 6 else ''}): they were written by "
+            "different versions of evtjax. Every chunk is kept; finish the study with the "
+            "version that started it, or run it again into a new DIR."
+        )
 
 
 def read_results(out_dir: Path) -> dict[str, np.ndarray]:
