@@ -159,6 +159,18 @@ def test_chunks_of_another_version_are_refused_and_kept(runs, tmp_path, capsys):
             assert name in err, err
         assert chunk_file(out, 0).is_file() and chunk_file(out, 1).is_file()
 
+    # Resumed with chunk 1 still to do: refused once that chunk is computed, before it is
+    # written, so that no later chunk is computed for nothing.
+    manifest = json.loads((out / MANIFEST).read_text())
+    manifest["chunks_done"] = [0]
+    del manifest["chunks"]["1"]
+    (out / MANIFEST).write_text(json.dumps(manifest))
+    chunk_file(out, 1).unlink()
+    run = ["run", str(runs / "tiny.toml"), "--out", str(out), "--quiet", "--no-report"]
+    assert main(run) == 2
+    assert "chunk 1 does not have the columns of chunk 0" in capsys.readouterr().err
+    assert chunk_file(out, 0).is_file() and not chunk_file(out, 1).exists()
+
 
 def test_another_studys_results_are_rebuilt_not_read(runs, tmp_path):
     def edit(out, m):

@@ -37,12 +37,11 @@ from evtjax.schema import Study
 from evtjax.study.runner import chunk_columns, chunk_label, open_for_run, record_chunk
 from evtjax.study.store import (
     MANIFEST,
-    chunk_file,
     chunk_table,
     finish_results,
     locked,
+    write_chunk,
     write_json,
-    write_table,
 )
 
 if TYPE_CHECKING:
@@ -149,7 +148,7 @@ def compute_chunk(study: Study, chunk: int) -> tuple[bytes, dict]:
 def _write_arrived(out_dir: Path, manifest: dict, chunk: int, payload: bytes, info: dict) -> int:
     """Writes a chunk that came back from a worker and records it; returns its row count."""
     table = pa.ipc.open_stream(payload).read_all()
-    record = write_table(chunk_file(out_dir, chunk), table) | info
+    record = write_chunk(out_dir, manifest, chunk, table) | info
     record_chunk(out_dir, manifest, chunk, record)
     return record["rows"]
 

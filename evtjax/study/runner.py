@@ -30,6 +30,7 @@ from evtjax.study.store import (
     MANIFEST,
     check_chunks,
     check_unlisted,
+    chunk_table,
     finish_results,
     locked,
     open_run,
@@ -144,7 +145,8 @@ def run_study(
                     columns = chunk_columns(study, experiment, spec, chunk)
                 if per_trial is None:
                     pushes_per_chunk = inside.pushes or None
-                record = write_chunk(out_dir, study.text_hash, chunk, columns)
+                table = chunk_table(study.text_hash, chunk, columns)
+                record = write_chunk(out_dir, manifest, chunk, table)
                 record_chunk(out_dir, manifest, chunk, record)
                 trials_done += record["rows"]
                 if progress_fn is not None:

@@ -122,9 +122,14 @@ def chunk_table(study_hash: str, chunk: int, columns: Mapping) -> pa.Table:
     return table.replace_schema_metadata({META_STUDY: study_hash, META_CHUNK: str(chunk)})
 
 
-def write_chunk(out_dir: Path, study_hash: str, chunk: int, columns: Mapping) -> dict:
-    """A chunk's columns into its file, atomically; returns its manifest record."""
-    return write_table(chunk_file(out_dir, chunk), chunk_table(study_hash, chunk, columns))
+def write_chunk(out_dir: Path, manifest: dict, chunk: int, table: pa.Table) -> dict:
+    """A chunk's table into its file, atomically, once its columns are checked against the
+    chunks already done; returns its manifest record."""
+    done = manifest["chunks_done"]
+    if done:
+        first = pq.read_schema(chunk_file(out_dir, done[0]))
+        _check_same_columns(out_dir, [done[0], chunk], [first, table.schema])
+    return write_table(chunk_file(out_dir, chunk), table)
 
 
 def _write_results(out_dir: Path, manifest: dict) -> dict | None:
@@ -136,27 +141,27 @@ def _write_results(out_dir: Path, manifest: dict) -> dict | None:
         path.unlink(missing_ok=True)
         return None
     tables = [pq.read_table(chunk_file(out_dir, c)).replace_schema_metadata(None) for c in done]
-    _check_same_columns(out_dir, done, tables)
+    _check_same_columns(out_dir, done, [t.schema for t in tables])
     table = pa.concat_tables(tables)
     table = table.replace_schema_metadata({META_STUDY: manifest["study_sha256"]})
     return write_table(path, table) | {"chunks": list(done)}
 
 
-def _check_same_columns(out_dir: Path, done: list[int], tables: list[pa.Table]) -> None:
+def _check_same_columns(out_dir: Path, chunks: list[int], schemas: list[pa.Schema]) -> None:
     """Every chunk's columns are the first's: chunks written by another version of evtjax
     (a column added or retyped since) are refused naming them, and every chunk stays."""
-    first = tables[0].schema
-    for chunk, table in zip(done, tables, strict=True):
-        if table.schema.equals(first):
+    first = schemas[0]
+    for chunk, schema in zip(chunks, schemas, strict=True):
+        if schema.equals(first):
             continue
-        names, other = set(first.names), set(table.schema.names)
+        names, other = set(first.names), set(schema.names)
         diff = sorted(names ^ other) or [
-            f"{f.name} ({f.type} against {table.schema.field(f.name).type})"
+            f"{f.name} ({f.type} against {schema.field(f.name).type})"
             for f in first
-            if f.name in other and not f.type.equals(table.schema.field(f.name).type)
+            if f.name in other and not f.type.equals(schema.field(f.name).type)
         ]
         raise EvtjaxError(
-            f"{out_dir}: chunk {chunk} does not have the columns of chunk {done[0]} "
+            f"{out_dir}: chunk {chunk} does not have the columns of chunk {chunks[0]} "
             f"({', '.join(diff[:6])}{' ...' if len(diff) > 6 else ''}): they were written by "
             "different versions of evtjax. Every chunk is kept; finish the study with the "
             "version that started it, or run it again into a new DIR."
