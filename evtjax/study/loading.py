@@ -105,30 +105,7 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
         )
     for key in ("trials", "chunk_size", "seed"):
         top[key] = _parse_value(TOP_LEVEL[key], top[key], path, prefix + key)
-    objects = top["objects"]
-    if isinstance(objects, str):
-        objects = [objects]
-    if not (isinstance(objects, list) and objects and all(isinstance(o, str) for o in objects)):
-        raise input_error(path, prefix + "objects", "a non-empty list of object names", objects)
-    library = load_library()
-    for i, name in enumerate(objects):
-        if name not in library:
-            # A study names its objects (the manifest records each one's file and sha256); an
-            # object of one's own joins them once, by `evtjax objects add` or its asset file.
-            hint = ""
-            if name.endswith(".toml") or "/" in name:
-                hint = (
-                    f" (a study takes objects by name: add this one once with `evtjax objects "
-                    f"add NAME`, or put its asset file in {user_objects_dir()}, and name it)"
-                )
-            raise input_error(
-                path,
-                f"{prefix}objects[{i}]",
-                f"an object of the library ({', '.join(library)}){hint}",
-                name,
-            )
-    if len(set(objects)) != len(objects):
-        raise input_error(path, prefix + "objects", "each object once", objects)
+    objects = _objects(top["objects"], path, prefix)
 
     fields = {**experiment.fields, **REPORT_FIELDS}
     known_sections = {name.split(".")[0] for name in fields}
@@ -163,8 +140,36 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
         part=prefix != "",
         chunk_size_requested=top["chunk_size"],
     )
-    experiment.validate(study, library)
+    experiment.validate(study, load_library())
     return study
+
+
+def _objects(objects, path: Path, prefix: str) -> list[str]:
+    """A study's `objects` (a name or a list of names), each once and each in the library."""
+    if isinstance(objects, str):
+        objects = [objects]
+    if not (isinstance(objects, list) and objects and all(isinstance(o, str) for o in objects)):
+        raise input_error(path, prefix + "objects", "a non-empty list of object names", objects)
+    library = load_library()
+    for i, name in enumerate(objects):
+        if name not in library:
+            # A study names its objects (the manifest records each one's file and sha256); an
+            # object of one's own joins them once, by `evtjax objects add` or its asset file.
+            hint = ""
+            if name.endswith(".toml") or "/" in name:
+                hint = (
+                    f" (a study takes objects by name: add this one once with `evtjax objects "
+                    f"add NAME`, or put its asset file in {user_objects_dir()}, and name it)"
+                )
+            raise input_error(
+                path,
+                f"{prefix}objects[{i}]",
+                f"an object of the library ({', '.join(library)}){hint}",
+                name,
+            )
+    if len(set(objects)) != len(objects):
+        raise input_error(path, prefix + "objects", "each object once", objects)
+    return objects
 
 
 def _parse_value(field: Field, value, path: Path, name: str):
