@@ -105,7 +105,8 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
         )
     for key in ("trials", "chunk_size", "seed"):
         top[key] = _parse_value(TOP_LEVEL[key], top[key], path, prefix + key)
-    objects = _objects(top["objects"], path, prefix)
+    library = load_library()
+    objects = _objects(top["objects"], path, prefix, library)
 
     fields = {**experiment.fields, **REPORT_FIELDS}
     known_sections = {name.split(".")[0] for name in fields}
@@ -140,17 +141,16 @@ def _parse_study(raw: dict, path: Path, text_hash: str, prefix: str) -> Study:
         part=prefix != "",
         chunk_size_requested=top["chunk_size"],
     )
-    experiment.validate(study, load_library())
+    experiment.validate(study, library)
     return study
 
 
-def _objects(objects, path: Path, prefix: str) -> list[str]:
+def _objects(objects, path: Path, prefix: str, library: dict) -> list[str]:
     """A study's `objects` (a name or a list of names), each once and each in the library."""
     if isinstance(objects, str):
         objects = [objects]
     if not (isinstance(objects, list) and objects and all(isinstance(o, str) for o in objects)):
         raise input_error(path, prefix + "objects", "a non-empty list of object names", objects)
-    library = load_library()
     for i, name in enumerate(objects):
         if name not in library:
             # A study names its objects (the manifest records each one's file and sha256); an
