@@ -274,14 +274,19 @@ def deg(angle_rad) -> np.ndarray:
     return np.degrees(np.asarray(angle_rad, dtype=float))
 
 
+def hull_mass_config(spec: ObjectSpec) -> str:
+    """The lead-block configuration whose mass and inertia a CoM drawn in the hull takes (the
+    CoM moved, the mass kept): 'A' where the object has it, else '' (the shell alone)."""
+    return "A" if "A" in spec.configs else ""
+
+
 def mass_configs(study: Study, spec: ObjectSpec, config: np.ndarray) -> np.ndarray:
-    """(B,) str: the lead-block configuration whose mass and inertia each trial's physics uses
-    (the `mass_config` column; `evtjax push --config` with `--com-mm` reruns it): a trial's own
-    for lead-block CoMs; for CoMs drawn in the hull, 'A' (the shell plus A's blocks, the CoM
-    moved, the mass kept) where the object has it, else '' (the shell alone)."""
+    """(B,) str: the configuration whose mass and inertia each trial's physics uses (the
+    `mass_config` column; `evtjax push --config` with `--com-mm` reruns it): a trial's own for
+    lead-block CoMs, else hull_mass_config."""
     if study.values["true.com"] == "blocks":
         return np.asarray(config)
-    return np.full(len(config), "A" if "A" in spec.configs else "")
+    return np.full(len(config), hull_mass_config(spec))
 
 
 def trial_physics_params(
@@ -306,7 +311,7 @@ def trial_physics_params(
     return make_params(
         spec,
         len(com),
-        config=str(mass_configs(study, spec, config)[0]) or None,
+        config=hull_mass_config(spec) or None,
         com=com,
         mu_p=params["true_mu_p"],
         mu_g=params["true_mu_g"],
